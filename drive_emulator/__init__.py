@@ -1,0 +1,1 @@
+"""servotwin drive emulator: plants, digital servo loops, the sample stepper, CANopen node."""

@@ -1,0 +1,1 @@
+"""servotwin tuner: design math (pure), CANopen master, commissioning, Zenoh service."""

@@ -1,0 +1,64 @@
+"""``tuner``: design, commissioning and the Zenoh service.
+
+Errors raised on purpose (:class:`protocol.errors.ServotwinError`) end the command with
+one line naming the value and what is allowed, exit status 2; ``--debug`` shows the
+traceback instead.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import pkgutil
+import sys
+from typing import Sequence
+
+from protocol.errors import ServotwinError
+
+
+def _command_modules() -> list:
+    import tuner.commands as pkg
+
+    mods = []
+    for info in sorted(pkgutil.iter_modules(pkg.__path__), key=lambda i: i.name):
+        if info.name.startswith("_"):
+            continue
+        mods.append(importlib.import_module(f"tuner.commands.{info.name}"))
+    return mods
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="tuner", description=__doc__.split("\n")[0])
+    parser.add_argument("--debug", action="store_true", help="show tracebacks on errors")
+    top = parser.add_subparsers(dest="command", metavar="COMMAND")
+    design = top.add_parser("design", help="controller design on a plant model (no bus)")
+    design_sub = design.add_subparsers(dest="method", metavar="METHOD")
+    for mod in _command_modules():
+        register = getattr(mod, "register", None)
+        if register is None:
+            continue
+        register(top, "top")
+        register(design_sub, "design")
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    func = getattr(args, "func", None)
+    if func is None:
+        parser.print_help()
+        return 2
+    try:
+        return int(func(args) or 0)
+    except ServotwinError as err:
+        if args.debug:
+            raise
+        print(f"tuner: error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("tuner: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
