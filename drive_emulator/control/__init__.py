@@ -1,0 +1,1 @@
+"""Digital servo loops and trajectory / excitation generators (pure)."""

@@ -1,0 +1,1 @@
+"""The CANopen (CiA 301 / CiA 402) device around the servo loop."""

@@ -1,0 +1,1 @@
+"""Continuous plants, discretised exactly (ZOH) at the loop rate."""

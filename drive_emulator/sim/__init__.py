@@ -1,0 +1,1 @@
+"""The sample stepper: plant + loop + recorder, advanced by explicit sample steps."""

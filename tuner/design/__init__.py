@@ -1,0 +1,1 @@
+"""Pure design math: direct method, CDM, LPP, PZC, Tustin baseline, analysis, PFC, identification."""

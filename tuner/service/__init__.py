@@ -1,0 +1,1 @@
+"""The Zenoh face of the drives on a bus."""
