@@ -1,0 +1,97 @@
+"""The shipped deployment's Zenoh access control, on a real router on loopback.
+
+Only the authenticated operator reaches ``tune``; the monitor reads telemetry and params;
+nobody but the service publishes into a drive's keys; no credentials, no connection.
+"""
+import socket
+import time
+from pathlib import Path
+
+import pytest
+import zenoh
+
+from protocol.keys import key
+from tuner.service.zconfig import ZenohSettings
+
+DEPLOY = Path(__file__).resolve().parents[1] / "deploy" / "zenoh"
+USERS = dict(line.split(":", 1) for line in (DEPLOY / "users.txt").read_text().split())
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def wait_until(pred, timeout=5.0):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if pred():
+            return True
+        time.sleep(0.02)
+    return pred()
+
+
+@pytest.fixture
+def deployment(monkeypatch):
+    monkeypatch.chdir(DEPLOY)  # the router config names users.txt relative to itself
+    port = free_port()
+    cfg = zenoh.Config.from_file(str(DEPLOY / "router.json5"))
+    cfg.insert_json5("listen/endpoints", f'["tcp/127.0.0.1:{port}"]')
+    router = zenoh.open(cfg)
+    ep = f"tcp/127.0.0.1:{port}"
+
+    def client(user):
+        s = ZenohSettings(mode="client", connect=(ep,), listen=(), user=user,
+                          password=USERS.get(user) if user else None)
+        return zenoh.open(s.to_config())
+
+    service = client("tuner")
+    drive = "can0-5"
+    service.declare_queryable(key(drive, "tune"),
+                              lambda q: q.reply(q.key_expr, b'{"status": "tuned"}'))
+    service.declare_queryable(key(drive, "params"), lambda q: q.reply(q.key_expr, b"{}"))
+    seen = []
+    service.declare_subscriber("servo/@v1/**", lambda s: seen.append(s.payload.to_bytes()))
+    sessions = [service]
+
+    def make(user):
+        c = client(user)
+        sessions.append(c)
+        return c
+
+    yield ep, make, service, seen, drive
+    for s in sessions:
+        s.close()
+    router.close()
+
+
+def replies(session, k):
+    return [r.ok.payload.to_bytes() for r in session.get(k, timeout=2.0) if r.ok is not None]
+
+
+def test_operator_tunes_monitor_does_not(deployment):
+    ep, make, service, seen, drive = deployment
+    op, mon = make("operator"), make("monitor")
+    assert wait_until(lambda: replies(op, key(drive, "tune")) == [b'{"status": "tuned"}'])
+    assert replies(mon, key(drive, "tune")) == []
+    assert replies(mon, key(drive, "params")) == [b"{}"]
+
+
+def test_monitor_reads_telemetry_but_cannot_publish(deployment):
+    ep, make, service, seen, drive = deployment
+    mon = make("monitor")
+    got = []
+    mon.declare_subscriber(key(drive, "telemetry"), lambda s: got.append(s.payload.to_bytes()))
+    assert wait_until(lambda: (service.put(key(drive, "telemetry"), b"t") or True) and b"t" in got)
+    seen.clear()
+    mon.put(key(drive, "telemetry"), b"forged")
+    mon.put(key(drive, "tune"), b"forged")
+    time.sleep(0.5)  # a negative: give a forged sample time to (not) arrive
+    assert b"forged" not in seen
+
+
+def test_no_credentials_no_session(deployment):
+    ep, make, *_ = deployment
+    with pytest.raises(zenoh.ZError):
+        make(None)
