@@ -604,11 +604,15 @@ class PFCDesigner:
         ``b_am >= margin * |b_am(x0)|`` (Eq. 38).
     solver_options : dict, optional
         Passed to Clarabel.
+    shortcut : bool
+        Try the closed-form least-squares point first; when it is feasible (Gf stable,
+        Ga minimum phase, b_am > 0) it is the optimum and is returned after 0 iterations
+        (method "closed-form"), with its certificate from the analytic-centre P.
     """
 
     def __init__(self, method: str = "descriptor", max_iterations: int = 200,
                  rtol: float = 1e-6, omega_scale: float = 10.0, margin: float = 1e-6,
-                 solver_options: dict | None = None) -> None:
+                 solver_options: dict | None = None, shortcut: bool = False) -> None:
         if method not in _METHODS:
             raise UnknownNameError(f"unknown PFC method {method!r}; allowed: {list(_METHODS)}")
         if isinstance(max_iterations, bool) or not isinstance(max_iterations, int) \
@@ -625,6 +629,7 @@ class PFCDesigner:
         self.omega_scale = float(omega_scale)
         self.margin = float(margin)
         self.solver_options = dict(solver_options or {})
+        self.shortcut = bool(shortcut)
 
     # ------------------------------------------------------------ set-up
     def _setup(self, gp: tuple[np.ndarray, np.ndarray], gr: tuple[np.ndarray, np.ndarray],
@@ -883,6 +888,10 @@ class PFCDesigner:
         self._check_initial(gp, gf0)
 
         su = self._setup(gp, gr, dd, freqs, n, x0)
+        if self.shortcut:
+            res = self._closed_form(gp, gr, su, x0, t_start)
+            if res is not None:
+                return res
         t_setup = time.perf_counter()
         prob, xs, params = self._build_step4(su)
         setup_seconds = time.perf_counter() - t_setup
@@ -941,6 +950,29 @@ class PFCDesigner:
             newton += it_a + it_f
         return self._finish(gp, gr, su, x, x0, J_hist, k_done, status, message, *used,
                             statuses, solver_iters, solve_secs, setup_seconds, newton, t_start)
+
+    def _closed_form(self, gp, gr, su: _Setup, x0: np.ndarray, t_start: float
+                     ) -> PFCResult | None:
+        Hf = su.H @ su.S
+        x = su.S @ least_squares_pfc(Hf, su.g + su.H @ su.s0) + su.s0
+        num, den = _pfc_from_x(x, su.n)
+        na = su.na_lin @ x + su.na_0
+        lead0 = su.kappa / su.omega ** su.m_a
+        if not (_hurwitz(den)[0] and _hurwitz(_desc(na))[0]
+                and na[su.m_a] >= self.margin * lead0):
+            return None
+        try:
+            y_a, _ = self._centre_min_phase(su, x, None)
+            y_f, _ = self._centre_pfc(su, x, None)
+        except DesignError:
+            return None
+        r = su.H @ x0 + su.g
+        r1 = su.H @ x + su.g
+        res = self._finish(gp, gr, su, x, x0, [float(r @ r), float(r1 @ r1)], 0, "converged",
+                           "closed-form least-squares point is feasible, hence optimal",
+                           y_a, y_f, [], 0, 0.0, 0.0, 0, t_start)
+        from dataclasses import replace
+        return replace(res, method="closed-form")
 
     @staticmethod
     def _centre_again(centre, su: _Setup, x: np.ndarray, y_prev: np.ndarray
