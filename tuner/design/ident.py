@@ -226,7 +226,7 @@ def _signal(name: str, x: Any) -> np.ndarray:
         raise ConfigError(f"{name} must be a non-empty 1-D array, got shape {a.shape}")
     bad = np.flatnonzero(~np.isfinite(a))
     if bad.size:
-        raise ConfigError(f"{name} must be finite: {name}[{bad[0]}] = {a[bad[0]]!r} "
+        raise ConfigError(f"{name} must be finite: {name}[{bad[0]}] = {float(a[bad[0]])!r} "
                           f"({bad.size} non-finite samples)")
     return a
 
@@ -668,6 +668,9 @@ def _zoh_numerator_fit(x: np.ndarray, H: np.ndarray, w: np.ndarray, den: np.ndar
     M[:n, :n] = Ac
     M[:n, n:] = Bc
     E = linalg.expm(M * (Ts * wn))                         # exact ZOH
+    if not np.all(np.isfinite(E)):
+        raise DesignError(f"the ZOH of the fitted denominator overflowed (poles "
+                          f"{np.roots(den)} rad/s); lower the order")
     Ad, Bd = E[:n, :n], E[:n, n:]
     V = np.stack([np.linalg.solve(xk * np.eye(n) - Ad, Bd)[:, 0] for xk in x], axis=0)
     cols = V[:, :m + 1]
@@ -742,8 +745,8 @@ def fit_plant_model(frf: FrfEstimate, order: int, *, integrators: int = 0,
         repaired, or lost a pole.
     """
     order = _int_at_least("order", order, 1)
-    if order > 40:
-        raise ConfigError(f"order (={order}) must be in [1, 40]")
+    if order > 20:
+        raise ConfigError(f"order (={order}) must be in [1, 20]")
     n_int = _int_at_least("integrators", integrators, 0)
     if n_int > min(2, order):
         raise ConfigError(f"integrators (={integrators}) must be in [0, {min(2, order)}]")
@@ -760,10 +763,9 @@ def fit_plant_model(frf: FrfEstimate, order: int, *, integrators: int = 0,
     data = frf if band is None else frf.band(*_band(band, frf.Ts))
     Ts = data.Ts
     n_free = order - n_int
-    n_unknown = max(2 * n_free + n_int + 1, order - rd + 1 + (rd == 0))
-    if 2 * data.f.size < n_unknown + 1:
+    if data.f.size < 2 * order + 2:
         raise ConfigError(f"{data.f.size} frequencies are too few for order {order} "
-                          f"(need > {n_unknown // 2 + 1})")
+                          f"(need >= 2 order + 2 = {2 * order + 2})")
     x = np.exp(2j * np.pi * data.f * Ts)
     H = data.H * x ** io_d                                  # remove the known record lag
     w = _weights(data, weighting)
