@@ -474,7 +474,7 @@ def continuous_pid_loop(model: PlantModel, Kp: float, Ki: float, Kd: float, alph
     """
     A, B, C, _ = (np.asarray(m, dtype=float) for m in model.ss())
     c1 = C[:1]
-    if abs(float(c1 @ B)) > 1e-12 * max(1.0, float(np.abs(c1).sum() * np.abs(B).sum())):
+    if abs(float((c1 @ B)[0, 0])) > 1e-12 * max(1.0, float(np.abs(c1).sum() * np.abs(B).sum())):
         raise DesignError(f"plant {model.name!r}: C B != 0, the derivative of y depends on "
                           "u; the continuous PID loop is not proper")
     n = A.shape[0]

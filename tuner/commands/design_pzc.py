@@ -1,0 +1,107 @@
+"""``tuner design pzc``: LPP lens design plus the PZC feedforward (Eqs. 15-17).
+
+Prints the LPP parameters, dz/ez in both conventions (normalised Eq. 16/17 and the
+Kpz-scaled values the paper prints), the zeros placed, and the step metrics of the
+designed discrete loop (ZOH plant, delay line, controller) with and without the
+feedforward. ``--plot``: both step responses (Fig. 9).
+"""
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+import numpy as np
+
+from tuner.commands._common import emit
+from tuner.commands.design_common import (add_plant_arguments, allow_negative_lists,
+                                          fmt_list, load_plant, metrics_dict,
+                                          parse_gamma, parse_pair)
+from tuner.commands.design_lpp import human as lpp_human
+from tuner.commands.design_lpp import lens_dict
+
+
+def register(subparsers: Any, group: str) -> None:
+    if group != "design":
+        return
+    p = subparsers.add_parser("pzc", help="LPP lens design + pole zero cancellation "
+                                          "feedforward (Urakawa Eqs. 15-17)")
+    add_plant_arguments(p, "lens")
+    allow_negative_lists(p)
+    p.add_argument("--tau", type=float, default=0.006,
+                   help="CDM equivalent time constant [s] (default 0.006)")
+    p.add_argument("--gamma", default=None, help="CDM stability indices (default 2.5,2,2)")
+    p.add_argument("--zeros", default=None, metavar="RE,IM",
+                   help="z-plane zero pair RE +/- j IM (default: cancel the oscillatory "
+                        "assigned pair)")
+    p.add_argument("--duration", type=float, default=0.05,
+                   help="step response length [s] (default 0.05)")
+    p.set_defaults(func=run)
+
+
+def compute(model: Any, tau: float, gamma: tuple[float, ...], zeros: complex | None,
+            duration: float) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Pure: (JSON result, responses for plotting)."""
+    from protocol.errors import ConfigError
+    from tuner.design.analysis import (lens_controller, margins, simulate_lens_loop,
+                                       step_metrics)
+    from tuner.design.discrete import zoh
+    from tuner.design.lpp import design_lens
+    from tuner.design.pzc import digital_pzc, reference_zeros
+
+    if not np.isfinite(duration) or not 0 < duration <= 100.0:
+        raise ConfigError(f"--duration (={duration!r}) must be in (0, 100] s")
+    d = design_lens(model, tau, gamma)
+    z = digital_pzc(d, zeros)
+    no_ff = simulate_lens_loop(model, d.Kpz, d.az, d.bz, d.cz, duration=duration)
+    ff = simulate_lens_loop(model, d.Kpz, d.az, d.bz, d.cz, z.dz, z.ez, duration=duration)
+    mg = margins(zoh(model), lens_controller(d.Kpz, d.az, d.bz, d.cz))
+    out = {"plant": {"name": model.name, "variant": model.variant, "Ts": model.Ts,
+                     "delay_samples": model.delay_samples}}
+    out.update(lens_dict(d))
+    out.update({"dz": z.dz, "ez": z.ez, "dz_scaled": z.dz_scaled, "ez_scaled": z.ez_scaled,
+                "zeros": z.zeros, "zeros_without_ff": reference_zeros(d.bz, d.cz),
+                "step_without_ff": metrics_dict(step_metrics(no_ff.t, no_ff.y[0], 1.0)),
+                "step_with_ff": metrics_dict(step_metrics(ff.t, ff.y[0], 1.0)),
+                "margins": {"gain_margin_db": mg.gain_margin_db,
+                            "phase_margin_deg": mg.phase_margin_deg,
+                            "gain_crossover_hz": mg.gain_crossover_hz,
+                            "phase_crossover_hz": mg.phase_crossover_hz}})
+    return out, {"t": no_ff.t, "r": no_ff.r, "without_ff": no_ff.y[0], "with_ff": ff.y[0]}
+
+
+def human(r: dict[str, Any]) -> str:
+    a, b = r["step_without_ff"], r["step_with_ff"]
+    zs = [complex(*x) if isinstance(x, (list, tuple)) else x for x in r["zeros"]]
+    return "\n".join([
+        lpp_human(r),
+        f"  PZC zeros {fmt_list(zs)}: dz = {r['dz']:.4f}, ez = {r['ez']:.4f} (Eq. 16/17); "
+        f"Kpz dz = {r['dz_scaled']:.4f}, Kpz ez = {r['ez_scaled']:.4f}",
+        f"  zeros without feedforward: {fmt_list(r['zeros_without_ff'])}",
+        f"  step without FF: overshoot {a['overshoot_pct']:.2f} %, settling (2 %) "
+        f"{a['settling_time'] * 1e3:.2f} ms, rise {a['rise_time'] * 1e3:.2f} ms",
+        f"  step with FF:    overshoot {b['overshoot_pct']:.3f} %, settling (2 %) "
+        f"{b['settling_time'] * 1e3:.2f} ms, rise {b['rise_time'] * 1e3:.2f} ms",
+        f"  margins: gain {r['margins']['gain_margin_db']:.2f} dB, phase "
+        f"{r['margins']['phase_margin_deg']:.1f} deg"])
+
+
+def plot(path: Any, resp: dict[str, Any], title: str) -> Any:
+    from tuner.report.design_plots import plot_responses
+
+    return plot_responses(path, resp["t"], {"without feedforward": resp["without_ff"],
+                                            "with feedforward (PZC)": resp["with_ff"]},
+                          reference=resp["r"], title=title, ylabel="lens position [um]",
+                          styles={"without feedforward": "--"})
+
+
+def run(args: argparse.Namespace) -> int:
+    model = load_plant(args)
+    r, resp = compute(model, args.tau, parse_gamma(args.gamma),
+                      parse_pair("--zeros", args.zeros), args.duration)
+    if args.plot is not None:
+        r["plot"] = str(plot(args.plot, resp, f"Reference step, tau = {args.tau * 1e3:g} ms "
+                                              "(Fig. 9)"))
+    emit(r, args.json, human)
+    return 0
+
+
