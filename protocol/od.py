@@ -1,0 +1,906 @@
+"""The servotwin drive's CANopen object dictionary, as data, and its enums (defined once).
+
+Everything a CANopen master needs to know about an emulated drive lives here: indices,
+subindices, data types, access, value ranges, defaults (node-id relative where CiA 301
+says so), PDO mappability and whether ``0x1010`` "save" persists the entry. The EDS file
+``protocol/servotwin.eds`` is generated from this table by :func:`generate_eds` and
+committed; a test checks that the two agree and that ``canopen.import_od`` reads it.
+
+Profiles: CiA 301 (communication) and CiA 402 (drives, position modes PP and CSP).
+Device type ``0x1000 = 0x00020192`` (CiA 402, servo drive).
+
+Manufacturer objects (0x2000-0x5FFF) -- each is documented in its :class:`ODObject`
+``doc`` and in the EDS comments:
+
+======  =========================================================================
+0x2000  plant: catalog name, variant, names of the physical parameters
+0x2001  plant physical parameters (REAL64 array, names in 0x2000:3; writable only
+        when not operation enabled, the drive then rebuilds its plant)
+0x2002  declared plant model (DOMAIN, JSON ``servotwin.plant/1``, see codecs)
+0x2010  loop: sample period, delay, controller structure, cycle ratio, ...
+0x2100  staged controller set (REAL64 array, entry i = parameter i of 0x2101)
+0x2101  controller parameter names (comma separated, order of 0x2100/0x2104)
+0x2102  commit (write the new set id: validate the whole staged set, swap it in)
+0x2103  active set: id, CRC-32, number of entries
+0x2104  active controller set (REAL64 array, read back)
+0x2105  following error actual, INTEGER16 saturated (fits TPDO1 with 0x6041+0x6064)
+0x2106  staged set, packed (DOMAIN: n little-endian REAL64, one segmented transfer)
+0x2200  recorder: signals, length, decimation, trigger, control, state, count
+0x2201  recorder data (DOMAIN, header + samples, see codecs)
+0x2300  excitation generator: type, band, amplitude, injection point, duration,...
+0x2400  statistics: cycles run, overruns, SDO aborts sent, SYNC/RPDO/TPDO counts
+======  =========================================================================
+
+Units on the bus: positions in increments (``0x2010:7`` increments per plant output
+unit), velocities in increments/s, accelerations in increments/s^2, times as CiA 301/402
+say (ms, or 100 us for the TPDO inhibit time).
+"""
+from __future__ import annotations
+
+import enum
+import math
+import struct
+from dataclasses import dataclass, field
+from typing import Any, Iterable, Iterator, Mapping
+
+from protocol.errors import ConfigError
+
+# ---------------------------------------------------------------- transport defaults
+#: The project's fixed loopback bus for ``udp_multicast`` (IPv4 administrative scope;
+#: works on a host without a network). Tests use their own group/port each.
+DEFAULT_UDP_GROUP = "239.74.163.12"
+DEFAULT_UDP_PORT = 43114
+
+DEVICE_TYPE = 0x00020192
+VENDOR_ID = 0x5E570001  # "servotwin" (not a CiA-assigned vendor id)
+PRODUCT_CODE = 0x00000402
+REVISION = 0x00010000
+MAX_PARAMS = 32          # capacity of 0x2100 / 0x2104
+MAX_PLANT_PARAMS = 16    # capacity of 0x2001
+ERROR_HISTORY = 8        # depth of 0x1003
+SAVE_SIGNATURE = 0x65766173   # "save" little-endian (CiA 301 0x1010)
+LOAD_SIGNATURE = 0x64616F6C   # "load" little-endian (CiA 301 0x1011)
+
+
+# ----------------------------------------------------------------------- enums
+class DataType(enum.IntEnum):
+    """CiA 301 data type indices."""
+
+    BOOLEAN = 0x01
+    INTEGER8 = 0x02
+    INTEGER16 = 0x03
+    INTEGER32 = 0x04
+    UNSIGNED8 = 0x05
+    UNSIGNED16 = 0x06
+    UNSIGNED32 = 0x07
+    REAL32 = 0x08
+    VISIBLE_STRING = 0x09
+    OCTET_STRING = 0x0A
+    DOMAIN = 0x0F
+    REAL64 = 0x11
+    INTEGER64 = 0x15
+    UNSIGNED64 = 0x1B
+
+
+class Access(str, enum.Enum):
+    """Access types as written in an EDS."""
+
+    RO = "ro"
+    WO = "wo"
+    RW = "rw"
+    CONST = "const"
+
+    @property
+    def readable(self) -> bool:
+        return self is not Access.WO
+
+    @property
+    def writable(self) -> bool:
+        return self in (Access.WO, Access.RW)
+
+
+class ObjectType(enum.IntEnum):
+    VAR = 7
+    ARRAY = 8
+    RECORD = 9
+
+
+class NmtState(enum.IntEnum):
+    """NMT states as carried by heartbeat / boot-up frames."""
+
+    INITIALISING = 0x00
+    STOPPED = 0x04
+    OPERATIONAL = 0x05
+    PRE_OPERATIONAL = 0x7F
+
+
+class NmtCommand(enum.IntEnum):
+    START = 0x01
+    STOP = 0x02
+    ENTER_PRE_OPERATIONAL = 0x80
+    RESET_NODE = 0x81
+    RESET_COMMUNICATION = 0x82
+
+
+class FunctionCode(enum.IntEnum):
+    """Pre-defined connection set: COB-ID = function code + node id."""
+
+    NMT = 0x000
+    SYNC = 0x080
+    EMCY = 0x080
+    TPDO1 = 0x180
+    RPDO1 = 0x200
+    TPDO2 = 0x280
+    RPDO2 = 0x300
+    TPDO3 = 0x380
+    RPDO3 = 0x400
+    TPDO4 = 0x480
+    RPDO4 = 0x500
+    SDO_TX = 0x580
+    SDO_RX = 0x600
+    HEARTBEAT = 0x700
+
+
+class State402(enum.IntEnum):
+    """CiA 402 power drive system states."""
+
+    NOT_READY_TO_SWITCH_ON = 0
+    SWITCH_ON_DISABLED = 1
+    READY_TO_SWITCH_ON = 2
+    SWITCHED_ON = 3
+    OPERATION_ENABLED = 4
+    QUICK_STOP_ACTIVE = 5
+    FAULT_REACTION_ACTIVE = 6
+    FAULT = 7
+
+
+class Command402(enum.IntEnum):
+    """Device control commands decoded from the controlword (CiA 402 table)."""
+
+    SHUTDOWN = 1
+    SWITCH_ON = 2              # also "disable operation" from operation enabled
+    ENABLE_OPERATION = 3       # "switch on + enable operation"
+    DISABLE_VOLTAGE = 4
+    QUICK_STOP = 5
+    FAULT_RESET = 6
+
+
+class Controlword(enum.IntFlag):
+    """Bits of 0x6040."""
+
+    SWITCH_ON = 0x0001
+    ENABLE_VOLTAGE = 0x0002
+    QUICK_STOP = 0x0004          # active low: 0 requests a quick stop
+    ENABLE_OPERATION = 0x0008
+    NEW_SETPOINT = 0x0010        # PP: rising edge latches 0x607A
+    CHANGE_SET_IMMEDIATELY = 0x0020
+    RELATIVE = 0x0040            # PP: target relative to the current demand
+    FAULT_RESET = 0x0080         # rising edge
+    HALT = 0x0100
+
+
+class Statusword(enum.IntFlag):
+    """Bits of 0x6041."""
+
+    READY_TO_SWITCH_ON = 0x0001
+    SWITCHED_ON = 0x0002
+    OPERATION_ENABLED = 0x0004
+    FAULT = 0x0008
+    VOLTAGE_ENABLED = 0x0010
+    QUICK_STOP = 0x0020          # active low: 0 while a quick stop is active
+    SWITCH_ON_DISABLED = 0x0040
+    WARNING = 0x0080
+    REMOTE = 0x0200
+    TARGET_REACHED = 0x0400
+    INTERNAL_LIMIT = 0x0800
+    SETPOINT_ACK = 0x1000        # PP: set-point acknowledge; CSP: follows the command
+    FOLLOWING_ERROR = 0x2000
+
+
+#: Statusword state bits (mask 0x6F) per state (CiA 402 table; bit 4 voltage enabled
+#: is added where the "power" is on).
+STATE_BITS: Mapping[State402, int] = {
+    State402.NOT_READY_TO_SWITCH_ON: 0x00,
+    State402.SWITCH_ON_DISABLED: 0x40,
+    State402.READY_TO_SWITCH_ON: 0x21 | 0x10,
+    State402.SWITCHED_ON: 0x23 | 0x10,
+    State402.OPERATION_ENABLED: 0x27 | 0x10,
+    State402.QUICK_STOP_ACTIVE: 0x07 | 0x10,
+    State402.FAULT_REACTION_ACTIVE: 0x0F | 0x10,
+    State402.FAULT: 0x08,
+}
+
+
+class ModeOfOperation(enum.IntEnum):
+    """0x6060 / 0x6061 values this drive supports (and NO_MODE)."""
+
+    NO_MODE = 0
+    PROFILE_POSITION = 1
+    CYCLIC_SYNC_POSITION = 8
+
+
+#: 0x6502 supported drive modes: bit 0 PP, bit 7 CSP.
+SUPPORTED_MODES = 0x00000081
+
+
+class EmcyCode(enum.IntEnum):
+    """Emergency error codes (CiA 301 / CiA 402) this drive produces."""
+
+    ERROR_RESET = 0x0000
+    GENERIC = 0x1000
+    SOFTWARE_INTERNAL = 0x6100
+    CAN_OVERRUN = 0x8110
+    PDO_LENGTH = 0x8210           # RPDO not processed: shorter than its mapping
+    PDO_LENGTH_EXCEEDED = 0x8220  # RPDO longer than its mapping
+    FOLLOWING_ERROR = 0x8611
+    CONTROL_OVERRUN = 0x6010      # real-time pacer could not keep up (software reset class)
+
+
+class ErrorRegister(enum.IntFlag):
+    """Bits of 0x1001."""
+
+    GENERIC = 0x01
+    CURRENT = 0x02
+    VOLTAGE = 0x04
+    TEMPERATURE = 0x08
+    COMMUNICATION = 0x10
+    DEVICE_PROFILE = 0x20
+    MANUFACTURER = 0x80
+
+
+class SdoAbort(enum.IntEnum):
+    """SDO abort codes (CiA 301 table 22)."""
+
+    TOGGLE_BIT = 0x05030000
+    TIMEOUT = 0x05040000
+    COMMAND_SPECIFIER = 0x05040001
+    INVALID_BLOCK_SIZE = 0x05040002
+    INVALID_SEQUENCE = 0x05040003
+    CRC_ERROR = 0x05040004
+    OUT_OF_MEMORY = 0x05040005
+    UNSUPPORTED_ACCESS = 0x06010000
+    WRITE_ONLY = 0x06010001          # attempt to read a write-only object
+    READ_ONLY = 0x06010002           # attempt to write a read-only object
+    NO_OBJECT = 0x06020000
+    NOT_MAPPABLE = 0x06040041
+    PDO_LENGTH = 0x06040042
+    INCOMPATIBLE = 0x06040043
+    LENGTH_MISMATCH = 0x06070010
+    LENGTH_TOO_HIGH = 0x06070012
+    LENGTH_TOO_LOW = 0x06070013
+    NO_SUBINDEX = 0x06090011
+    INVALID_VALUE = 0x06090030       # value range of parameter exceeded
+    VALUE_TOO_HIGH = 0x06090031
+    VALUE_TOO_LOW = 0x06090032
+    GENERAL = 0x08000000
+    CANNOT_STORE = 0x08000020        # data cannot be transferred/stored to the application
+    CANNOT_STORE_LOCAL = 0x08000021  # ... because of local control
+    DEVICE_STATE = 0x08000022        # ... because of the present device state
+    NO_DATA = 0x08000024
+
+
+class RecorderTrigger(enum.IntEnum):
+    """0x2200:4."""
+
+    NOW = 0
+    MOVE = 1
+    EXCITATION = 2
+
+
+class RecorderState(enum.IntEnum):
+    """0x2200:6."""
+
+    IDLE = 0
+    ARMED = 1
+    RECORDING = 2
+    DONE = 3
+
+
+class ExcitationKind(enum.IntEnum):
+    """0x2300:1."""
+
+    OFF = 0
+    CHIRP = 1
+    MULTISINE = 2
+
+
+class InjectionPoint(enum.IntEnum):
+    """0x2300:5."""
+
+    TORQUE = 0
+    REFERENCE = 1
+
+
+class ControllerStructure(enum.IntEnum):
+    """0x2010:3 codes (the name string is 0x2010:8)."""
+
+    LPP = 1
+    PID = 2
+    SAC = 3
+
+
+# ------------------------------------------------------------- value encoding
+_STRUCTS: Mapping[DataType, struct.Struct] = {
+    DataType.BOOLEAN: struct.Struct("<?"),
+    DataType.INTEGER8: struct.Struct("<b"),
+    DataType.INTEGER16: struct.Struct("<h"),
+    DataType.INTEGER32: struct.Struct("<i"),
+    DataType.INTEGER64: struct.Struct("<q"),
+    DataType.UNSIGNED8: struct.Struct("<B"),
+    DataType.UNSIGNED16: struct.Struct("<H"),
+    DataType.UNSIGNED32: struct.Struct("<I"),
+    DataType.UNSIGNED64: struct.Struct("<Q"),
+    DataType.REAL32: struct.Struct("<f"),
+    DataType.REAL64: struct.Struct("<d"),
+}
+_INT_LIMITS: Mapping[DataType, tuple[int, int]] = {
+    DataType.BOOLEAN: (0, 1),
+    DataType.INTEGER8: (-(1 << 7), (1 << 7) - 1),
+    DataType.INTEGER16: (-(1 << 15), (1 << 15) - 1),
+    DataType.INTEGER32: (-(1 << 31), (1 << 31) - 1),
+    DataType.INTEGER64: (-(1 << 63), (1 << 63) - 1),
+    DataType.UNSIGNED8: (0, (1 << 8) - 1),
+    DataType.UNSIGNED16: (0, (1 << 16) - 1),
+    DataType.UNSIGNED32: (0, (1 << 32) - 1),
+    DataType.UNSIGNED64: (0, (1 << 64) - 1),
+}
+VARIABLE_SIZE = (DataType.VISIBLE_STRING, DataType.OCTET_STRING, DataType.DOMAIN)
+
+
+def type_size(dt: DataType) -> int | None:
+    """Size in bytes of a fixed-size type, None for strings and domains."""
+    s = _STRUCTS.get(dt)
+    return s.size if s is not None else None
+
+
+def encode_value(dt: DataType, value: Any) -> bytes:
+    """Encode ``value`` as CiA 301 type ``dt`` (little endian).
+
+    Raises
+    ------
+    ConfigError
+        When the value does not fit the type.
+    """
+    if dt in VARIABLE_SIZE:
+        if isinstance(value, str):
+            return value.encode("utf-8") if dt is not DataType.VISIBLE_STRING \
+                else value.encode("latin-1", errors="replace")
+        return bytes(value)
+    s = _STRUCTS[dt]
+    if dt in _INT_LIMITS:
+        lo, hi = _INT_LIMITS[dt]
+        iv = int(value)
+        if not lo <= iv <= hi:
+            raise ConfigError(f"value {value!r} does not fit {dt.name} [{lo}, {hi}]")
+        return s.pack(bool(iv) if dt is DataType.BOOLEAN else iv)
+    return s.pack(float(value))
+
+
+def decode_value(dt: DataType, data: bytes) -> Any:
+    """Decode bytes of type ``dt``; the length must be exact for fixed-size types."""
+    if dt is DataType.VISIBLE_STRING:
+        return bytes(data).decode("latin-1")
+    if dt in VARIABLE_SIZE:
+        return bytes(data)
+    s = _STRUCTS[dt]
+    if len(data) != s.size:
+        raise ConfigError(f"{dt.name} needs {s.size} bytes, got {len(data)}")
+    v = s.unpack(bytes(data))[0]
+    return int(v) if dt is DataType.BOOLEAN else v
+
+
+# ----------------------------------------------------------------- the table
+@dataclass(frozen=True)
+class Entry:
+    """One addressable variable (index, subindex) of the object dictionary.
+
+    Parameters
+    ----------
+    index, subindex : int
+        Address.
+    name : str
+        ParameterName in the EDS.
+    data_type : DataType
+    access : Access
+    default : int | float | str | bytes
+        Power-on value (before the store file is applied). For entries with
+        ``node_offset`` the value is ``default + node_id``.
+    low, high : float | None
+        Inclusive value range checked on every write (SDO and RPDO).
+    pdo : bool
+        PDO mappable.
+    persist : bool
+        Saved by 0x1010 and restored at power-on / reset.
+    node_offset : bool
+        Default is relative to the node id (``$NODEID+default`` in the EDS).
+    doc : str
+        What it means, with units.
+    """
+
+    index: int
+    subindex: int
+    name: str
+    data_type: DataType
+    access: Access
+    default: Any = 0
+    low: float | None = None
+    high: float | None = None
+    pdo: bool = False
+    persist: bool = False
+    node_offset: bool = False
+    doc: str = ""
+
+    @property
+    def size(self) -> int | None:
+        return type_size(self.data_type)
+
+    @property
+    def bits(self) -> int:
+        s = self.size
+        return 8 * s if s is not None else 0
+
+    def default_for(self, node_id: int) -> Any:
+        return self.default + node_id if self.node_offset else self.default
+
+    def check_range(self, value: Any) -> SdoAbort | None:
+        """The abort code for a value outside [low, high] (or not finite), else None."""
+        if self.data_type in VARIABLE_SIZE:
+            return None
+        if isinstance(value, float) and not math.isfinite(value):
+            return SdoAbort.INVALID_VALUE
+        if self.high is not None and value > self.high:
+            return SdoAbort.VALUE_TOO_HIGH
+        if self.low is not None and value < self.low:
+            return SdoAbort.VALUE_TOO_LOW
+        return None
+
+
+@dataclass(frozen=True)
+class ODObject:
+    """One index: a VAR (its entry at subindex 0), an ARRAY or a RECORD."""
+
+    index: int
+    name: str
+    object_type: ObjectType
+    entries: tuple[Entry, ...]
+    doc: str = ""
+
+    def entry(self, subindex: int) -> Entry | None:
+        for e in self.entries:
+            if e.subindex == subindex:
+                return e
+        return None
+
+
+@dataclass(frozen=True)
+class ObjectDictionary:
+    """The whole dictionary; lookups by (index, subindex)."""
+
+    objects: tuple[ODObject, ...]
+    _by_index: Mapping[int, ODObject] = field(init=False, repr=False, compare=False)
+    _by_key: Mapping[tuple[int, int], Entry] = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        by_index = {o.index: o for o in self.objects}
+        if len(by_index) != len(self.objects):
+            raise ConfigError("duplicate index in the object dictionary")
+        object.__setattr__(self, "_by_index", by_index)
+        object.__setattr__(self, "_by_key", {(e.index, e.subindex): e
+                                             for o in self.objects for e in o.entries})
+
+    def __contains__(self, index: object) -> bool:
+        return index in self._by_index
+
+    def object(self, index: int) -> ODObject | None:
+        return self._by_index.get(index)
+
+    def entry(self, index: int, subindex: int) -> Entry | None:
+        return self._by_key.get((index, subindex))
+
+    def lookup(self, index: int, subindex: int) -> Entry | SdoAbort:
+        """The entry, or the abort code for a missing object (0x06020000) / subindex."""
+        e = self._by_key.get((index, subindex))
+        if e is not None:
+            return e
+        return SdoAbort.NO_SUBINDEX if index in self._by_index else SdoAbort.NO_OBJECT
+
+    def entries(self) -> Iterator[Entry]:
+        for o in self.objects:
+            yield from o.entries
+
+
+# --------------------------------------------------------------- builders
+T = DataType
+RO, WO, RW, CONST = Access.RO, Access.WO, Access.RW, Access.CONST
+
+
+def _var(index: int, name: str, dt: DataType, access: Access, default: Any = 0,
+         doc: str = "", **kw: Any) -> ODObject:
+    return ODObject(index, name, ObjectType.VAR,
+                    (Entry(index, 0, name, dt, access, default, doc=doc, **kw),), doc)
+
+
+def _count(index: int, n: int, access: Access = RO, low: int = 0) -> Entry:
+    return Entry(index, 0, "Highest sub-index supported", T.UNSIGNED8, access, n,
+                 low=low, high=n)
+
+
+def _record(index: int, name: str, subs: Iterable[Entry], doc: str = "",
+            object_type: ObjectType = ObjectType.RECORD) -> ODObject:
+    subs = tuple(subs)
+    return ODObject(index, name, object_type, (_count(index, max(e.subindex for e in subs)),)
+                    + subs, doc)
+
+
+def _e(index: int, sub: int, name: str, dt: DataType, access: Access, default: Any = 0,
+       doc: str = "", **kw: Any) -> Entry:
+    return Entry(index, sub, name, dt, access, default, doc=doc, **kw)
+
+
+def _rpdo(n: int, cob: int, valid: bool, mapping: tuple[int, ...]) -> tuple[ODObject, ...]:
+    ci, mi = 0x1400 + n - 1, 0x1600 + n - 1
+    com = _record(ci, f"RPDO {n} communication parameter", (
+        _e(ci, 1, "COB-ID used by RPDO", T.UNSIGNED32, RW, cob | (0 if valid else 0x80000000),
+           node_offset=True, persist=True,
+           doc="bit 31 = PDO not valid; bits 0-10 CAN id"),
+        _e(ci, 2, "Transmission type", T.UNSIGNED8, RW, 255, persist=True,
+           doc="0-240: applied at the next SYNC; 254/255: applied on reception"),
+    ), doc=f"RPDO {n}: COB-ID and transmission type")
+    maps = _pdo_map(mi, f"RPDO {n} mapping parameter", mapping)
+    return com, maps
+
+
+def _tpdo(n: int, cob: int, valid: bool, mapping: tuple[int, ...], trans: int = 1
+          ) -> tuple[ODObject, ...]:
+    ci, mi = 0x1800 + n - 1, 0x1A00 + n - 1
+    com = _record(ci, f"TPDO {n} communication parameter", (
+        _e(ci, 1, "COB-ID used by TPDO", T.UNSIGNED32, RW, cob | (0 if valid else 0x80000000),
+           node_offset=True, persist=True, doc="bit 31 = PDO not valid; bit 30 = no RTR"),
+        _e(ci, 2, "Transmission type", T.UNSIGNED8, RW, trans, persist=True,
+           doc="0: acyclic synchronous; 1-240: every n-th SYNC; 254/255: event driven"),
+        _e(ci, 3, "Inhibit time", T.UNSIGNED16, RW, 0, persist=True,
+           doc="minimum time between two event-driven TPDOs [100 us]"),
+        _e(ci, 5, "Event timer", T.UNSIGNED16, RW, 0, persist=True,
+           doc="event-driven TPDO period, 0 = off [ms]"),
+        _e(ci, 6, "SYNC start value", T.UNSIGNED8, RW, 0, high=240, persist=True,
+           doc="SYNC counter value at which the first synchronous TPDO goes out (0 = any)"),
+    ), doc=f"TPDO {n}: COB-ID, transmission type, inhibit and event timers")
+    maps = _pdo_map(mi, f"TPDO {n} mapping parameter", mapping)
+    return com, maps
+
+
+def _pdo_map(index: int, name: str, mapping: tuple[int, ...]) -> ODObject:
+    subs = [Entry(index, 0, "Number of mapped application objects", T.UNSIGNED8, RW,
+                  len(mapping), low=0, high=8, persist=True)]
+    for i in range(1, 9):
+        subs.append(_e(index, i, f"Application object {i}", T.UNSIGNED32, RW,
+                       mapping[i - 1] if i <= len(mapping) else 0, persist=True,
+                       doc="index << 16 | subindex << 8 | length in bits"))
+    return ODObject(index, name, ObjectType.RECORD, tuple(subs),
+                    "PDO mapping; change per CiA 301: invalidate the PDO, sub0 = 0, write "
+                    "the entries, sub0 = n, validate the PDO")
+
+
+def _map(index: int, subindex: int, bits: int) -> int:
+    return (index << 16) | (subindex << 8) | bits
+
+
+def _array_real64(index: int, name: str, n: int, access: Access, doc: str,
+                  persist: bool = False) -> ODObject:
+    subs = [Entry(index, 0, "Number of entries", T.UNSIGNED8, RO, 0, high=n)]
+    for i in range(1, n + 1):
+        subs.append(_e(index, i, f"{name} {i}", T.REAL64, access, 0.0, persist=persist))
+    return ODObject(index, name, ObjectType.ARRAY, tuple(subs), doc)
+
+
+def _build() -> ObjectDictionary:
+    objs: list[ODObject] = []
+    add = objs.append
+    # ------------------------------------------------------------ CiA 301
+    add(_var(0x1000, "Device type", T.UNSIGNED32, RO, DEVICE_TYPE,
+             "CiA 402 servo drive: 0x00020192"))
+    add(_var(0x1001, "Error register", T.UNSIGNED8, RO, 0, "bit 0 generic, 4 communication, "
+             "5 device profile, 7 manufacturer", pdo=True))
+    hist = [Entry(0x1003, 0, "Number of errors", T.UNSIGNED8, RW, 0,
+                  doc="number of entries in the history; write 0 to clear it (any other "
+                      "value is refused with 0x06090030)")]
+    for i in range(1, ERROR_HISTORY + 1):
+        hist.append(_e(0x1003, i, f"Standard error field {i}", T.UNSIGNED32, RO, 0,
+                       doc="bits 0-15 EMCY code, 16-31 manufacturer info; 1 = newest"))
+    add(ODObject(0x1003, "Pre-defined error field", ObjectType.ARRAY, tuple(hist),
+                 "EMCY history, newest first"))
+    add(_var(0x1005, "COB-ID SYNC message", T.UNSIGNED32, RW, 0x80, persist=True,
+             doc="CAN id of the SYNC this node consumes"))
+    add(_var(0x1006, "Communication cycle period", T.UNSIGNED32, RW, 0, persist=True,
+             doc="expected SYNC period [us], 0 = not monitored (informational)"))
+    add(_var(0x1008, "Manufacturer device name", T.VISIBLE_STRING, CONST,
+             "servotwin drive"))
+    add(_var(0x1009, "Manufacturer hardware version", T.VISIBLE_STRING, CONST, "emulated"))
+    add(_var(0x100A, "Manufacturer software version", T.VISIBLE_STRING, CONST, "0.1.0"))
+    add(_record(0x1010, "Store parameters", (
+        _e(0x1010, 1, "Save all parameters", T.UNSIGNED32, RW, 1,
+           doc="write 0x65766173 ('save') to store atomically; reads 1 (saves on command)"),
+    ), doc="0x1010:1 'save' writes the persistent entries and the active controller set "
+           "to the store file (write then rename)", object_type=ObjectType.ARRAY))
+    add(_record(0x1011, "Restore default parameters", (
+        _e(0x1011, 1, "Restore all default parameters", T.UNSIGNED32, RW, 1,
+           doc="write 0x64616F6C ('load'): defaults become valid at the next reset"),
+    ), doc="0x1011:1 'load' drops the store; defaults apply after reset node",
+        object_type=ObjectType.ARRAY))
+    add(_var(0x1014, "COB-ID EMCY", T.UNSIGNED32, RO, 0x80, node_offset=True,
+             doc="CAN id of this node's EMCY frames"))
+    add(_var(0x1017, "Producer heartbeat time", T.UNSIGNED16, RW, 1000, persist=True,
+             doc="heartbeat period [ms], 0 = off"))
+    add(_record(0x1018, "Identity object", (
+        _e(0x1018, 1, "Vendor-ID", T.UNSIGNED32, RO, VENDOR_ID),
+        _e(0x1018, 2, "Product code", T.UNSIGNED32, RO, PRODUCT_CODE),
+        _e(0x1018, 3, "Revision number", T.UNSIGNED32, RO, REVISION),
+        _e(0x1018, 4, "Serial number", T.UNSIGNED32, RO, 0, node_offset=True),
+    ), doc="identity; serial number = node id"))
+    add(_var(0x1019, "Synchronous counter overflow value", T.UNSIGNED8, RW, 0, high=240,
+             persist=True, doc="0: SYNC without counter; 2-240: counter wraps at this value"))
+    add(_record(0x1200, "SDO server parameter", (
+        _e(0x1200, 1, "COB-ID client to server (rx)", T.UNSIGNED32, RO, 0x600,
+           node_offset=True),
+        _e(0x1200, 2, "COB-ID server to client (tx)", T.UNSIGNED32, RO, 0x580,
+           node_offset=True),
+    ), doc="default SDO channel"))
+    # PDOs (default mappings)
+    objs.extend(_rpdo(1, 0x200, True, (_map(0x6040, 0, 16), _map(0x607A, 0, 32))))
+    objs.extend(_rpdo(2, 0x300, True, (_map(0x6060, 0, 8),)))
+    objs.extend(_rpdo(3, 0x400, False, (_map(0x6081, 0, 32), _map(0x6083, 0, 32))))
+    objs.extend(_rpdo(4, 0x500, False, ()))
+    objs.extend(_tpdo(1, 0x180, True, (_map(0x6041, 0, 16), _map(0x6064, 0, 32),
+                                       _map(0x2105, 0, 16))))
+    objs.extend(_tpdo(2, 0x280, True, (_map(0x60F4, 0, 32), _map(0x606C, 0, 32))))
+    objs.extend(_tpdo(3, 0x380, True, (_map(0x6061, 0, 8), _map(0x6062, 0, 32))))
+    objs.extend(_tpdo(4, 0x480, False, (), trans=255))
+    objs.sort(key=lambda o: o.index)
+    # ---------------------------------------------------- manufacturer
+    add(_record(0x2000, "Plant", (
+        _e(0x2000, 1, "Plant name", T.VISIBLE_STRING, RO, "",
+           doc="catalog name of the simulated plant (lens, arm-onemass, sec23, arm, ...)"),
+        _e(0x2000, 2, "Plant variant", T.VISIBLE_STRING, RO, "", doc="catalog variant"),
+        _e(0x2000, 3, "Physical parameter names", T.VISIBLE_STRING, RO, "",
+           doc="comma separated, the order of 0x2001"),
+    ), doc="the simulated plant: catalog name, variant, parameter names"))
+    plant = [Entry(0x2001, 0, "Number of entries", T.UNSIGNED8, RO, 0,
+                   high=MAX_PLANT_PARAMS)]
+    for i in range(1, MAX_PLANT_PARAMS + 1):
+        plant.append(_e(0x2001, i, f"Physical parameter {i}", T.REAL64, RW, 0.0,
+                        persist=True, doc="SI units of the catalog; writable when not "
+                                          "operation enabled (device state abort otherwise)"))
+    add(ODObject(0x2001, "Plant physical parameters", ObjectType.ARRAY, tuple(plant),
+                 "physical parameters of the simulated plant (names in 0x2000:3); "
+                 "a write rebuilds the plant and its declared model"))
+    add(_var(0x2002, "Declared plant model", T.DOMAIN, RO, b"",
+             "nominal model the drive declares, JSON servotwin.plant/1 (codecs)"))
+    add(_record(0x2010, "Loop", (
+        _e(0x2010, 1, "Sample period", T.REAL64, RO, 0.0, doc="servo sample period Ts [s]"),
+        _e(0x2010, 2, "Delay", T.UNSIGNED16, RO, 0, doc="computation delay [samples]"),
+        _e(0x2010, 3, "Controller structure", T.UNSIGNED8, RO, 0,
+           doc="1 LPP (Kpz(z^2+bz z+cz)/((z-1)(z+az)) + PZC), 2 digital 2DOF PID, 3 SAC"),
+        _e(0x2010, 4, "Cycle ratio", T.UNSIGNED16, RO, 1,
+           doc="servo samples per communication cycle k"),
+        _e(0x2010, 5, "Communication cycle", T.REAL64, RO, 0.0, doc="k * Ts [s]"),
+        _e(0x2010, 6, "Mode", T.UNSIGNED8, RO, 0, doc="0 lockstep (SYNC runs a cycle), "
+                                                       "1 real time (pacer)"),
+        _e(0x2010, 7, "Increments per unit", T.REAL64, RO, 1.0,
+           doc="position increments per plant output unit (um, rad, ...)"),
+        _e(0x2010, 8, "Controller structure name", T.VISIBLE_STRING, RO, ""),
+    ), doc="the digital servo loop: sample period, delay, structure, cycle ratio, scaling"))
+    add(_array_real64(0x2100, "Staged controller parameter", MAX_PARAMS, RW,
+                      "staged set: write entries (or 0x2106 at once), then commit 0x2102"))
+    add(_var(0x2101, "Controller parameter names", T.VISIBLE_STRING, RO, "",
+             "comma separated names of the entries of 0x2100 / 0x2104"))
+    add(_var(0x2102, "Commit staged set", T.UNSIGNED32, RW, 0, low=1,
+             doc="write the new set id (>= 1): the whole staged set is validated (finite, "
+                 "in range, closed loop stable on 0x2002) and swapped in between two "
+                 "samples. Aborts: 0x06090030 value not finite / out of range, "
+                 "0x08000020 unstable or rejected, 0x08000022 device state (fault reaction,"
+                 " profile move running). Reads the id of the last commit."))
+    add(_record(0x2103, "Active controller set", (
+        _e(0x2103, 1, "Set id", T.UNSIGNED32, RO, 0, pdo=True,
+           doc="id given at the last successful commit (0 = power-on defaults)"),
+        _e(0x2103, 2, "CRC-32", T.UNSIGNED32, RO, 0, pdo=True,
+           doc="CRC-32 (zlib) of the packed REAL64 values of the active set"),
+        _e(0x2103, 3, "Number of parameters", T.UNSIGNED8, RO, 0),
+    ), doc="identity of the active controller set"))
+    add(_array_real64(0x2104, "Active controller parameter", MAX_PARAMS, RO,
+                      "active set, read back (same order as 0x2101)"))
+    add(_var(0x2105, "Following error actual 16 bit", T.INTEGER16, RO, 0, pdo=True,
+             doc="0x60F4 saturated to INTEGER16 [increments] (fits TPDO1)"))
+    add(_var(0x2106, "Staged set packed", T.DOMAIN, RW, b"",
+             "the whole staged set as n little-endian REAL64 (n = 0x2100:0), one transfer"))
+    add(_record(0x2200, "Recorder", (
+        _e(0x2200, 1, "Signals", T.VISIBLE_STRING, RW, "reference,position,error,command",
+           persist=True, doc="comma separated signal names (reference, position, error, "
+                             "command, excitation, plant outputs)"),
+        _e(0x2200, 2, "Length", T.UNSIGNED32, RW, 1000, low=1, high=200000, persist=True,
+           doc="samples per signal"),
+        _e(0x2200, 3, "Decimation", T.UNSIGNED16, RW, 1, low=1, persist=True,
+           doc="record every n-th servo sample"),
+        _e(0x2200, 4, "Trigger", T.UNSIGNED8, RW, 0, high=2, persist=True,
+           doc="0 now, 1 next profile move, 2 excitation start"),
+        _e(0x2200, 5, "Control", T.UNSIGNED8, RW, 0, high=2,
+           doc="write 1 to arm, 2 to stop/clear"),
+        _e(0x2200, 6, "State", T.UNSIGNED8, RO, 0, pdo=True,
+           doc="0 idle, 1 armed, 2 recording, 3 done"),
+        _e(0x2200, 7, "Samples captured", T.UNSIGNED32, RO, 0, pdo=True),
+    ), doc="trace recorder at the loop rate; upload 0x2201 when done"))
+    add(_var(0x2201, "Recorder data", T.DOMAIN, RO, b"",
+             "captured samples: header + REAL64 columns (codecs.RecorderData); "
+             "segmented or block upload"))
+    add(_record(0x2300, "Excitation", (
+        _e(0x2300, 1, "Type", T.UNSIGNED8, RW, 1, low=1, high=2, persist=True,
+           doc="1 chirp, 2 multisine"),
+        _e(0x2300, 2, "Start frequency", T.REAL64, RW, 1.0, low=0.0, persist=True,
+           doc="f0 [Hz]"),
+        _e(0x2300, 3, "End frequency", T.REAL64, RW, 100.0, low=0.0, persist=True,
+           doc="f1 [Hz], below Nyquist"),
+        _e(0x2300, 4, "Amplitude", T.REAL64, RW, 0.1, low=0.0, persist=True,
+           doc="[plant input unit] (torque) or [output unit] (reference)"),
+        _e(0x2300, 5, "Injection point", T.UNSIGNED8, RW, 0, high=1, persist=True,
+           doc="0 torque command, 1 position reference"),
+        _e(0x2300, 6, "Duration", T.REAL64, RW, 1.0, low=0.0, persist=True, doc="[s]"),
+        _e(0x2300, 7, "Seed", T.UNSIGNED32, RW, 0, persist=True,
+           doc="multisine random phases"),
+        _e(0x2300, 8, "Control", T.UNSIGNED8, RW, 0, high=1, doc="write 1 start, 0 stop"),
+        _e(0x2300, 9, "Active", T.UNSIGNED8, RO, 0, pdo=True),
+    ), doc="excitation generator (chirp or multisine) injected at torque or reference"))
+    add(_record(0x2400, "Statistics", (
+        _e(0x2400, 1, "Cycles run", T.UNSIGNED32, RO, 0, pdo=True,
+           doc="communication cycles executed"),
+        _e(0x2400, 2, "Overruns", T.UNSIGNED32, RO, 0, pdo=True,
+           doc="real-time cycles started late by more than one period"),
+        _e(0x2400, 3, "SDO aborts sent", T.UNSIGNED32, RO, 0, pdo=True),
+        _e(0x2400, 4, "SYNC received", T.UNSIGNED32, RO, 0, pdo=True),
+        _e(0x2400, 5, "RPDOs received", T.UNSIGNED32, RO, 0, pdo=True),
+        _e(0x2400, 6, "TPDOs sent", T.UNSIGNED32, RO, 0, pdo=True),
+        _e(0x2400, 7, "Servo samples", T.UNSIGNED32, RO, 0, pdo=True,
+           doc="servo samples run (mod 2^32)"),
+    ), doc="loop and communication statistics"))
+    # ------------------------------------------------------------- CiA 402
+    add(_var(0x603F, "Error code", T.UNSIGNED16, RO, 0, "last EMCY code of a fault",
+             pdo=True))
+    add(_var(0x6040, "Controlword", T.UNSIGNED16, RW, 0, "CiA 402 device control",
+             pdo=True))
+    add(_var(0x6041, "Statusword", T.UNSIGNED16, RO, 0, "CiA 402 device status",
+             pdo=True))
+    add(_var(0x605A, "Quick stop option code", T.INTEGER16, RW, 2, persist=True,
+             doc="2: stop on the quick stop ramp, then switch on disabled; 6: stop on the "
+                 "quick stop ramp and stay in quick stop active"))
+    add(_var(0x6060, "Modes of operation", T.INTEGER8, RW, 0, pdo=True,
+             doc="0 no mode, 1 profile position, 8 cyclic synchronous position"))
+    add(_var(0x6061, "Modes of operation display", T.INTEGER8, RO, 0, pdo=True))
+    add(_var(0x6062, "Position demand value", T.INTEGER32, RO, 0, pdo=True,
+             doc="reference of the servo loop [inc]"))
+    add(_var(0x6064, "Position actual value", T.INTEGER32, RO, 0, pdo=True, doc="[inc]"))
+    add(_var(0x6065, "Following error window", T.UNSIGNED32, RW, 0xFFFFFFFF, persist=True,
+             doc="[inc]; 0xFFFFFFFF switches the monitor off"))
+    add(_var(0x6066, "Following error time out", T.UNSIGNED16, RW, 10, persist=True,
+             doc="[ms] the error must exceed the window this long to fault"))
+    add(_var(0x6067, "Position window", T.UNSIGNED32, RW, 100, persist=True,
+             doc="target reached window [inc]"))
+    add(_var(0x6068, "Position window time", T.UNSIGNED16, RW, 0, persist=True, doc="[ms]"))
+    add(_var(0x606C, "Velocity actual value", T.INTEGER32, RO, 0, pdo=True, doc="[inc/s]"))
+    add(_var(0x607A, "Target position", T.INTEGER32, RW, 0, pdo=True,
+             doc="PP: latched on the new set-point edge; CSP: reference each cycle [inc]"))
+    add(_var(0x6081, "Profile velocity", T.UNSIGNED32, RW, 100000, low=1, pdo=True,
+             persist=True, doc="trapezoid cruise velocity [inc/s]"))
+    add(_var(0x6083, "Profile acceleration", T.UNSIGNED32, RW, 10000000, low=1, pdo=True,
+             persist=True, doc="[inc/s^2]"))
+    add(_var(0x6084, "Profile deceleration", T.UNSIGNED32, RW, 10000000, low=1, pdo=True,
+             persist=True, doc="[inc/s^2]"))
+    add(_var(0x6085, "Quick stop deceleration", T.UNSIGNED32, RW, 50000000, low=1,
+             persist=True, doc="[inc/s^2]"))
+    add(_var(0x60F4, "Following error actual value", T.INTEGER32, RO, 0, pdo=True,
+             doc="position demand - position actual [inc]"))
+    add(_var(0x6502, "Supported drive modes", T.UNSIGNED32, RO, SUPPORTED_MODES,
+             "bit 0 profile position, bit 7 cyclic synchronous position"))
+    objs.sort(key=lambda o: o.index)
+    return ObjectDictionary(tuple(objs))
+
+
+#: The servotwin drive's object dictionary.
+OD: ObjectDictionary = _build()
+
+
+# ------------------------------------------------------------------ EDS
+def _eds_value(e: Entry) -> str:
+    d = e.default
+    if e.data_type in VARIABLE_SIZE:
+        if e.data_type is DataType.VISIBLE_STRING:
+            return str(d)
+        return ""
+    if e.data_type in (DataType.REAL32, DataType.REAL64):
+        return repr(float(d))
+    if e.node_offset:
+        return f"$NODEID+0x{int(d):X}"
+    return f"0x{int(d):X}" if int(d) >= 0 else str(int(d))
+
+
+def _eds_limit(e: Entry, v: float) -> str:
+    if e.data_type in (DataType.REAL32, DataType.REAL64):
+        return repr(float(v))
+    return f"0x{int(v):X}" if int(v) >= 0 else str(int(v))
+
+
+def _eds_entry_lines(e: Entry, section: str) -> list[str]:
+    lines = [f"[{section}]", f"ParameterName={e.name}", "ObjectType=0x7",
+             f"DataType=0x{int(e.data_type):04X}", f"AccessType={e.access.value}"]
+    value = _eds_value(e)
+    if e.data_type is not DataType.DOMAIN:
+        lines.append(f"DefaultValue={value}")
+    if e.low is not None:
+        lines.append(f"LowLimit={_eds_limit(e, e.low)}")
+    if e.high is not None:
+        lines.append(f"HighLimit={_eds_limit(e, e.high)}")
+    lines.append(f"PDOMapping={1 if e.pdo else 0}")
+    if e.doc:
+        lines.append(f"Description={_eds_text(e.doc)}")
+    return lines
+
+
+def _eds_text(text: str) -> str:
+    """One EDS line: ';' starts an inline comment in INI readers, so it is replaced."""
+    return " ".join(text.replace(";", ",").split())
+
+
+def generate_eds(od: ObjectDictionary = OD, file_name: str = "servotwin.eds") -> str:
+    """The EDS text (CiA 306) of ``od``; pure and deterministic.
+
+    Parameters
+    ----------
+    od : ObjectDictionary
+    file_name : str
+        Written into ``[FileInfo]``.
+    """
+    mandatory = [o for o in od.objects if o.index in (0x1000, 0x1001, 0x1018)]
+    optional = [o for o in od.objects
+                if (o.index < 0x2000 or o.index >= 0x6000) and o not in mandatory]
+    manufacturer = [o for o in od.objects if 0x2000 <= o.index < 0x6000]
+    out = [
+        "; servotwin drive EDS, generated by protocol.od.generate_eds -- do not edit",
+        "[FileInfo]", f"FileName={file_name}", "FileVersion=1", "FileRevision=0",
+        "EDSVersion=4.0", "Description=servotwin emulated CiA 402 servo drive",
+        "CreatedBy=servotwin", "",
+        "[DeviceInfo]", "VendorName=servotwin", f"VendorNumber=0x{VENDOR_ID:08X}",
+        "ProductName=servotwin drive", f"ProductNumber=0x{PRODUCT_CODE:08X}",
+        f"RevisionNumber=0x{REVISION:08X}", "OrderCode=servotwin-drive",
+        "BaudRate_10=1", "BaudRate_20=1", "BaudRate_50=1", "BaudRate_125=1",
+        "BaudRate_250=1", "BaudRate_500=1", "BaudRate_800=1", "BaudRate_1000=1",
+        "SimpleBootUpMaster=0", "SimpleBootUpSlave=1", "Granularity=8",
+        "DynamicChannelsSupported=0", "GroupMessaging=0", "NrOfRxPDO=4", "NrOfTxPDO=4",
+        "LSS_Supported=0", "",
+        "[DummyUsage]", "Dummy0001=0", "Dummy0002=0", "Dummy0003=0", "Dummy0004=0",
+        "Dummy0005=0", "Dummy0006=0", "Dummy0007=0", "",
+    ]
+    notes = [f"0x{o.index:04X} {o.name}: {_eds_text(o.doc)}" for o in manufacturer]
+    out.append("[Comments]")
+    out.append(f"Lines={len(notes)}")
+    out.extend(f"Line{i}={line}" for i, line in enumerate(notes, 1))
+    out.append("")
+    for title, group in (("MandatoryObjects", mandatory), ("OptionalObjects", optional),
+                         ("ManufacturerObjects", manufacturer)):
+        out.append(f"[{title}]")
+        out.append(f"SupportedObjects={len(group)}")
+        for i, o in enumerate(group, 1):
+            out.append(f"{i}=0x{o.index:04X}")
+        out.append("")
+    for o in sorted(od.objects, key=lambda o: o.index):
+        if o.object_type is ObjectType.VAR:
+            e = o.entries[0]
+            out.extend(_eds_entry_lines(e, f"{o.index:04X}"))
+            out.append("")
+            continue
+        out.extend([f"[{o.index:04X}]", f"ParameterName={o.name}",
+                    f"ObjectType=0x{int(o.object_type):X}",
+                    f"SubNumber={len(o.entries)}"])
+        if o.doc:
+            out.append(f"Description={_eds_text(o.doc)}")
+        out.append("")
+        for e in o.entries:
+            out.extend(_eds_entry_lines(e, f"{o.index:04X}sub{e.subindex:X}"))
+            out.append("")
+    return "\n".join(out)

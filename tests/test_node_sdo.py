@@ -1,0 +1,204 @@
+"""The pure SDO server: frame transcripts (no bus), every abort path named in CiA 301."""
+from __future__ import annotations
+
+import binascii
+import struct
+
+import pytest
+
+from drive_emulator.node.sdo import SdoAbortError, SdoServer, abort_frame
+from protocol.od import SdoAbort
+
+
+class DictAccess:
+    """A minimal object holder: (0x2000,0) U32 rw, (0x2001,0) DOMAIN rw, (0x2002,0) ro."""
+
+    def __init__(self) -> None:
+        self.data = {(0x2000, 0): b"\x01\x00\x00\x00", (0x2001, 0): bytes(range(40)),
+                     (0x2002, 0): b"\x07\x00"}
+
+    def _check(self, i: int, s: int) -> None:
+        if i not in {k[0] for k in self.data}:
+            raise SdoAbortError(SdoAbort.NO_OBJECT)
+        if (i, s) not in self.data:
+            raise SdoAbortError(SdoAbort.NO_SUBINDEX)
+
+    def sdo_read(self, i: int, s: int) -> bytes:
+        self._check(i, s)
+        return self.data[(i, s)]
+
+    def sdo_fixed_size(self, i: int, s: int) -> int | None:
+        return 4 if (i, s) == (0x2000, 0) else 2 if (i, s) == (0x2002, 0) else None
+
+    def sdo_check_write(self, i: int, s: int, size: int | None) -> None:
+        self._check(i, s)
+        if (i, s) == (0x2002, 0):
+            raise SdoAbortError(SdoAbort.READ_ONLY)
+        if (i, s) == (0x2000, 0) and size is not None and size != 4:
+            raise SdoAbortError(SdoAbort.LENGTH_TOO_HIGH if size > 4 else SdoAbort.LENGTH_TOO_LOW)
+
+    def sdo_write(self, i: int, s: int, data: bytes) -> None:
+        self.sdo_check_write(i, s, len(data))
+        self.data[(i, s)] = bytes(data)
+
+
+def req(cmd: int, index: int = 0, sub: int = 0, payload: bytes = b"") -> bytes:
+    return struct.pack("<BHB", cmd, index, sub) + payload.ljust(4, b"\0")
+
+
+def aborted(frames: list[bytes], code: int) -> bool:
+    return len(frames) == 1 and frames[0][0] == 0x80 and \
+        struct.unpack_from("<I", frames[0], 4)[0] == code
+
+
+@pytest.fixture
+def srv() -> tuple[SdoServer, DictAccess]:
+    acc = DictAccess()
+    codes: list[int] = []
+    s = SdoServer(acc, timeout=0.5, on_abort=codes.append)
+    s.codes = codes  # type: ignore[attr-defined]
+    return s, acc
+
+
+def test_expedited_upload_and_download(srv):
+    s, acc = srv
+    (r,) = s.handle(req(0x40, 0x2000), 0.0)
+    assert r == bytes([0x43, 0x00, 0x20, 0x00, 1, 0, 0, 0])
+    (r,) = s.handle(req(0x23, 0x2000, 0, b"\x05\x06\x07\x08"), 0.0)
+    assert r[0] == 0x60 and acc.data[(0x2000, 0)] == b"\x05\x06\x07\x08"
+    # 2-byte object: n = 2 unused bytes
+    (r,) = s.handle(req(0x40, 0x2002), 0.0)
+    assert r[0] == 0x4B and r[4:6] == b"\x07\x00"
+
+
+def test_expedited_download_wrong_size_and_read_only(srv):
+    s, acc = srv
+    assert aborted(s.handle(req(0x2B, 0x2000, 0, b"\x01\x02"), 0.0), SdoAbort.LENGTH_TOO_LOW)
+    assert aborted(s.handle(req(0x23, 0x2002, 0, b"\x01\x02\x03\x04"), 0.0),
+                   SdoAbort.READ_ONLY)
+    assert aborted(s.handle(req(0x40, 0x3000), 0.0), SdoAbort.NO_OBJECT)
+    assert aborted(s.handle(req(0x40, 0x2000, 9), 0.0), SdoAbort.NO_SUBINDEX)
+    assert acc.data[(0x2000, 0)] == b"\x01\x00\x00\x00"
+
+
+def test_segmented_upload(srv):
+    s, acc = srv
+    (r,) = s.handle(req(0x40, 0x2001), 0.0)
+    assert r[0] == 0x41 and struct.unpack_from("<I", r, 4)[0] == 40
+    got, toggle = b"", 0
+    while True:
+        (r,) = s.handle(bytes([0x60 | toggle]) + b"\0" * 7, 0.0)
+        assert r[0] & 0x10 == toggle
+        n = (r[0] >> 1) & 7
+        got += r[1:8 - n]
+        toggle ^= 0x10
+        if r[0] & 1:
+            break
+    assert got == bytes(range(40))
+    assert not s.busy
+
+
+def test_segmented_download_and_toggle_error(srv):
+    s, acc = srv
+    blob = bytes(range(100, 120))
+    (r,) = s.handle(req(0x21, 0x2001, 0, struct.pack("<I", len(blob))), 0.0)
+    assert r[0] == 0x60
+    toggle, pos = 0, 0
+    while pos < len(blob):
+        chunk = blob[pos:pos + 7]
+        pos += 7
+        last = pos >= len(blob)
+        cmd = toggle | ((7 - len(chunk)) << 1) | (1 if last else 0)
+        (r,) = s.handle(bytes([cmd]) + chunk.ljust(7, b"\0"), 0.0)
+        assert r[0] == 0x20 | toggle
+        toggle ^= 0x10
+    assert acc.data[(0x2001, 0)] == blob
+    # toggle not alternated
+    s.handle(req(0x21, 0x2001, 0, struct.pack("<I", 14)), 0.0)
+    s.handle(bytes([0x00]) + b"a" * 7, 0.0)
+    assert aborted(s.handle(bytes([0x00]) + b"b" * 7, 0.0), SdoAbort.TOGGLE_BIT)
+    assert acc.data[(0x2001, 0)] == blob
+
+
+def test_segmented_download_more_than_announced(srv):
+    s, acc = srv
+    s.handle(req(0x21, 0x2001, 0, struct.pack("<I", 5)), 0.0)
+    assert aborted(s.handle(bytes([0x01]) + b"x" * 7, 0.0), SdoAbort.LENGTH_TOO_HIGH)
+    s.handle(req(0x21, 0x2001, 0, struct.pack("<I", 9)), 0.0)
+    assert aborted(s.handle(bytes([0x01 | (2 << 1)]) + b"x" * 7, 0.0), SdoAbort.LENGTH_TOO_LOW)
+    # a segmented download to a read-only object is refused at the initiate
+    assert aborted(s.handle(req(0x21, 0x2002, 0, struct.pack("<I", 9)), 0.0),
+                   SdoAbort.READ_ONLY)
+
+
+def test_timeout_and_stray_segments(srv):
+    s, acc = srv
+    s.handle(req(0x40, 0x2001), 0.0)
+    assert s.poll(0.4) == []
+    (r,) = s.poll(0.6)
+    assert r == abort_frame(0x2001, 0, SdoAbort.TIMEOUT)
+    assert not s.busy
+    assert aborted(s.handle(bytes([0x60]) + b"\0" * 7, 1.0), SdoAbort.COMMAND_SPECIFIER)
+    assert aborted(s.handle(bytes([0x00]) + b"\0" * 7, 1.0), SdoAbort.COMMAND_SPECIFIER)
+    assert aborted(s.handle(bytes([0xE0]) + b"\0" * 7, 1.0), SdoAbort.COMMAND_SPECIFIER)
+    assert aborted(s.handle(bytes([0x40, 0x00]), 1.0), SdoAbort.COMMAND_SPECIFIER)
+    assert s.handle(abort_frame(0x2001, 0, 0x08000000), 1.0) == []
+    assert s.codes == [SdoAbort.TIMEOUT] + [SdoAbort.COMMAND_SPECIFIER] * 4
+
+
+def _block_upload(s: SdoServer, index: int, blksize: int, crc: bool = True,
+                  drop_at: int | None = None) -> bytes:
+    cmd = 0xA0 | (0x04 if crc else 0)
+    (r,) = s.handle(struct.pack("<BHBBB", cmd, index, 0, blksize, 0) + b"\0\0", 0.0)
+    assert r[0] & 0xE0 == 0xC0 and r[0] & 0x02
+    size = struct.unpack_from("<I", r, 4)[0]
+    frames = s.handle(bytes([0xA3]) + b"\0" * 7, 0.0)
+    data = b""
+    dropped = False
+    while True:
+        ackseq = 0
+        for f in frames:
+            seq = f[0] & 0x7F
+            if drop_at is not None and not dropped and seq == drop_at:
+                dropped = True
+                break
+            assert seq == ackseq + 1
+            ackseq = seq
+            data += f[1:8]
+        frames = s.handle(bytes([0xA2, ackseq, blksize]) + b"\0" * 5, 0.0)
+        if frames and frames[0][0] & 0xE3 == 0xC1:
+            n = (frames[0][0] >> 2) & 7
+            data = data[:len(data) - n]
+            if crc:
+                assert struct.unpack_from("<H", frames[0], 1)[0] == binascii.crc_hqx(data, 0)
+            assert s.handle(bytes([0xA1]) + b"\0" * 7, 0.0) == []
+            assert len(data) == size
+            return data
+
+
+@pytest.mark.parametrize("blksize", [1, 3, 127])
+def test_block_upload(srv, blksize):
+    s, acc = srv
+    assert _block_upload(s, 0x2001, blksize) == bytes(range(40))
+    assert not s.busy
+
+
+def test_block_upload_retransmits_after_a_lost_segment(srv):
+    s, acc = srv
+    acc.data[(0x2001, 0)] = bytes(range(200))
+    assert _block_upload(s, 0x2001, 10, drop_at=4) == bytes(range(200))
+
+
+def test_block_upload_bad_block_size_and_sequence(srv):
+    s, acc = srv
+    assert aborted(s.handle(struct.pack("<BHBBB", 0xA4, 0x2001, 0, 0, 0) + b"\0\0", 0.0),
+                   SdoAbort.INVALID_BLOCK_SIZE)
+    s.handle(struct.pack("<BHBBB", 0xA4, 0x2001, 0, 4, 0) + b"\0\0", 0.0)
+    s.handle(bytes([0xA3]) + b"\0" * 7, 0.0)
+    assert aborted(s.handle(bytes([0xA2, 9, 4]) + b"\0" * 5, 0.0), SdoAbort.INVALID_SEQUENCE)
+    # protocol switch threshold: small objects come back as a normal upload
+    (r,) = s.handle(struct.pack("<BHBBB", 0xA4, 0x2000, 0, 4, 8) + b"\0\0", 0.0)
+    assert r[0] == 0x43
+    # block download is not offered
+    assert aborted(s.handle(struct.pack("<BHB", 0xC6, 0x2001, 0) + b"\0" * 4, 0.0),
+                   SdoAbort.COMMAND_SPECIFIER)
