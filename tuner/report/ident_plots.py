@@ -50,9 +50,10 @@ def plot_ident(frf: FrfEstimate, fit: ModelFit | None, path: str | os.PathLike[s
     fig, (ax_m, ax_p, ax_c) = plt.subplots(3, 1, sharex=True, figsize=(8, 8),
                                            gridspec_kw={"height_ratios": [3, 2, 1]})
     g = frf.coherence
-    ax_m.scatter(f, 20 * np.log10(np.abs(frf.H)), s=6, c=g, cmap="viridis", vmin=0, vmax=1,
-                 label=f"measured ({frf.method}, {frf.n_averages} avg)")
-    ax_p.scatter(f, np.degrees(np.angle(frf.H)), s=6, c=g, cmap="viridis", vmin=0, vmax=1)
+    ax_m.scatter(f, 20 * np.log10(np.abs(frf.H)), s=6, c=g, cmap="viridis_r", vmin=0,
+                 vmax=1, label=f"measured ({frf.method}, {frf.n_averages} avg; dark = "
+                                f"high coherence)")
+    phase_meas = np.unwrap(np.angle(frf.H))
     curves = []
     if fit is not None:
         d = fit.io_delay_samples
@@ -62,9 +63,13 @@ def plot_ident(frf: FrfEstimate, fit: ModelFit | None, path: str | os.PathLike[s
                        "fit, continuous"))
     if true_model is not None:
         curves.append((model_frf(true_model, fd), "C3", ":", f"{true_model.name}, sampled"))
-    for H, color, ls, label in curves:
+    for i, (H, color, ls, label) in enumerate(curves):
+        ph = np.unwrap(np.angle(H))
+        if i == 0:                      # measured phase on the branch of the first curve
+            phase_meas -= 2 * np.pi * np.round((phase_meas[0] - ph[0]) / (2 * np.pi))
         ax_m.semilogx(fd, 20 * np.log10(np.abs(H)), color=color, ls=ls, label=label)
-        ax_p.semilogx(fd, np.degrees(np.angle(H)), color=color, ls=ls)
+        ax_p.semilogx(fd, np.degrees(ph), color=color, ls=ls)
+    ax_p.scatter(f, np.degrees(phase_meas), s=6, c=g, cmap="viridis_r", vmin=0, vmax=1)
     if fit is not None:
         for m in fit.resonances:
             for ax in (ax_m, ax_p):
