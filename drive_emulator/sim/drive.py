@@ -1,0 +1,610 @@
+"""`ServoDrive`: one emulated drive, pure (no bus, no clock, no files).
+
+Plant (exact ZOH at Ts) + digital servo loop + computation delay line + trajectory
+generator + excitation generator + recorder, advanced by explicit servo samples. This is
+the contract the CANopen node builds on (``notes/drive_api.md``)::
+
+    drive = ServoDrive(DriveConfig(plant="lens", structure="lpp", params={...}))
+    drive.enable()                       # or drive.enabled = True
+    drive.step(1.0)                      # / start_move(target, v_max, a_max) / ...
+    sig = drive.advance(20000)           # dict name -> np.ndarray, one value per sample
+    cyc = drive.advance_cycle()          # k = cycle_ratio samples -> CycleResult
+
+Attributes
+----------
+Ts : float                 servo sample period [s]
+cycle_ratio : int          servo samples per communication cycle (k)
+delay_samples : int        computation delay controller -> plant input [samples]
+structure : str            active controller structure ("lpp", "pid", "sac", ...)
+nominal_model : PlantModel the model the drive declares (for the master to design with)
+plant_model : PlantModel   the model actually simulated (may be perturbed)
+sample_index : int         servo samples run so far (= index of the next sample)
+enabled : bool             False: command 0, controller reset, reference tracks actual
+move_done : bool           the trajectory (move, quick stop) has finished
+active_params, staged_params : Mapping[str, float] | None
+excitation : ExcitationGenerator   configure(kind, f0, f1, amplitude, point, duration_s,
+                                   seed, sweep, phases, period_s); start(); stop()
+recorder : Recorder        configure(signals, length, decimation, trigger, pre_trigger);
+                           arm() via ``drive.arm_recorder()``; state; data()
+signal_names : tuple[str, ...]
+
+Signals (advance() and the recorder)
+------------------------------------
+``reference``   total position reference r[k] (trajectory + reference-point excitation)
+``position``    measured feedback ym[k] (with noise and encoder quantisation)
+``error``       r - ym (the following error)
+``command``     torque command after saturation, as it enters the delay line
+``plant_input`` the command that reaches the plant at k (``command`` delayed n samples)
+``excitation``  the excitation value at k (either point)
+and each plant output by its PlantModel name (``lens_position``, ``motor_angle``,
+``arm_angle``, ``theta_1``, ``theta_2``, ...): true values, no noise, no quantisation.
+
+Timing and atomicity: every call happens between two samples. ``apply_params`` validates
+the whole set (finite, ranges, closed-loop stability with delay on the declared model)
+and stages it; it becomes active at the start of the next sample (the next
+``advance``), atomically. ``advance`` is deterministic for a given seed.
+
+Fast path: when the structure is linear and no encoder quantisation is configured, blocks
+of samples run as one LTI closed loop (:class:`drive_emulator.sim.kernel.LiftedLoop`);
+if the torque command would leave the limits, the samples from the first violation run
+on the exact per-sample kernel, then the fast path resumes. Both agree to rounding.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, Mapping
+
+import numpy as np
+
+from drive_emulator.control.base import (LinearRealization, check_stability, get_structure,
+                                         structure_names)
+from drive_emulator.control.excitation import ExcitationGenerator
+from drive_emulator.control.minor_pd import MinorPD, cascade, pd_realization
+from drive_emulator.control.trajectory import Hold, Stop, Trajectory, Trapezoid
+from drive_emulator.plants.discrete import DiscretePlant, discretize_zoh, plant_model
+from drive_emulator.sim.kernel import (KernelFlags, LiftedLoop, build_kernel, closed_loop,
+                                       zero_realization)
+from drive_emulator.sim.recorder import Recorder
+from protocol.catalog import PaddleParams
+from protocol.errors import ConfigError
+from protocol.plant import PlantModel
+
+__all__ = ["DriveConfig", "ServoDrive", "CycleResult"]
+
+BASE_SIGNALS = ("reference", "position", "error", "command", "plant_input", "excitation")
+FAST_WINDOW = 16384   # samples per fast-path attempt
+SLOW_SPAN = 1024      # samples on the exact kernel after a saturation
+
+
+@dataclass(frozen=True)
+class DriveConfig:
+    """Configuration of one emulated drive.
+
+    Parameters
+    ----------
+    plant : str or PlantModel
+        Catalog name (see :mod:`drive_emulator.plants.discrete`) or a model.
+    variant : str, optional
+        Catalog variant (``"exact"``, ``"P1"``, ``"L=0.435"``).
+    overrides : mapping
+        Physical parameters of the SIMULATED plant (perturbation, e.g. ``{"L": 0.435}``).
+    structure : str
+        Controller structure ("lpp", "pid"; "sac" when its module is installed).
+    params : mapping, optional
+        Initial controller parameter set (validated like ``apply_params``).
+    Ts : float, optional
+        Servo sample period [s] (default: the plant model's).
+    delay_samples : int, optional
+        Computation delay [samples] (default: the plant model's).
+    cycle_ratio : int
+        Servo samples per communication cycle.
+    torque_limit : float, optional
+        |command| <= torque_limit [plant input unit]; None: no saturation.
+    encoder_counts_per_rev : int, optional
+        Quantisation 2 pi / counts [rad] of the feedback.
+    encoder_resolution : float, optional
+        Quantisation step of the feedback [output unit] (instead of counts per rev).
+    noise_std : float
+        Standard deviation of additive feedback noise [output unit].
+    seed : int
+        Seed of the noise generator (numpy ``default_rng``).
+    nominal : PlantModel, optional
+        The declared model; default: the catalog plant WITHOUT ``overrides``.
+    minor_pd : bool or MinorPD
+        Paddle minor PD loop inside the drive (True: kp, kd of the plant's catalog
+        parameters, tau = 1 ms).
+    """
+
+    plant: str | PlantModel = "lens"
+    variant: str | None = None
+    overrides: Mapping[str, float] = field(default_factory=dict)
+    structure: str = "lpp"
+    params: Mapping[str, float] | None = None
+    Ts: float | None = None
+    delay_samples: int | None = None
+    cycle_ratio: int = 10
+    torque_limit: float | None = None
+    encoder_counts_per_rev: int | None = None
+    encoder_resolution: float | None = None
+    noise_std: float = 0.0
+    seed: int = 0
+    nominal: PlantModel | None = None
+    minor_pd: bool | MinorPD = False
+
+
+@dataclass(frozen=True)
+class CycleResult:
+    """Last values of one communication cycle."""
+
+    sample_index: int                 # index of the next sample after the cycle
+    position_actual: float            # measured feedback
+    following_error: float            # reference - position
+    command: float                    # torque command after saturation
+    reference: float
+    outputs: Mapping[str, float]      # true plant outputs by name
+    move_done: bool
+
+
+def _int_in(name: str, v: Any, lo: int, hi: int) -> int:
+    if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not lo <= v <= hi:
+        raise ConfigError(f"{name} (={v!r}) must be an integer in [{lo}, {hi}]")
+    return int(v)
+
+
+def _pos_float(name: str, v: Any) -> float:
+    try:
+        f = float(v)
+    except (TypeError, ValueError) as err:
+        raise ConfigError(f"{name} (={v!r}) must be a real number") from err
+    if not math.isfinite(f) or f <= 0.0:
+        raise ConfigError(f"{name} (={v!r}) must be finite and > 0")
+    return f
+
+
+class ServoDrive:
+    """One emulated drive (see the module docstring for the whole API)."""
+
+    def __init__(self, config: DriveConfig) -> None:
+        cfg = config
+        if not isinstance(cfg, DriveConfig):
+            raise ConfigError(f"config must be a DriveConfig, got {type(cfg).__name__}")
+        if isinstance(cfg.plant, PlantModel):
+            model = cfg.plant
+            nominal = cfg.nominal if cfg.nominal is not None else model
+        else:
+            model = plant_model(cfg.plant, cfg.variant, cfg.overrides)
+            nominal = cfg.nominal if cfg.nominal is not None else \
+                plant_model(cfg.plant, cfg.variant, {})
+        Ts = model.Ts if cfg.Ts is None else _pos_float("Ts", cfg.Ts)
+        if not 1e-6 <= Ts <= 1.0:
+            raise ConfigError(f"Ts (={Ts!r}) must be in [1e-06, 1] s")
+        n = model.delay_samples if cfg.delay_samples is None else \
+            _int_in("delay_samples", cfg.delay_samples, 0, 1000)
+        self.config = cfg
+        self.Ts = Ts
+        self.delay_samples = n
+        self.cycle_ratio = _int_in("cycle_ratio", cfg.cycle_ratio, 1, 1_000_000)
+        self.plant_model = model
+        self.plant: DiscretePlant = discretize_zoh(model, Ts)
+        self._nominal_torque = nominal.with_timing(Ts=Ts, delay_samples=n)
+        nd = discretize_zoh(self._nominal_torque, Ts)
+        self._nom_num, self._nom_den = nd.tf(0)
+        # quantisation / noise / limits
+        if cfg.encoder_counts_per_rev is not None and cfg.encoder_resolution is not None:
+            raise ConfigError("give encoder_counts_per_rev or encoder_resolution, not both")
+        self._res: float | None = None
+        if cfg.encoder_counts_per_rev is not None:
+            cpr = _int_in("encoder_counts_per_rev", cfg.encoder_counts_per_rev, 1, 2 ** 40)
+            self._res = 2.0 * math.pi / cpr
+        elif cfg.encoder_resolution is not None:
+            self._res = _pos_float("encoder_resolution", cfg.encoder_resolution)
+        self._limit = None if cfg.torque_limit is None else \
+            _pos_float("torque_limit", cfg.torque_limit)
+        try:
+            ns = float(cfg.noise_std)
+        except (TypeError, ValueError) as err:
+            raise ConfigError(f"noise_std (={cfg.noise_std!r}) must be a number") from err
+        if not math.isfinite(ns) or ns < 0.0:
+            raise ConfigError(f"noise_std (={cfg.noise_std!r}) must be finite and >= 0")
+        self._noise_std = ns
+        if isinstance(cfg.seed, bool) or not isinstance(cfg.seed, (int, np.integer)):
+            raise ConfigError(f"seed (={cfg.seed!r}) must be an integer")
+        self._rng = np.random.default_rng(int(cfg.seed))
+        # minor PD
+        self._pd: MinorPD | None
+        if cfg.minor_pd is True:
+            pp = model.params
+            if not {"kp", "kd"} <= set(pp):
+                raise ConfigError("minor_pd=True needs a plant with catalog kp, kd (paddle); "
+                                  "pass a MinorPD(kp, kd, tau)")
+            self._pd = MinorPD(kp=pp["kp"], kd=pp["kd"], tau=1e-3)
+        elif cfg.minor_pd is False or cfg.minor_pd is None:
+            self._pd = None
+        elif isinstance(cfg.minor_pd, MinorPD):
+            self._pd = cfg.minor_pd
+        else:
+            raise ConfigError(f"minor_pd (={cfg.minor_pd!r}) must be a bool or a MinorPD")
+        self._declared = self._declare(nominal)
+        # state
+        self.sample_index = 0
+        self._xp = np.zeros(self.plant.n_states)
+        self._dl = np.zeros(n)
+        self._xc = np.zeros(0)
+        self._enabled = False
+        self._dist = 0.0
+        self._traj: Trajectory = Hold(0.0)
+        self._traj_start = 0
+        self._last: dict[str, float] = {}
+        self.output_names = self.plant.output_names
+        self.signal_names = BASE_SIGNALS + tuple(self.output_names)
+        self.excitation = ExcitationGenerator(Ts, lambda: self.sample_index,
+                                              self._on_excitation)
+        self.recorder = Recorder(self.signal_names)
+        # controller
+        self.structure = ""
+        self.active_params: Mapping[str, float] | None = None
+        self.staged_params: Mapping[str, float] | None = None
+        self._staged: tuple[str, Mapping[str, float], Any] | None = None
+        self._ctrl: Any = None            # LinearRealization or per-sample law
+        self._real: LinearRealization = zero_realization()
+        self._compiled: dict[Any, Any] = {}
+        self._set_structure_only(cfg.structure)
+        if cfg.params is not None:
+            self.apply_params(cfg.params, cfg.structure)
+            self._swap()
+        y = self.plant.Cd @ self._xp
+        self._last = {"position": float(self._measure_scalar(y[0])), "reference": 0.0,
+                      "error": 0.0, "command": 0.0}
+        self._last.update({nm: float(v) for nm, v in zip(self.output_names, y)})
+        self._traj = Hold(self._last["position"])
+
+    # ------------------------------------------------------------------ model
+    def _declare(self, nominal: PlantModel) -> PlantModel:
+        if self._pd is not None and "J1" in nominal.params:
+            p = PaddleParams(**nominal.params)
+            from dataclasses import replace
+
+            p = replace(p, kp=self._pd.kp, kd=self._pd.kd)
+            A, B, C, D = p.ss()
+            return PlantModel(name=nominal.name, variant=nominal.variant, Ts=self.Ts,
+                              delay_samples=self.delay_samples, A=A, B=B, C=C, D=D,
+                              input_unit="rad", output_units=nominal.output_units,
+                              output_names=nominal.output_names, params=p.__dict__,
+                              description=nominal.description + ", with minor PD loop")
+        return self._nominal_torque
+
+    @property
+    def nominal_model(self) -> PlantModel:
+        """The declared model at the drive's Ts and delay (with the minor PD loop closed
+        when the drive runs one)."""
+        return self._declared
+
+    # ------------------------------------------------------------------ params
+    def _set_structure_only(self, structure: str) -> None:
+        get_structure(structure)  # raises UnknownNameError
+        self.structure = structure
+
+    def param_names(self, structure: str | None = None) -> tuple[str, ...]:
+        """The complete parameter set of ``structure`` (default: the active one)."""
+        return get_structure(structure or self.structure).param_names
+
+    def _build(self, params: Mapping[str, float], structure: str) -> Any:
+        s = get_structure(structure)
+        s.validate(params, self.Ts)
+        ctrl = s.build(params, self.Ts)
+        if s.kind == "linear":
+            real = cascade(ctrl, self._pd, self.Ts) if self._pd is not None else ctrl
+            check_stability(real, self._nom_num, self._nom_den, self.delay_samples)
+            return real
+        return ctrl
+
+    def validate_params(self, params: Mapping[str, float], structure: str | None = None
+                        ) -> None:
+        """Check a whole set without staging it.
+
+        Raises
+        ------
+        ConfigError / UnknownNameError
+            Missing, unknown, non-finite or out-of-range value (named).
+        DesignError
+            ``closed loop unstable on the declared model: max |pole| = ...``.
+        """
+        self._build(params, structure or self.structure)
+
+    def apply_params(self, params: Mapping[str, float], structure: str | None = None
+                     ) -> None:
+        """Validate the whole set and stage it; it is swapped in, atomically, at the next
+        sample boundary. Nothing changes when validation fails."""
+        st = structure or self.structure
+        frozen = {k: float(v) for k, v in dict(params).items()} if isinstance(
+            params, Mapping) else params
+        ctrl = self._build(frozen, st)   # raises before anything is touched
+        self._staged = (st, dict(frozen), ctrl)
+        self.staged_params = dict(frozen)
+
+    def _swap(self) -> None:
+        if self._staged is None:
+            return
+        st, params, ctrl = self._staged
+        self._staged = None
+        self.staged_params = None
+        same = st == self.structure and self.active_params is not None
+        self.structure = st
+        self.active_params = params
+        self._compiled.clear()
+        if isinstance(ctrl, LinearRealization):
+            if not same or self._xc.size != ctrl.n_states:
+                last = self._last.get("command", 0.0) if self._enabled else 0.0
+                self._xc = ctrl.L_aw * last if np.any(ctrl.L_aw) else np.zeros(ctrl.n_states)
+            self._real = ctrl
+            self._ctrl = ctrl
+        else:
+            if hasattr(ctrl, "reset"):
+                ctrl.reset()
+            self._ctrl = ctrl
+            self._real = pd_realization(self._pd, self.Ts) if self._pd is not None else \
+                LinearRealization(Ac=np.zeros((0, 0)), Bc=np.zeros((0, 3)), Cc=np.zeros(0),
+                                  Dc=np.array([0.0, 0.0, 1.0]), L_aw=np.zeros(0),
+                                  fb_num=np.zeros(1), fb_den=np.ones(1))
+            if self._xc.size != self._real.n_states or not same:
+                self._xc = np.zeros(self._real.n_states)
+
+    # ------------------------------------------------------------------ modes
+    @property
+    def enabled(self) -> bool:
+        return self._enabled
+
+    @enabled.setter
+    def enabled(self, on: bool) -> None:
+        if on:
+            self.enable()
+        else:
+            self.disable()
+
+    def enable(self) -> None:
+        """Close the loop: controller state reset, reference held at the actual position.
+
+        Raises
+        ------
+        ConfigError
+            No controller parameter set has been applied.
+        """
+        if self._enabled:
+            return
+        self._swap()
+        if self.active_params is None and self._staged is None:
+            raise ConfigError("cannot enable: no controller parameter set applied")
+        self._xc = np.zeros(self._real.n_states)
+        if self._ctrl is not None and not isinstance(self._ctrl, LinearRealization) and \
+                hasattr(self._ctrl, "reset"):
+            self._ctrl.reset()
+        self._enabled = True
+        self._set_traj(Hold(self._last["position"]), event=False)
+
+    def disable(self) -> None:
+        """Open the loop: command 0 (pending commands in the delay line dropped)."""
+        self._enabled = False
+        self._dl[:] = 0.0
+        self._xc = np.zeros(self._real.n_states)
+
+    def _set_traj(self, traj: Trajectory, event: bool) -> None:
+        self._traj = traj
+        self._traj_start = self.sample_index
+        if event:
+            self.recorder.notify("move", self.sample_index)
+
+    def _traj_time(self) -> float:
+        return (self.sample_index - self._traj_start) * self.Ts
+
+    @property
+    def reference(self) -> float:
+        """The trajectory's reference at the next sample (without excitation)."""
+        return float(self._traj.position(np.array([self._traj_time()]))[0])
+
+    def set_position_setpoint(self, x: float) -> None:
+        """CSP: hold reference ``x`` from the next sample (no recorder trigger)."""
+        self._set_traj(Hold(x), event=False)
+
+    def step(self, target: float) -> None:
+        """A reference step to ``target`` at the next sample ("move" trigger)."""
+        self._set_traj(Hold(target), event=True)
+
+    def start_move(self, target: float, v_max: float, a_max: float) -> None:
+        """PP: trapezoidal profile from the current reference to ``target``."""
+        x0 = self.reference
+        try:
+            distance = float(target) - x0
+        except (TypeError, ValueError) as err:
+            raise ConfigError(f"target (={target!r}) must be a real number") from err
+        self._set_traj(Trapezoid(x0, distance, v_max, a_max), event=True)
+
+    def start_trajectory(self, traj: Trajectory) -> None:
+        """Any trajectory (Square, Ramp, ...), t = 0 at the next sample ("move" trigger)."""
+        self._set_traj(traj, event=True)
+
+    def quick_stop(self, decel: float) -> None:
+        """Decelerate the reference from its current velocity at ``decel`` to standstill."""
+        t = np.array([self._traj_time()])
+        x0 = float(self._traj.position(t)[0])
+        v0 = float(self._traj.velocity(t)[0])
+        self._set_traj(Stop(x0, v0, decel) if v0 != 0.0 else Hold(x0), event=False)
+
+    @property
+    def move_done(self) -> bool:
+        return self._traj_time() >= self._traj.duration
+
+    def set_disturbance(self, d: float) -> None:
+        """Load disturbance [plant input unit], added at the plant input from the next
+        sample, held."""
+        try:
+            v = float(d)
+        except (TypeError, ValueError) as err:
+            raise ConfigError(f"disturbance (={d!r}) must be a real number") from err
+        if not math.isfinite(v):
+            raise ConfigError(f"disturbance (={d!r}) must be finite")
+        self._dist = v
+
+    def arm_recorder(self) -> None:
+        """Arm the recorder at the next sample."""
+        self.recorder.arm(self.sample_index)
+
+    def _on_excitation(self, k: int) -> None:
+        self.recorder.notify("excitation", k)
+
+    # ------------------------------------------------------------------ stepping
+    def _measure_scalar(self, y: float) -> float:
+        return math.floor(y / self._res + 0.5) * self._res if self._res else y
+
+    def _kernel(self, flags: KernelFlags) -> Any:
+        key = ("k", flags, self._enabled)
+        if key not in self._compiled:
+            real = self._real if self._enabled else zero_realization()
+            self._compiled[key] = build_kernel(self.plant, real, self.delay_samples, flags)
+        return self._compiled[key]
+
+    def _lifted(self) -> LiftedLoop:
+        key = ("lifted", self._enabled)
+        if key not in self._compiled:
+            real = self._real if self._enabled else zero_realization()
+            A, B, C, D = closed_loop(self.plant, real, self.delay_samples)
+            self._compiled[key] = LiftedLoop(A, B, C, D)
+        return self._compiled[key]
+
+    def advance(self, n: int) -> dict[str, np.ndarray]:
+        """Run ``n`` servo samples; return every signal (see :attr:`signal_names`)."""
+        n = _int_in("n", n, 0, 100_000_000)
+        self._swap()
+        k0 = self.sample_index
+        on = self._enabled
+        if on:
+            t = (k0 - self._traj_start + np.arange(n)) * self.Ts
+            ref = np.asarray(self._traj.position(t), dtype=float)
+            exc = self.excitation.values(k0, n)
+        else:
+            ref = np.zeros(n)
+            exc = None
+        exc_t = None
+        if exc is not None:
+            if self.excitation.point == "reference":
+                ref = ref + exc
+            else:
+                exc_t = exc
+        noise = self._rng.standard_normal(n) * self._noise_std if self._noise_std > 0 \
+            else None
+        external = on and not isinstance(self._ctrl, LinearRealization)
+        Z = self._run(ref, exc_t, noise, external)
+        ym = Z[:, 0]
+        sig: dict[str, np.ndarray] = {}
+        sig["reference"] = ref if on else ym.copy()
+        sig["position"] = ym
+        sig["error"] = sig["reference"] - ym if on else np.zeros(n)
+        sig["command"] = Z[:, 1]
+        sig["plant_input"] = Z[:, 2]
+        sig["excitation"] = exc if exc is not None else np.zeros(n)
+        for i, nm in enumerate(self.output_names):
+            sig[nm] = Z[:, 3 + i]
+        self.recorder.feed(k0, sig)
+        self.sample_index = k0 + n
+        if n:
+            self._last = {s: float(v[-1]) for s, v in sig.items()}
+        return sig
+
+    def _split(self, x: np.ndarray) -> None:
+        npl, n = self.plant.n_states, self.delay_samples
+        self._xp = np.array(x[:npl], dtype=float)
+        self._dl = np.array(x[npl:npl + n], dtype=float)
+        self._xc = np.array(x[npl + n:], dtype=float)
+
+    def _run(self, ref: np.ndarray, exc: np.ndarray | None, noise: np.ndarray | None,
+             external: bool) -> np.ndarray:
+        n = ref.size
+        nz = 3 + len(self.output_names)
+        Z = np.empty((n, nz))
+        x = np.r_[self._xp, self._dl, self._xc]
+        lim = self._limit
+        fast_ok = not external and self._res is None
+        pos = 0
+        if fast_ok:
+            cols = [ref]
+            sel = [0]
+            if exc is not None:
+                cols.append(exc)
+                sel.append(1)
+            if noise is not None:
+                cols.append(noise)
+                sel.append(2)
+            if self._dist != 0.0:
+                cols.append(np.full(n, self._dist))
+                sel.append(3)
+            W = np.column_stack(cols)
+            lifted = self._lifted()
+            selt = tuple(sel)
+        while pos < n:
+            if fast_ok:
+                end = min(n, pos + FAST_WINDOW)
+                Zb, xe = lifted.run(x, W[pos:end], selt)
+                j = end - pos
+                if lim is not None:
+                    viol = np.flatnonzero(np.abs(Zb[:, 1]) > lim)
+                    if viol.size:
+                        j = int(viol[0])
+                if j == end - pos:
+                    Z[pos:end] = Zb
+                    x = xe
+                    pos = end
+                    continue
+                if j > 0:
+                    Zb, x = lifted.run(x, W[pos:pos + j], selt)
+                    Z[pos:pos + j] = Zb
+                    pos += j
+            end = min(n, pos + SLOW_SPAN) if fast_ok else n
+            x, Zs = self._run_kernel(x, ref[pos:end], None if exc is None else exc[pos:end],
+                                     None if noise is None else noise[pos:end], external)
+            Z[pos:end] = Zs
+            pos = end
+        self._split(x)
+        return Z
+
+    def _run_kernel(self, x: np.ndarray, ref: np.ndarray, exc: np.ndarray | None,
+                    noise: np.ndarray | None, external: bool) -> tuple[np.ndarray, np.ndarray]:
+        flags = KernelFlags(exc=exc is not None, noise=noise is not None,
+                            dist=self._dist != 0.0, quant=self._res is not None,
+                            sat=self._limit is not None, external=external)
+        kern = self._kernel(flags)
+        lim = self._limit if self._limit is not None else 0.0
+        ext = self._ctrl.step if external else None
+        out = kern(x.tolist(), ref.tolist(), None if exc is None else exc.tolist(),
+                   None if noise is None else noise.tolist(), self._dist, -lim, lim,
+                   self._res or 1.0, ext)
+        return np.array(out[0], dtype=float), np.array(out[1:], dtype=float).T.reshape(
+            ref.size, -1)
+
+    def advance_cycle(self) -> CycleResult:
+        """One communication cycle (``cycle_ratio`` samples); the last values."""
+        self.advance(self.cycle_ratio)
+        L = self._last
+        return CycleResult(sample_index=self.sample_index, position_actual=L["position"],
+                           following_error=L["error"], command=L["command"],
+                           reference=L["reference"],
+                           outputs={nm: L[nm] for nm in self.output_names},
+                           move_done=self.move_done)
+
+    # ------------------------------------------------------------------ views
+    @property
+    def position_actual(self) -> float:
+        return self._last["position"]
+
+    @property
+    def last(self) -> Mapping[str, float]:
+        """The last sample's value of every signal."""
+        return dict(self._last)
+
+    def state_vector(self) -> np.ndarray:
+        """[plant states, delay line (newest first), controller states] (a copy)."""
+        return np.r_[self._xp, self._dl, self._xc]
+
+    @staticmethod
+    def structures() -> tuple[str, ...]:
+        return structure_names()
+
