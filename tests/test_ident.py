@@ -139,6 +139,16 @@ def test_lens_resonance_with_log_chirp_and_welch():
     assert abs(fit.resonances[0].f_hz - 60.0) / 60.0 < 0.02
 
 
+def test_surplus_order_keeps_the_resonance_and_drops_cancelling_pairs():
+    m, plan, u, y = lens_experiment(seed=1)
+    frf = estimate_frf(plan, u, y)
+    fit = fit_plant_model(frf, 4, relative_degree=2)
+    (res,) = fit.resonances
+    assert abs(res.f_hz - 60.0) / 60.0 < 0.02 and fit.antiresonances == ()
+    assert any("nearly cancels" in n for n in fit.notes)
+    assert fit.fit_error <= 1.02 * fit_error(m, frf)
+
+
 def test_known_record_lag_is_removed():
     m, plan, u, y = lens_experiment(seed=5, io_lag=2)
     frf = estimate_frf(plan, u, y)

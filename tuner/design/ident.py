@@ -62,6 +62,8 @@ WEIGHTINGS = ("coherence", "relative", "none")
 COHERENCE_CLIP = 0.999
 #: pole / zero pairs with damping ratio below this count as (anti-)resonances
 MAX_MODE_ZETA = 0.5
+#: a pole pair and a zero pair closer than this (relative) cancel: no (anti-)resonance
+CANCEL_TOL = 0.02
 
 
 # ============================================================================ records
@@ -514,6 +516,13 @@ def _modes(roots: Sequence[complex], max_zeta: float) -> tuple[Mode, ...]:
     return tuple(sorted(out, key=lambda m: m.f_hz))
 
 
+def _uncancelled(modes: tuple[Mode, ...], others: tuple[Mode, ...],
+                 rel: float = CANCEL_TOL) -> tuple[Mode, ...]:
+    """``modes`` without those lying within ``rel |s|`` of one of ``others``."""
+    return tuple(m for m in modes
+                 if all(abs(m.s - o.s) > rel * abs(m.s) for o in others))
+
+
 def resonances(model: PlantModel, *, max_zeta: float = MAX_MODE_ZETA) -> tuple[Mode, ...]:
     """Lightly damped pole pairs (``zeta < max_zeta``) of the continuous model."""
     _, den = model.tf()
@@ -817,9 +826,13 @@ def fit_plant_model(frf: FrfEstimate, order: int, *, integrators: int = 0,
                                    f"{data.f[0]:.3g}-{data.f[-1]:.3g} Hz")
     zeros = tuple(complex(z) for z in (np.roots(num) if num.size > 1 else []))
     err = fit_error(model, data, io_delay_samples=io_d)
+    res, anti = _modes(list(roots), max_zeta), _modes(list(zeros), max_zeta)
+    res_k, anti_k = _uncancelled(res, anti), _uncancelled(anti, res)
+    for m in [m for m in res if m not in res_k] + [m for m in anti if m not in anti_k]:
+        notes.append(f"pole/zero pair at {m.f_hz:.4g} Hz nearly cancels (surplus order?): "
+                     "not reported as a mode")
     return ModelFit(model=model, poles=tuple(complex(r) for r in roots), zeros=zeros,
                     poles_z=tuple(complex(np.exp(r * Ts)) for r in roots),
-                    resonances=_modes(list(roots), max_zeta),
-                    antiresonances=_modes(list(zeros), max_zeta), fit_error=err,
+                    resonances=res_k, antiresonances=anti_k, fit_error=err,
                     n_iter=it, converged=conv, weighting=weighting, io_delay_samples=io_d,
                     notes=tuple(notes))
