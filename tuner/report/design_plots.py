@@ -115,7 +115,7 @@ def plot_pole_zero(path: str | Path, poles: Mapping[str, np.ndarray],
     ax.set_ylabel("Im z")
     ax.set_title(title)
     ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=7)
+    ax.legend(fontsize=7, loc="best")
     fig.tight_layout()
     return _save(fig, path)
 

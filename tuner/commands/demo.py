@@ -1,0 +1,163 @@
+"""``tuner demo``: the main job of ``make demo`` (for now: the LPP/PZC design demo).
+
+Runs, on the catalog plants: the lens LPP design at tau = 6 ms and its stability bound,
+PZC with and without the feedforward (step metrics of the discrete loop with its delay),
+the Tustin baseline, and the arm's 2DOF PID + PZC (continuous direct method and digital
+LPP), cancelling the two-mass arm's least damped closed-loop pair. Writes PNGs,
+``summary.md`` and ``result.json`` into ``--report DIR`` and prints a summary.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from protocol.catalog import get_model
+from tuner.commands._common import jsonable
+from tuner.commands.design_common import fmt_c, fmt_list
+
+TAU = 0.006          # the paper's tau for Figs. 8-11 [s]
+ARM_POLE = -200.0    # the paper's sec. 4 design pole [rad/s]
+
+
+def register(subparsers: Any, group: str) -> None:
+    if group != "top":
+        return
+    p = subparsers.add_parser("demo", help="run the demo (design: LPP/PZC lens, Tustin, "
+                                           "arm PID + PZC) and write a report")
+    p.add_argument("--report", type=Path, default=Path("out/demo"),
+                   help="report directory (default out/demo)")
+    p.add_argument("--arm", default="arm", help="two-mass arm plant for PZC (default arm; "
+                                                "arm-exact is the exact-fit variant)")
+    p.add_argument("--json", action="store_true", help="print result.json to stdout")
+    p.set_defaults(func=run)
+
+
+def compute(arm_name: str = "arm") -> tuple[dict[str, Any], dict[str, Any]]:
+    """Pure: the demo's results and the curves to plot."""
+    from tuner.commands import design_lpp, design_pid, design_pzc, design_tustin
+    from tuner.design.cdm import DEFAULT_GAMMA
+
+    lens = get_model("lens")
+    lpp = design_lpp.compute(lens, TAU, DEFAULT_GAMMA, True, 1.0)
+    pzc, pzc_resp = design_pzc.compute(lens, TAU, DEFAULT_GAMMA, None, 0.05)
+    tus, tus_resp = design_tustin.compute(lens, TAU, DEFAULT_GAMMA, 0.05)
+    one = get_model("arm-onemass")
+    cont, cont_data = design_pid.compute(one, ARM_POLE, None, False, None, None, arm_name)
+    dig, dig_data = design_pid.compute(one, ARM_POLE, None, True, None, None, arm_name)
+    cont_resp = design_pid.move_responses(cont_data)
+    dig_resp = design_pid.move_responses(dig_data)
+    cont["residual_vibration"] = design_pid.residuals(cont_resp)
+    dig["residual_vibration"] = design_pid.residuals(dig_resp)
+    result = {"schema": "servotwin.demo.design/1", "lens_lpp": lpp,
+              "lens_pzc": {k: pzc[k] for k in ("dz", "ez", "dz_scaled", "ez_scaled", "zeros",
+                                               "zeros_without_ff", "step_without_ff",
+                                               "step_with_ff", "margins")},
+              "lens_tustin": tus, "arm_pid_continuous": cont, "arm_pid_digital": dig}
+    curves = {"pzc": pzc_resp, "tustin": tus_resp, "cont": cont_resp, "dig": dig_resp,
+              "cont_data": cont_data, "dig_data": dig_data}
+    return result, curves
+
+
+def summary(r: dict[str, Any]) -> str:
+    L, P, T = r["lens_lpp"], r["lens_pzc"], r["lens_tustin"]
+    C, D = r["arm_pid_continuous"], r["arm_pid_digital"]
+    a, b = P["step_without_ff"], P["step_with_ff"]
+    osc_c = C.get("oscillating_pole")
+    osc_d = D.get("oscillating_pole")
+    return "\n".join([
+        "# servotwin design demo",
+        "",
+        "## Lens (60 Hz spring-mass, 10 kHz, 3 samples delay): LPP + PZC",
+        f"- tau = {L['tau'] * 1e3:g} ms: Kpz = {L['Kpz']:.4f}, az = {L['az']:.4f}, "
+        f"bz = {L['bz']:.4f}, cz = {L['cz']:.4f}",
+        f"- assigned poles {fmt_list(L['assigned_poles'])}",
+        f"- determined poles {fmt_list(L['determined_poles'])} "
+        f"(max |q| = {L['max_determined_radius']:.4f})",
+        f"- stability bound tau* = {L['tau_bound'] * 1e3:.4f} ms",
+        f"- PZC: dz = {P['dz']:.4f}, ez = {P['ez']:.4f} (Eq. 16/17); Kpz dz = "
+        f"{P['dz_scaled']:.4f}, Kpz ez = {P['ez_scaled']:.4f}",
+        f"- step without FF: overshoot {a['overshoot_pct']:.2f} %, settling "
+        f"{a['settling_time'] * 1e3:.2f} ms; with FF: overshoot {b['overshoot_pct']:.3f} %, "
+        f"settling {b['settling_time'] * 1e3:.2f} ms",
+        f"- margins: gain {P['margins']['gain_margin_db']:.2f} dB, phase "
+        f"{P['margins']['phase_margin_deg']:.1f} deg",
+        "",
+        "## Lens: Tustin baseline (sec. 3.4)",
+        f"- continuous Kp = {T['Kp']:.4f}, a = {T['a']:.1f}, b = {T['b']:.1f}, "
+        f"c = {T['c']:.0f}, d = {T['d']:.4f}, e = {T['e']:.1f}",
+        f"- Tustin Kpz = {T['Kpz']:.4f}, az = {T['az']:.4f}, bz = {T['bz']:.4f}, "
+        f"cz = {T['cz']:.4f}, Kpz dz = {T['dz_scaled']:.4f}, Kpz ez = {T['ez_scaled']:.4f}",
+        f"- closed-loop poles with the delay {fmt_list(T['closed_loop_poles'])}",
+        f"- step with FF: Tustin overshoot {T['step_tustin_with_ff']['overshoot_pct']:.3f} "
+        f"%, LPP {T['step_lpp_with_ff']['overshoot_pct']:.3f} %",
+        "",
+        "## Robot arm: 2DOF PID + PZC (triple pole -200 rad/s)",
+        f"- continuous (Gp = {C['Gp']:g}, T0 = {C['T0']:g}): Kp = {C['Kp']:.1f}, "
+        f"Ki = {C['Ki']:.2f}, Kd = {C['Kd']:.5f}; PZC on "
+        f"{C['closed_loop_poles_on']['plant']} pair "
+        f"{fmt_c(osc_c, 2) if osc_c is not None else '-'}: alpha = {C['alpha']:.4f}, "
+        f"beta = {C['beta']:.4f}; residual vibration {C['residual_vibration']['multiple']:.3g}"
+        f" -> {C['residual_vibration']['pzc']:.3g} rad",
+        f"- digital (LPP, Ts = {D['Ts']:g} s, delay {D['delay_samples']}): "
+        f"Kp = {D['Kp']:.1f}, Ki = {D['Ki']:.2f}, Kd = {D['Kd']:.5f}; PZC pair "
+        f"{fmt_c(osc_d, 2) if osc_d is not None else '-'}: alpha = {D['alpha']:.4f}, "
+        f"beta = {D['beta']:.4f}; residual vibration {D['residual_vibration']['multiple']:.3g}"
+        f" -> {D['residual_vibration']['pzc']:.3g} rad; margins "
+        f"{D['margins']['gain_margin_db']:.2f} dB / {D['margins']['phase_margin_deg']:.1f} "
+        "deg",
+    ])
+
+
+def write_report(out: Path, result: dict[str, Any], curves: dict[str, Any]) -> list[str]:
+    """I/O: PNGs, summary.md and result.json into ``out``; returns the file names."""
+    from tuner.commands import design_lpp, design_pid, design_pzc
+    from tuner.design.cdm import DEFAULT_GAMMA
+    from tuner.report.design_plots import plot_pole_zero, plot_responses
+
+    out.mkdir(parents=True, exist_ok=True)
+    lens = get_model("lens")
+    files = []
+    design_lpp.plot_locus(out / "lens_locus.png", lens, DEFAULT_GAMMA, TAU)
+    files.append("lens_locus.png")
+    design_pzc.plot(out / "lens_step_pzc.png", curves["pzc"],
+                    "Lens reference step with and without feedforward (Fig. 9)")
+    files.append("lens_step_pzc.png")
+    tr = curves["tustin"]
+    plot_responses(out / "lens_tustin_vs_lpp.png", tr["t"],
+                   {"Tustin transform + FF": tr["tustin"], "LPP + FF": tr["lpp"]},
+                   reference=tr["r"], title="Lens step: Tustin vs LPP (Fig. 11)",
+                   ylabel="lens position [um]", styles={"Tustin transform + FF": "--"})
+    files.append("lens_tustin_vs_lpp.png")
+    L, T = result["lens_lpp"], result["lens_tustin"]
+    plot_pole_zero(out / "lens_poles_zeros.png",
+                   {"LPP": np.array(L["assigned_poles"]),
+                    "Tustin + delay": np.array(T["closed_loop_poles"])},
+                   {"PZC": np.array(result["lens_pzc"]["zeros"]),
+                    "no FF": np.array(result["lens_pzc"]["zeros_without_ff"])},
+                   title="Lens: dominant poles and reference zeros",
+                   zoom=(0.93, 1.0, -0.09, 0.09))
+    files.append("lens_poles_zeros.png")
+    design_pid.plot(out / "arm_continuous.png", curves["cont"],
+                    "Arm trapezoidal move, continuous PID (Fig. 17)")
+    design_pid.plot(out / "arm_digital.png", curves["dig"],
+                    "Arm trapezoidal move, digital PID by LPP (Fig. 21)")
+    files += ["arm_continuous.png", "arm_digital.png"]
+    md = summary(result) + "\n\n## Plots\n" + "\n".join(f"![{f}]({f})" for f in files) + "\n"
+    (out / "summary.md").write_text(md)
+    (out / "result.json").write_text(json.dumps(jsonable(result), indent=2) + "\n")
+    return files + ["summary.md", "result.json"]
+
+
+def run(args: argparse.Namespace) -> int:
+    result, curves = compute(args.arm)
+    files = write_report(args.report, result, curves)
+    if args.json:
+        print(json.dumps(jsonable(result)))
+    else:
+        print(summary(result).replace("# ", "").replace("#", ""))
+        print(f"\nreport: {args.report}/ ({', '.join(files)})")
+    return 0
