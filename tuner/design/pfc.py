@@ -746,7 +746,9 @@ class PFCDesigner:
         D = np.diag(su.free_scale)
         Hs = (su.H @ su.S @ D) / su.r_scale                 # scaled Eq. 33
         gs = (su.g + su.H @ su.s0) / su.r_scale
-        cons = [cp.SOC(t, Hs @ xs + gs)]                    # ||H x + g|| <= t (Eq. 23/35)
+        # 1/||H x_k + g|| at the current iterate, so that t starts near 1 at every solve
+        w_r = cp.Parameter(nonneg=True, name="w_r")
+        cons = [cp.SOC(t, w_r * (Hs @ xs + gs))]           # ||H x + g|| <= t (Eq. 23/35)
         x_full = su.S @ D @ xs + su.s0
         pw = su.omega ** np.arange(m_a + 1)
         params: dict[str, object] = {}
@@ -788,6 +790,7 @@ class PFCDesigner:
             cp.reshape(cf, (1, n), order="C")
         cons.append(-(Mf + Mf.T) >> self.margin * np.eye(n))
         params["P_f"] = P_f
+        params["w_r"] = w_r
         prob = cp.Problem(cp.Minimize(t), cons)
         if not prob.is_dpp():
             raise DesignError("internal: the Step-4 problem is not DPP")
@@ -803,7 +806,7 @@ class PFCDesigner:
         st = prob.solver_stats
         it = int(st.num_iters or 0) if st is not None else 0
         secs = float(st.solve_time or 0.0) if st is not None else 0.0
-        if prob.status != "optimal" or xs.value is None:
+        if prob.status not in ("optimal", "optimal_inaccurate") or xs.value is None:
             return None, prob.status, it, secs
         x_free = su.free_scale * np.asarray(xs.value)
         return su.S @ x_free + su.s0, prob.status, it, secs
@@ -919,7 +922,7 @@ class PFCDesigner:
         used = (y_a, y_f)
         k_done = 0
         for k in range(1, self.max_iterations + 1):
-            self._set_params(su, params, y_a, y_f)
+            self._set_params(su, params, y_a, y_f, x)
             x_new, st, it, secs = self._solve_step4(prob, xs, su)
             statuses.append(st)
             solver_iters += it
@@ -930,7 +933,20 @@ class PFCDesigner:
                 else:
                     status, message = "solver_failure", f"Step 4 iteration {k}: {st}"
                 break
+            if st != "optimal" and not self._verified(su, x_new, y_a, y_f):
+                status, message = "solver_failure", (
+                    f"Step 4 iteration {k}: {st} and the LMIs do not hold at its point")
+                break
             J_new = J_of(x_new)
+            if J_new > J_hist[-1] * (1.0 + 1e-6):
+                status, message = "solver_failure", (
+                    f"Step 4 iteration {k}: {st}, J increased ({J_hist[-1]:.6g} -> "
+                    f"{J_new:.6g})")
+                break
+            if J_new > J_hist[-1]:
+                # no decrease beyond the solver's tolerance: keep the previous iterate
+                status = "converged"
+                break
             used = (y_a, y_f)
             x = x_new
             J_hist.append(J_new)
@@ -950,6 +966,14 @@ class PFCDesigner:
             newton += it_a + it_f
         return self._finish(gp, gr, su, x, x0, J_hist, k_done, status, message, *used,
                             statuses, solver_iters, solve_secs, setup_seconds, newton, t_start)
+
+    def _verified(self, su: _Setup, x: np.ndarray, y_a: np.ndarray, y_f: np.ndarray
+                  ) -> bool:
+        """An inaccurate solve is accepted only if its point passes the LMIs (Eqs.
+        28/36 and 29/37) and Eq. 38 evaluated in numpy."""
+        lm, lf, pm = self._lmi_values(su, x, y_a, y_f)
+        lead = float((su.na_lin @ x + su.na_0)[su.m_a])
+        return lm < 0 and lf < 0 and pm > 0 and lead > 0
 
     def _closed_form(self, gp, gr, su: _Setup, x0: np.ndarray, t_start: float
                      ) -> PFCResult | None:
@@ -984,7 +1008,10 @@ class PFCDesigner:
         except DesignError:
             return centre(su, x, None)
 
-    def _set_params(self, su: _Setup, params: dict, y_a: np.ndarray, y_f: np.ndarray) -> None:
+    def _set_params(self, su: _Setup, params: dict, y_a: np.ndarray, y_f: np.ndarray,
+                    x: np.ndarray) -> None:
+        r = float(np.linalg.norm(su.H @ x + su.g)) / su.r_scale
+        params["w_r"].value = 1.0 / max(r, 1e-12)
         if self.method == "descriptor":
             k = su.m_a + 1
             params["P_D"].value = _smat(y_a[:-1], k)
