@@ -484,10 +484,17 @@ def model_frf(model: PlantModel, f: Any, *, output: int = 0, io_delay_samples: i
     if sampled:
         Ad, Bd, Cd, Dd, _ = signal.cont2discrete((A, B, C, D), model.Ts, method="zoh")
         x = np.exp(2j * np.pi * fa * model.Ts)
-        H = np.array([(Cd @ np.linalg.solve(xk * np.eye(n) - Ad, Bd))[0, 0] for xk in x])
-        return (H + Dd[0, 0]) * x ** (-int(io_delay_samples))
-    s = 2j * np.pi * fa
-    return np.array([(C @ np.linalg.solve(sk * np.eye(n) - A, B))[0, 0] for sk in s]) + D[0, 0]
+        return (_resolvent(x, Ad, Bd, Cd) + Dd[0, 0]) * x ** (-int(io_delay_samples))
+    return _resolvent(2j * np.pi * fa, A, B, C) + D[0, 0]
+
+
+def _resolvent(x: np.ndarray, A: np.ndarray, B: np.ndarray, C: np.ndarray | None
+               ) -> np.ndarray:
+    """``C (x I - A)^-1 B`` for every x (batched); the state vectors when C is None."""
+    n = A.shape[0]
+    M = x.reshape(-1, 1, 1) * np.eye(n) - A
+    V = np.linalg.solve(M, np.broadcast_to(B.astype(complex), (x.size, n, 1)))[:, :, 0]
+    return V if C is None else V @ C[0]
 
 
 def fit_error(model: PlantModel, frf: FrfEstimate, *, io_delay_samples: int = 0) -> float:
@@ -681,7 +688,7 @@ def _zoh_numerator_fit(x: np.ndarray, H: np.ndarray, w: np.ndarray, den: np.ndar
         raise DesignError(f"the ZOH of the fitted denominator overflowed (poles "
                           f"{np.roots(den)} rad/s); lower the order")
     Ad, Bd = E[:n, :n], E[:n, n:]
-    V = np.stack([np.linalg.solve(xk * np.eye(n) - Ad, Bd)[:, 0] for xk in x], axis=0)
+    V = _resolvent(x, Ad, Bd, None)
     cols = V[:, :m + 1]
     if direct:
         cols = np.hstack([cols, np.ones((x.size, 1))])
