@@ -253,6 +253,7 @@ class SACLoop:
         self.x_f = np.zeros(p.gf_a.size)
         self.k_I = p.k_i0.astype(float).copy()
         self.k = self.k_I.copy()
+        self._z = np.zeros(p.n_z)
         self.e_a = self.y_m = self.y_f = self.u_m = 0.0
 
     def step(self, y_p: float, command: float) -> float:
@@ -275,7 +276,10 @@ class SACLoop:
         y_m = float(self.c_m @ self.x_m)
         y_f = float(self.c_f @ self.x_f)
         e_a = float(y_p) + y_f - y_m                         # Eq. 4 with y_a = y_p + y_f
-        z = np.concatenate([[e_a], self.x_m, [u_m]])          # Eq. 5
+        z = self._z                                           # Eq. 5: [e_a, x_m, u_m]
+        z[0] = e_a
+        z[1:-1] = self.x_m
+        z[-1] = u_m
         k = -p.gamma_p * z * e_a + self.k_I                  # Eqs. 6-7
         u_p = float(k @ z)                                   # Eq. 5
         sig = _sigma(e_a, p.sigma_1, p.sigma_2)
