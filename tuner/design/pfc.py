@@ -516,6 +516,8 @@ class PFCResult:
     offset_ratio : float
         Gp(0)/Ga(0): where y_p settles relative to y_m under SAC.
     message : str
+    t_history : tuple of float
+        Wall time since the start of the design at each entry of ``J_history`` [s].
     """
 
     method: str
@@ -531,6 +533,7 @@ class PFCResult:
     seconds: float
     offset_ratio: float
     message: str = ""
+    t_history: tuple[float, ...] = ()
 
 
 def aspr_certificate(gp_num: Sequence[float], gp_den: Sequence[float],
@@ -905,6 +908,7 @@ class PFCDesigner:
 
         x = x0
         J_hist = [J_of(x)]
+        t_hist = [time.perf_counter() - t_start]
         statuses: list[str] = []
         solver_iters = 0
         solve_secs = 0.0
@@ -918,7 +922,7 @@ class PFCDesigner:
         except _InfeasibleStart as err:
             return self._finish(gp, gr, su, x, x, J_hist, 0, "infeasible_start", str(err),
                                 None, None, statuses, solver_iters, solve_secs, setup_seconds,
-                                newton, t_start)
+                                newton, t_start, t_hist)
         used = (y_a, y_f)
         k_done = 0
         for k in range(1, self.max_iterations + 1):
@@ -950,6 +954,7 @@ class PFCDesigner:
             used = (y_a, y_f)
             x = x_new
             J_hist.append(J_new)
+            t_hist.append(time.perf_counter() - t_start)
             k_done = k
             if J_hist[-2] - J_new <= self.rtol * J_new:
                 status = "converged"
@@ -965,7 +970,8 @@ class PFCDesigner:
                 break
             newton += it_a + it_f
         return self._finish(gp, gr, su, x, x0, J_hist, k_done, status, message, *used,
-                            statuses, solver_iters, solve_secs, setup_seconds, newton, t_start)
+                            statuses, solver_iters, solve_secs, setup_seconds, newton, t_start,
+                            t_hist)
 
     def _verified(self, su: _Setup, x: np.ndarray, y_a: np.ndarray, y_f: np.ndarray
                   ) -> bool:
@@ -1042,7 +1048,8 @@ class PFCDesigner:
                 f"{np.round(zeros[zeros.real >= 0], 6).tolist()} in the closed right half plane")
 
     def _finish(self, gp, gr, su, x, x0, J_hist, iterations, status, message, y_a, y_f,
-                statuses, solver_iters, solve_secs, setup_seconds, newton, t_start) -> PFCResult:
+                statuses, solver_iters, solve_secs, setup_seconds, newton, t_start,
+                t_hist: Sequence[float] = ()) -> PFCResult:
         num, den = _pfc_from_x(x, su.n)
         if y_a is None or y_f is None:
             lm, lf, pm = float("nan"), float("nan"), float("nan")
@@ -1058,7 +1065,8 @@ class PFCDesigner:
         return PFCResult(self.method, tuple(float(v) for v in num), tuple(float(v) for v in den),
                          J_hist[-1], tuple(J_hist), iterations, status,
                          fitting_rate(gp[0], gp[1], num, den, gr[0], gr[1]), cert, stats,
-                         time.perf_counter() - t_start, offset, message)
+                         time.perf_counter() - t_start, offset, message,
+                         tuple(t_hist))
 
 
 class _InfeasibleStart(DesignError):
