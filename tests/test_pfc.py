@@ -212,3 +212,23 @@ def test_cli_refusal_exit_code(capsys):
 
     assert main(["design", "pfc", "--b-lead", "-1", "--json"]) == 2
     assert "leading coefficient" in capsys.readouterr().err
+
+
+def test_infeasible_is_a_status():
+    # a margin the initial PFC cannot meet with P <= I makes Step 4 infeasible
+    r = PFCDesigner("descriptor", margin=0.5).design(*GP, *GR, *paper_initial_pfc(20.0))
+    assert r.status == "infeasible_start" and r.iterations == 0
+    assert r.num == pytest.approx(tuple(paper_initial_pfc(20.0)[0] / 1.0))
+
+
+def test_crashed_solver_is_an_exception(monkeypatch):
+    import cvxpy as cp
+
+    from tuner.design.pfc import PFCSolverError
+
+    def boom(self, *a, **k):
+        raise cp.error.SolverError("simulated crash")
+
+    monkeypatch.setattr(cp.Problem, "solve", boom)
+    with pytest.raises(PFCSolverError, match="simulated crash"):
+        PFCDesigner("conventional").design(*GP, *GR, *paper_initial_pfc(6.371))

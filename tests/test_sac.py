@@ -78,7 +78,7 @@ def test_sac_parameter_set_validation():
 
 
 def test_first_samples_follow_eqs_5_to_8(params):
-    loop = SACLoop(params, TS)
+    loop = SACLoop.from_parameter_set(params.to_dict(), TS)
     u0 = loop.step(0.0, 1.0)
     # x_m = 0, x_f = 0, e_a = 0: z = [0, 0, 0, u_m], k = k_I(0) -> u_p = k_u u_m = 1
     assert u0 == pytest.approx(1.0)

@@ -246,6 +246,11 @@ class SACLoop:
         self.Ad_f, self.Bd_f = _zoh(A_f, b_f, self.Ts)
         self.reset()
 
+    @classmethod
+    def from_parameter_set(cls, d: Mapping[str, float], Ts: float) -> "SACLoop":
+        """Build from a flat staged set (validated as a whole by SACParams.from_dict)."""
+        return cls(SACParams.from_dict(d), Ts)
+
     def reset(self) -> None:
         """Zero the model and PFC states; k_I back to k_I(0)."""
         p = self.params
