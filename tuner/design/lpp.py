@@ -189,6 +189,9 @@ class LppStructure:
             raise ConfigError(f"assigned poles (={p.tolist()!r}) must be finite")
         P_p = real_poly(p)
         E, psi = self.matrices(P_p)
+        if np.linalg.cond(E) > 1e14:
+            raise DesignError("the LPP matrix E is singular for these assigned poles (an "
+                              "assigned pole coincides with a root shared by d(z) and n(z))")
         theta = self.solve_theta(P_p)
         na, nb = self.n_alpha, self.n_beta
         Q = self.determined(theta)
@@ -235,6 +238,13 @@ def lpp_structure(fixed_num: Sequence[float] | np.ndarray,
         E[i, i:i + dd + 1] = da
     for j in range(nb + 1):                      # rows z^j n(z)  (beta_j)
         E[na + 1 + j, j:j + dn + 1] = nasc
+    rows = E[:na + nb + 2]
+    sv = np.linalg.svd(rows, compute_uv=False)
+    if sv[-1] <= 1e-12 * sv[0]:
+        raise DesignError(
+            "degenerate LPP structure: alpha(z) d(z) + beta(z) n(z) = 0 has a non-zero "
+            f"solution (deg alpha = {na}, deg beta = {nb}), some parameter has no effect "
+            "on the closed loop (d(z) and n(z) share too large a common factor)")
     E.setflags(write=False)
     return LppStructure(fixed_num=n, fixed_den=d, n_alpha=na, n_beta=nb, n_gamma=n_gamma,
                         n_p=n_p, n_q=n_q, E_fixed=E)
