@@ -59,10 +59,10 @@ def lens_experiment(seed=1, q=LENS_Q, sigma=LENS_SIGMA, amp=1.0, sat=0.9, kind="
 
 
 def arm_experiment(seed=2, q=ARM_Q, sigma=ARM_SIGMA, dist=ARM_DIST, amp=0.5,
-                   n_periods=4, record=32768):
+                   n_periods=4, record=32768, **plan_kw):
     m = get_model("arm")
     plan = plan_excitation(m.Ts, record, "integrating", amp, modes_hz=(16.5, 23.3),
-                           seed=seed, n_periods=n_periods)
+                           seed=seed, n_periods=n_periods, **plan_kw)
     r = excitation_signal(plan)
     Ad, Bd, Cd = _zoh(m)
     Ts = m.Ts
@@ -131,12 +131,17 @@ def test_lens_report_numbers():
     assert err < 0.02
 
 
-def test_lens_resonance_with_log_chirp_and_welch():
-    m, plan, u, y = lens_experiment(seed=3, kind="chirp-log", sat=1.0)
-    frf = estimate_frf_welch(u, y, m.Ts, nperseg=4096, overlap=0.5, band=(plan.f0, plan.f1))
-    assert frf.method == "welch-H1" and frf.n_averages >= 7
+@pytest.mark.parametrize("kw", [dict(kind="chirp-log"), dict(kind="chirp-lin"),
+                                dict(kind="multisine", phase="random", n_periods=1)])
+def test_lens_resonance_from_single_sweep_or_single_period_by_welch(kw):
+    """What 0x2300 alone can configure: one chirp, or one random-phase multisine period."""
+    m, plan, u, y = lens_experiment(seed=3, sat=1.0, **kw)
+    assert plan.estimator == "welch"
+    frf = estimate_frf(plan, u, y)
+    assert frf.method == "welch-H1" and frf.n_averages == 7
     fit = fit_plant_model(frf, 2, relative_degree=2)
     assert abs(fit.resonances[0].f_hz - 60.0) / 60.0 < 0.02
+    assert fit.fit_error <= 1.05 * fit_error(m, frf)
 
 
 def test_surplus_order_keeps_the_resonance_and_drops_cancelling_pairs():
@@ -178,6 +183,19 @@ def test_arm_antiresonance_and_resonance_within_3_percent(seed):
     assert fit.poles[0] == 0                       # the fixed integrator stayed at s = 0
     assert all(pl.real < 0 for pl in fit.poles[1:])
     assert fit.fit_error <= 1.02 * fit_error(m, frf)
+
+
+@pytest.mark.parametrize("kw", [dict(n_periods=1, phase="random"),
+                                dict(n_periods=1, kind="chirp-lin")])
+def test_arm_modes_from_single_period_closed_loop_welch(kw):
+    m, plan, r, u, y = arm_experiment(seed=4, **kw)
+    assert plan.od_representable and plan.estimator == "welch"
+    frf = estimate_frf(plan, u, y, r=r)
+    assert frf.method == "welch-ref"
+    fit = fit_plant_model(frf, 4, integrators=1, relative_degree=2)
+    p = ARM_VARIANTS["default"]
+    assert abs(fit.antiresonances[0].f_hz - p.antiresonance_hz) / p.antiresonance_hz < 0.03
+    assert abs(fit.resonances[0].f_hz - p.resonance_hz) / p.resonance_hz < 0.03
 
 
 def test_arm_report_numbers():

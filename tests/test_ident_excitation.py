@@ -26,8 +26,9 @@ def test_default_plan_from_loop_rate_and_record():
     assert arm.closed_loop and arm.f1 == pytest.approx(250.0)
     d = json.loads(json.dumps(plan.to_dict()))
     assert d["duration_s"] == plan.duration_s and d["n_lines"] == plan.harmonics().size
-    assert ExcitationPlan(**{k: v for k, v in d.items()
-                             if k not in ("duration_s", "n_lines")}) == plan
+    assert ExcitationPlan(**{k: v for k, v in d.items() if k not in
+                             ("duration_s", "n_lines", "estimator", "od_representable")}) == plan
+    assert plan.estimator == "periodic" and not plan.od_representable
 
 
 def test_band_widened_for_a_high_mode():
@@ -74,7 +75,9 @@ def test_random_phases_depend_on_seed_only():
 @pytest.mark.parametrize("kind", ["chirp-lin", "chirp-log"])
 def test_chirp_sweeps_the_band(kind):
     plan = plan_excitation(1e-4, 32768, "stable", 0.3, kind=kind, band=(10.0, 1000.0))
-    x = excitation_period(plan)
+    assert plan.n_periods == 1 and plan.estimator == "welch"
+    assert plan.od_representable == (kind == "chirp-lin")
+    x = excitation_signal(plan)
     assert np.max(np.abs(x)) <= 0.3 + 1e-12
     # instantaneous frequency from zero crossings follows the sweep law f0 -> f1
     zc = np.flatnonzero(np.diff(np.signbit(x)))
@@ -105,8 +108,10 @@ def test_chirp_sweeps_the_band(kind):
      r"amplitude \(=-1.0\)"),
     (dict(Ts=1e-4, record_samples=10, plant_kind="stable", amplitude=1.0),
      r"record_samples \(=10\)"),
-    (dict(Ts=1e-4, record_samples=32768, plant_kind="stable", amplitude=1.0, n_periods=1),
-     r"n_periods \(=1\)"),
+    (dict(Ts=1e-4, record_samples=32768, plant_kind="stable", amplitude=1.0, n_periods=0),
+     r"n_periods \(=0\)"),
+    (dict(Ts=1e-4, record_samples=32768, plant_kind="stable", amplitude=1.0,
+          kind="chirp-lin", n_periods=4), r"n_periods \(=4\) must be 1 for a chirp-lin"),
     (dict(Ts=1e-4, record_samples=32768, plant_kind="stable", amplitude=1.0, kind="noise"),
      r"kind \(='noise'\)"),
     (dict(Ts=1e-4, record_samples=32768, plant_kind="stable", amplitude=1.0,
@@ -115,6 +120,37 @@ def test_chirp_sweeps_the_band(kind):
 def test_bad_plans_raise_config_error(kwargs, match):
     with pytest.raises(ConfigError, match=match):
         plan_excitation(**kwargs)
+
+
+@pytest.mark.parametrize("kw", [
+    dict(kind="multisine", phase="schroeder"),
+    dict(kind="multisine", phase="random", seed=12345),
+    dict(kind="multisine", phase="random", seed=7, n_periods=1),
+    dict(kind="chirp-lin"),
+    dict(kind="chirp-log"),
+])
+def test_same_samples_as_the_drive_generator(kw):
+    """The drive's generator, configured from the plan, injects exactly our signal."""
+    from drive_emulator.control.excitation import ExcitationSpec
+    from drive_emulator.control.excitation import excitation_signal as drive_signal
+
+    from tuner.design.excitation_plan import drive_excitation_args
+
+    plan = plan_excitation(1e-4, 16384, "stable", 0.4, modes_hz=(60.0,), **kw)
+    spec = ExcitationSpec(**drive_excitation_args(plan))
+    theirs = drive_signal(spec, plan.Ts)
+    ours = excitation_signal(plan)
+    assert theirs.shape == ours.shape
+    assert np.max(np.abs(theirs - ours)) < 1e-9 * plan.amplitude
+    assert plan.od_representable == (kw.get("n_periods") == 1 or kw["kind"] == "chirp-lin")
+
+
+def test_thinned_grid_is_not_for_the_drive():
+    from tuner.design.excitation_plan import drive_excitation_args
+
+    plan = plan_excitation(1e-4, 16384, "stable", 0.4, lines_per_decade=30)
+    with pytest.raises(ConfigError, match=r"lines_per_decade \(=30\)"):
+        drive_excitation_args(plan)
 
 
 def test_plot_writes_png(tmp_path):

@@ -1,26 +1,33 @@
 """Excitation planning for frequency-response identification (issue 5, step 2 "Model").
 
-A plan parameterises the drive's excitation generator: a *periodic* signal of
-``period_samples`` samples at the loop period ``Ts``, repeated ``n_periods`` times and
-injected at the torque command. The first ``transient_periods`` periods let the plant (or
-the closed loop) settle; the remaining ones are averaged period by period, which gives
-leakage-free spectra on the FFT bins of one period (no window needed).
+A plan parameterises the drive's excitation generator (``drive_emulator/control/
+excitation.py``, OD 0x2300), injected at the torque command, for ``duration_s`` at the
+loop period ``Ts``.
 
 Kinds
 -----
 ``multisine``
-    Sum of cosines on FFT bins ``k`` of one period (``f_k = k / (period_samples Ts)``),
-    every bin of ``[f0, f1]`` or a quasi-logarithmic subset (``lines_per_decade``) with
+    Sum of cosines on the FFT bins ``k`` of one period of ``period_samples`` samples
+    (``f_k = k / (period_samples Ts)``), every bin of ``[f0, f1]`` (what the drive
+    generates) or a quasi-logarithmic subset (``lines_per_decade``, tuner-side only) with
     every bin kept near the expected modes (``dense_hz``). Schroeder phases
-    (``phi_k = -pi k (k-1) / L``, low crest factor, deterministic) or seeded uniform
-    random phases. Scaled so that the peak equals ``amplitude``.
+    (``phi_i = -pi i (i-1) / L``, low crest factor) or seeded uniform random phases
+    (``numpy.random.default_rng(seed).uniform(0, 2 pi, L)``). Scaled so that the peak
+    equals ``amplitude``. Repeated ``n_periods`` times: with two or more periods left
+    after ``transient_periods`` the estimator averages period by period, leakage free.
 ``chirp-lin`` / ``chirp-log``
-    One linear / logarithmic sweep ``f0 -> f1`` per period, ``amplitude * sin(phase)``,
-    repeated (a periodic swept sine, also leakage-free on the period's bins).
+    One linear / logarithmic sweep ``f0 -> f1`` over the whole duration,
+    ``amplitude * sin(phase)`` (as the drive's generator does); estimated by Welch.
 
-:func:`excitation_signal` is the reference definition of the injected samples: the drive's
-generator must produce the same numbers, and the master uses it to know what was injected.
-Pure: no I/O.
+Single-period plans (``n_periods == 1``) are estimated by Welch with
+``n_samples // WELCH_SEGMENT_DIVISOR`` samples per segment. Only ``kind``, ``f0``,
+``f1``, ``amplitude``, injection point, duration and seed are objects of 0x2300; a plan
+with ``n_periods > 1``, Schroeder phases or a log sweep also needs the generator's
+``period_s`` / ``phases`` / ``sweep`` settings (:attr:`ExcitationPlan.od_representable`
+tells). :func:`drive_excitation_args` gives the generator's configure() arguments.
+
+:func:`excitation_signal` is the reference definition of the injected samples (the tests
+check it against the drive's generator sample by sample). Pure: no I/O.
 """
 from __future__ import annotations
 
@@ -45,6 +52,8 @@ F1_MAX_FRACTION = 0.9
 MODE_MARGIN = 3.0
 #: relative half width of the all-bins region kept around an expected mode
 DENSE_HALF_WIDTH = 0.3
+#: a single-period record is estimated by Welch with n_samples // this per segment
+WELCH_SEGMENT_DIVISOR = 4
 
 
 def _int_in(name: str, value: Any, lo: int, hi: int) -> int:
@@ -77,9 +86,9 @@ class ExcitationPlan:
     period_samples : int
         Samples of one period; the frequency resolution is ``1/(period_samples Ts)`` [Hz].
     n_periods : int
-        Periods generated (transient ones included).
+        Periods generated (transient ones included); 1 for a chirp (one sweep).
     transient_periods : int
-        Leading periods discarded by the estimator.
+        Leading periods discarded by the per-period estimator (0 for a single period).
     seed : int
         Seed of the random phases (``phase == "random"``); kept for the record otherwise.
     phase : {"schroeder", "random"}
@@ -123,13 +132,18 @@ class ExcitationPlan:
         set_(self, "n_periods", _int_in("n_periods", self.n_periods, 1, 10_000))
         set_(self, "transient_periods",
              _int_in("transient_periods", self.transient_periods, 0, self.n_periods - 1))
+        if self.kind != "multisine" and self.n_periods != 1:
+            raise ConfigError(f"n_periods (={self.n_periods!r}) must be 1 for a "
+                              f"{self.kind}: the drive sweeps once over the duration")
         set_(self, "seed", _int_in("seed", self.seed, 0, 2**63 - 1))
         set_(self, "lines_per_decade",
              _int_in("lines_per_decade", self.lines_per_decade, 0, 100_000))
         amp = require_positive("amplitude", self.amplitude)
         set_(self, "amplitude", amp)
         f_nyq = 0.5 / Ts
-        df = 1.0 / (N * Ts)
+        if not self.is_periodic and self.welch_nperseg < 8:
+            raise ConfigError(f"a single-period record of {self.n_samples} samples is too "
+                              f"short for a Welch estimate (>= {8 * WELCH_SEGMENT_DIVISOR})")
         f0 = require_positive("f0", self.f0)
         f1 = require_positive("f1", self.f1)
         if f1 >= f_nyq:
@@ -137,9 +151,11 @@ class ExcitationPlan:
                               f"{f_nyq:g} Hz of Ts = {Ts:g} s")
         if not f0 < f1:
             raise ConfigError(f"f0 (={f0!r} Hz) must be below f1 (={f1!r} Hz)")
+        df = self.resolution_hz
         if f0 < df * (1.0 - 1e-9):
-            raise ConfigError(f"f0 (={f0!r} Hz) must be >= the resolution {df:g} Hz of one "
-                              f"period ({N} samples at Ts = {Ts:g} s)")
+            raise ConfigError(f"f0 (={f0!r} Hz) must be >= the resolution {df:g} Hz of the "
+                              f"estimate ({self.estimator} over {self.n_samples} samples at "
+                              f"Ts = {Ts:g} s)")
         set_(self, "f0", f0)
         set_(self, "f1", f1)
         dense = tuple(require_positive("dense_hz[]", v) for v in self.dense_hz)
@@ -147,7 +163,7 @@ class ExcitationPlan:
         set_(self, "closed_loop", bool(self.closed_loop))
         if self.kind == "multisine" and self.harmonics().size == 0:
             raise ConfigError(f"band [{f0:g}, {f1:g}] Hz holds no FFT bin of a "
-                              f"{N}-sample period (resolution {df:g} Hz)")
+                              f"{N}-sample period (bin spacing {1.0 / (N * Ts):g} Hz)")
 
     # ------------------------------------------------------------------ views
     @property
@@ -161,16 +177,42 @@ class ExcitationPlan:
         return self.n_samples * self.Ts
 
     @property
+    def is_periodic(self) -> bool:
+        """At least two periods remain after the transient: per-period averaging."""
+        return self.n_periods - self.transient_periods >= 2
+
+    @property
+    def estimator(self) -> str:
+        """``"periodic"`` or ``"welch"``: how :func:`tuner.design.ident.estimate_frf`
+        treats this plan's record."""
+        return "periodic" if self.is_periodic else "welch"
+
+    @property
+    def welch_nperseg(self) -> int:
+        """Welch segment length of a single-period plan [samples]."""
+        return self.n_samples // WELCH_SEGMENT_DIVISOR
+
+    @property
     def resolution_hz(self) -> float:
-        """Bin spacing of one period [Hz]."""
-        return 1.0 / (self.period_samples * self.Ts)
+        """Frequency resolution of the estimate [Hz]: one period, or one Welch segment."""
+        n = self.period_samples if self.is_periodic else self.welch_nperseg
+        return 1.0 / (n * self.Ts)
+
+    @property
+    def od_representable(self) -> bool:
+        """The plan needs only the objects of 0x2300 (type, band, amplitude, point,
+        duration, seed): a single random-phase multisine period or a linear chirp."""
+        if self.kind == "multisine":
+            return (self.n_periods == 1 and self.phase == "random"
+                    and self.lines_per_decade == 0)
+        return self.kind == "chirp-lin"
 
     def harmonics(self) -> np.ndarray:
         """FFT bin indices (of one period) that carry excitation, ascending.
 
-        For a chirp: every bin of ``[f0, f1]`` (its energy is spread over them).
+        For a chirp: every bin of ``[f0, f1]`` of the record (its energy is spread).
         """
-        N, df = self.period_samples, self.resolution_hz
+        N, df = self.period_samples, 1.0 / (self.period_samples * self.Ts)
         k0 = max(1, math.ceil(self.f0 / df - 1e-9))
         k1 = min(N // 2 - 1, math.floor(self.f1 / df + 1e-9))
         if k1 < k0:
@@ -198,20 +240,25 @@ class ExcitationPlan:
         d["dense_hz"] = list(self.dense_hz)
         d["duration_s"] = self.duration_s
         d["n_lines"] = int(self.harmonics().size)
+        d["estimator"] = self.estimator
+        d["od_representable"] = self.od_representable
         return d
 
 
 def plan_excitation(Ts: float, record_samples: int, plant_kind: str, amplitude: float, *,
-                    kind: str = "multisine", n_periods: int = 4, transient_periods: int = 1,
+                    kind: str = "multisine", n_periods: int | None = None,
+                    transient_periods: int | None = None,
                     band: tuple[float, float] | None = None,
                     modes_hz: Sequence[float] = (), lines_per_decade: int = 0,
                     phase: str = "schroeder", seed: int = 0) -> ExcitationPlan:
     """Choose band and signal parameters from the loop rate and the recorder size.
 
-    One period is ``record_samples // n_periods`` samples (the recorder holds the whole
-    experiment). Default band: from two bins of one period (``2/(period Ts)``) up to
-    ``0.25`` of Nyquist, widened so that it reaches a factor 3 above every expected mode
-    (never above ``0.9`` Nyquist).
+    The recorder holds the whole experiment: ``record_samples`` samples. A multisine has
+    ``n_periods`` (default 4) periods of ``record_samples // n_periods`` samples, the
+    first ``transient_periods`` (default 1, 0 for a single period) discarded; a chirp
+    sweeps once over the record. Default band: from two resolution steps of the estimate
+    (:attr:`ExcitationPlan.resolution_hz`) up to 0.25 of Nyquist, widened so that it
+    reaches a factor 3 above every expected mode (never above 0.9 Nyquist).
 
     Parameters
     ----------
@@ -225,8 +272,8 @@ def plan_excitation(Ts: float, record_samples: int, plant_kind: str, amplitude: 
     amplitude : float
         Peak torque command of the excitation [input unit].
     kind : {"multisine", "chirp-lin", "chirp-log"}
-    n_periods, transient_periods : int
-        Periods in the record; leading ones discarded (>= 2 periods must remain averaged).
+    n_periods, transient_periods : int, optional
+        Multisine periods in the record and leading ones discarded.
     band : (float, float), optional
         Explicit band ``(f0, f1)`` [Hz]; checked, not widened.
     modes_hz : sequence of float
@@ -251,14 +298,25 @@ def plan_excitation(Ts: float, record_samples: int, plant_kind: str, amplitude: 
     Ts = require_positive("Ts", Ts)
     record_samples = _int_in("record_samples", record_samples, 64, 1 << 28)
     _choice("plant_kind", plant_kind, PLANT_KINDS)
-    n_periods = _int_in("n_periods", n_periods, 2, 10_000)
-    transient_periods = _int_in("transient_periods", transient_periods, 0, n_periods - 2)
+    _choice("kind", kind, KINDS)
+    if kind == "multisine":
+        n_periods = _int_in("n_periods", 4 if n_periods is None else n_periods, 1, 10_000)
+    elif n_periods not in (None, 1):
+        raise ConfigError(f"n_periods (={n_periods!r}) must be 1 for a {kind}: one sweep "
+                          "over the record")
+    else:
+        n_periods = 1
+    if transient_periods is None:
+        transient_periods = 1 if n_periods >= 3 else 0
+    transient_periods = _int_in("transient_periods", transient_periods, 0,
+                                max(0, n_periods - 2) if n_periods > 1 else 0)
     N = record_samples // n_periods
     if N < 8:
         raise ConfigError(f"record_samples (={record_samples}) too short for n_periods "
                           f"(={n_periods}): one period would be {N} < 8 samples")
     f_nyq = 0.5 / Ts
-    df = 1.0 / (N * Ts)
+    periodic = n_periods - transient_periods >= 2
+    df = 1.0 / ((N if periodic else (N * n_periods) // WELCH_SEGMENT_DIVISOR) * Ts)
     modes = tuple(require_positive("modes_hz[]", v) for v in modes_hz)
     if band is not None:
         try:
@@ -321,3 +379,25 @@ def excitation_period(plan: ExcitationPlan) -> np.ndarray:
 def excitation_signal(plan: ExcitationPlan) -> np.ndarray:
     """The whole injected signal: one period tiled ``plan.n_periods`` times."""
     return np.tile(excitation_period(plan), plan.n_periods)
+
+
+def drive_excitation_args(plan: ExcitationPlan) -> dict[str, Any]:
+    """Keyword arguments of the drive generator's ``configure()`` for this plan.
+
+    ``kind``, ``f0``, ``f1``, ``amplitude``, ``point``, ``duration_s`` and ``seed`` are
+    objects of 0x2300; ``sweep``, ``phases`` and ``period_s`` are generator settings that
+    0x2300 does not carry (see :attr:`ExcitationPlan.od_representable`).
+
+    Raises
+    ------
+    ConfigError
+        A thinned multisine grid (``lines_per_decade > 0``): the drive excites every bin.
+    """
+    if plan.kind == "multisine" and plan.lines_per_decade:
+        raise ConfigError(f"lines_per_decade (={plan.lines_per_decade}) must be 0 for the "
+                          "drive's generator, which excites every bin of the band")
+    return {"kind": "multisine" if plan.kind == "multisine" else "chirp",
+            "f0": plan.f0, "f1": plan.f1, "amplitude": plan.amplitude,
+            "point": plan.injection, "duration_s": plan.duration_s, "seed": plan.seed,
+            "sweep": "log" if plan.kind == "chirp-log" else "linear",
+            "phases": plan.phase, "period_s": plan.period_samples * plan.Ts}

@@ -351,8 +351,12 @@ def estimate_frf_periodic(u: Any, y: Any, Ts: float, period_samples: int, *,
 
 def estimate_frf(plan: ExcitationPlan, u: Any, y: Any, *, r: Any | None = None
                  ) -> FrfEstimate:
-    """Per-period FRF estimate on the excited lines of ``plan``.
+    """FRF of the record of an experiment run with ``plan``.
 
+    A periodic plan (:attr:`ExcitationPlan.is_periodic`) is estimated per period on its
+    excited lines (:func:`estimate_frf_periodic`); a single-period multisine or a chirp by
+    Welch (:func:`estimate_frf_welch`, Hann window, 50 % overlap,
+    ``plan.welch_nperseg`` samples per segment) over ``[plan.f0, plan.f1]``.
     With ``plan.closed_loop`` the injected excitation ``r`` is required (instrument);
     ``r`` may also be given in open loop (then ``S_ry/S_ru`` as well).
 
@@ -368,9 +372,12 @@ def estimate_frf(plan: ExcitationPlan, u: Any, y: Any, *, r: Any | None = None
     if plan.closed_loop and r is None:
         raise ConfigError("r (the injected excitation) is required for a closed-loop "
                           "plan: H1 = S_uy/S_uu is biased in closed loop")
-    return estimate_frf_periodic(ua, y, plan.Ts, plan.period_samples,
-                                 transient_periods=plan.transient_periods,
-                                 harmonics=plan.harmonics(), r=r)
+    if plan.is_periodic:
+        return estimate_frf_periodic(ua, y, plan.Ts, plan.period_samples,
+                                     transient_periods=plan.transient_periods,
+                                     harmonics=plan.harmonics(), r=r)
+    return estimate_frf_welch(ua, y, plan.Ts, nperseg=plan.welch_nperseg, overlap=0.5,
+                              window="hann", r=r, band=(plan.f0, plan.f1))
 
 
 def estimate_frf_welch(u: Any, y: Any, Ts: float, *, nperseg: int, overlap: float = 0.5,
