@@ -108,11 +108,11 @@ def to_z(s_poles: np.ndarray, Ts: float) -> np.ndarray:
 def sort_poles(p: np.ndarray) -> np.ndarray:
     """Deterministic order: complex pairs first (larger |imag| first, +imag before -imag),
     then real poles in descending order. Numerically real entries become exactly real."""
-    p = np.asarray(p, dtype=complex).copy()
-    scale = max(1.0, float(np.max(np.abs(p)))) if p.size else 1.0
-    p.imag[np.abs(p.imag) < 1e-13 * scale] = 0.0
-    cplx = [x for x in p if x.imag != 0.0]
-    real = [x for x in p if x.imag == 0.0]
+    vals = np.asarray(p, dtype=complex).ravel().tolist()     # python complex: fast
+    scale = max([1.0] + [abs(x) for x in vals])
+    tiny = 1e-13 * scale
+    cplx = [x for x in vals if abs(x.imag) >= tiny]
+    real = [complex(x.real, 0.0) for x in vals if abs(x.imag) < tiny]
     cplx.sort(key=lambda x: (-abs(x.imag), -x.real, -x.imag))
     real.sort(key=lambda x: -x.real)
     return np.array(cplx + real, dtype=complex)

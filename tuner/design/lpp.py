@@ -48,16 +48,17 @@ def real_poly(roots: Sequence[complex] | np.ndarray) -> np.ndarray:
     DesignError
         If the roots are not closed under conjugation (complex coefficients).
     """
-    r = np.asarray(roots, dtype=complex).ravel()
-    c = np.zeros(r.size + 1, dtype=complex)
-    c[0] = 1.0
-    for k, x in enumerate(r):                 # c <- c * (z - x)
-        c[1:k + 2] -= x * c[:k + 1]
-    scale = max(1.0, float(np.max(np.abs(c))))
-    if float(np.max(np.abs(c.imag))) > 1e-9 * scale:
-        raise DesignError(f"assigned poles (={r.tolist()!r}) must be real or come in "
+    r = np.asarray(roots, dtype=complex).ravel().tolist()     # python complex: fast
+    c = [1.0 + 0j]
+    for x in r:                                               # c <- c * (z - x)
+        c.append(0j)
+        for i in range(len(c) - 1, 0, -1):
+            c[i] -= x * c[i - 1]
+    scale = max(1.0, max(abs(v) for v in c))
+    if max(abs(v.imag) for v in c) > 1e-9 * scale:
+        raise DesignError(f"assigned poles (={r!r}) must be real or come in "
                           "complex-conjugate pairs")
-    return c.real.copy()
+    return np.array([v.real for v in c])
 
 
 def _as_poly(name: str, c: Sequence[float] | np.ndarray) -> np.ndarray:
