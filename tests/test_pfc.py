@@ -232,3 +232,70 @@ def test_crashed_solver_is_an_exception(monkeypatch):
     monkeypatch.setattr(cp.Problem, "solve", boom)
     with pytest.raises(PFCSolverError, match="simulated crash"):
         PFCDesigner("conventional").design(*GP, *GR, *paper_initial_pfc(6.371))
+
+
+def _check_witness(r, gp):
+    """Re-evaluate the certifying LMIs from the witness, independently of the designer."""
+    w = r.witness
+    P = np.array(w.P)
+    assert np.all(np.linalg.eigvalsh(P) > 0)
+    na = np.polyadd(np.polymul(gp[0], r.den), np.polymul(r.num, gp[1]))[::-1]   # ascending
+    m = na.size - 1
+    pw = w.omega ** np.arange(m + 1)
+    row = np.array(w.row)
+    if w.form == "descriptor":
+        # row is na(omega sigma) up to a positive factor (Eq. 31)
+        ratio = row / (na * pw)
+        assert np.all(ratio > 0) and ratio == pytest.approx(ratio[0], rel=1e-9)
+        k = m + 1
+        E = np.eye(k)
+        E[-1, -1] = 0
+        A = np.eye(k, k, 1)
+        A[-1] = row
+        e = np.eye(k)[-1]
+        X = P @ E.T + w.s_D * np.outer(e, e)
+        L = A @ X + X.T @ A.T                       # Eq. 32
+        assert w.s_D < 0                            # PFC.md: s_D comes out negative
+    else:
+        assert row == pytest.approx((na * pw)[:m] / (na[m] * pw[m]), rel=1e-9)
+        A = np.eye(m, m, 1)
+        A[-1] = -row
+        L = P @ A + A.T @ P                         # Eq. 16
+    assert np.max(np.linalg.eigvalsh(L)) < 0
+    Pf = np.array(w.P_f)
+    n = len(r.den) - 1
+    assert np.array(w.row_f) == pytest.approx(np.array(r.den[::-1][:n]) * w.omega ** (np.arange(n) - n))
+    Af = np.eye(n, n, 1)
+    Af[-1] = -np.array(w.row_f)
+    assert np.all(np.linalg.eigvalsh(Pf) > 0)
+    assert np.max(np.linalg.eigvalsh(Pf @ Af + Af.T @ Pf)) < 0   # Eq. 29/37
+
+
+def test_witness_certifies_descriptor(descriptor):
+    _check_witness(descriptor, GP)
+
+
+def test_witness_certifies_conventional():
+    _check_witness(design("conventional", 6.371, max_iterations=10), GP)
+
+
+@pytest.mark.parametrize("method", ["descriptor", "conventional"])
+def test_active_constraint_constrained_optimum(method):
+    # desired model Gp + 2/(s - 0.5): the unconstrained fit is the unstable PFC
+    # 2/(s - 0.5); the iteration must stay certified and reach the boundary optimum
+    gp = ([1.0], [1.0, 2.0, 1.0])
+    gr = (np.polyadd([1.0, -0.5], [2.0, 4.0, 2.0]), np.polymul([1.0, 2.0, 1.0], [1, -0.5]))
+    f = np.logspace(-2, 1, 12)
+    H, g = frequency_data(*gp, *gr, [1.0, 1.0], f, 1)
+    assert least_squares_pfc(H, g) == pytest.approx([-0.5, 2.0])   # a_0 < 0: unstable
+    r = PFCDesigner(method, max_iterations=300, shortcut=True).design(*gp, *gr, [2.0],
+                                                                       [1.0, 1.0], freqs_hz=f)
+    assert r.method == method                         # closed form refused, iterated
+    assert r.certificate.holds and r.status == "converged"
+    _check_witness(r, gp)
+    if method == "descriptor":
+        # boundary optimum: a_0 -> 0 with the best b_0 for it (1-D least squares)
+        h, rr = H[:, 1], g
+        b0 = -(h @ rr) / (h @ h)
+        J_bound = float(np.sum((rr + h * b0) ** 2))
+        assert r.J == pytest.approx(J_bound, rel=1e-3) and r.J >= J_bound

@@ -41,7 +41,7 @@ __all__ = [
     "PFCSolverError", "ASPRCertificate", "SolverStats", "PFCResult", "PFCDesigner",
     "frequency_data", "pfc_cost", "fitting_rate", "least_squares_pfc", "mizumoto_pfc",
     "augmented_numerator", "aspr_certificate", "steady_state_offset", "analytic_centre",
-    "MizumotoPFC",
+    "MizumotoPFC", "LMIWitness",
 ]
 
 # ----------------------------------------------------------------- paper inputs
@@ -477,6 +477,27 @@ class ASPRCertificate:
 
 
 @dataclass(frozen=True)
+class LMIWitness:
+    """The matrices that certify the solution, for re-evaluation in numpy.
+
+    With ``sigma = s / omega``: ``row`` are the coefficients (ascending) of the scaled
+    augmented numerator used in the minimum-phase LMI, ``row[i] = na_i omega^i / kappa``
+    for the descriptor form (last row of A_D, Eq. 31; kappa > 0) or the monic
+    ``na_i omega^(i - m_a) / b_am`` (i < m_a) of the Lyapunov form (Eq. 15); ``P`` is
+    P_D (with ``s_D``) or P_a. ``row_f`` (monic ``a_i omega^(i - n)``) and ``P_f`` certify
+    the PFC's stability (Eq. 25/29).
+    """
+
+    form: str
+    omega: float
+    row: tuple[float, ...]
+    P: tuple[tuple[float, ...], ...]
+    s_D: float
+    row_f: tuple[float, ...]
+    P_f: tuple[tuple[float, ...], ...]
+
+
+@dataclass(frozen=True)
 class SolverStats:
     """Statistics of the Step-4 solves (Clarabel through cvxpy)."""
 
@@ -534,6 +555,7 @@ class PFCResult:
     offset_ratio: float
     message: str = ""
     t_history: tuple[float, ...] = ()
+    witness: LMIWitness | None = None
 
 
 def aspr_certificate(gp_num: Sequence[float], gp_den: Sequence[float],
@@ -1051,10 +1073,21 @@ class PFCDesigner:
                 statuses, solver_iters, solve_secs, setup_seconds, newton, t_start,
                 t_hist: Sequence[float] = ()) -> PFCResult:
         num, den = _pfc_from_x(x, su.n)
+        witness = None
         if y_a is None or y_f is None:
             lm, lf, pm = float("nan"), float("nan"), float("nan")
         else:
             lm, lf, pm = self._lmi_values(su, x, y_a, y_f)
+            desc = self.method == "descriptor"
+            k = su.m_a + 1 if desc else su.m_a
+            P = _smat(y_a[:-1] if desc else y_a, k)
+            witness = LMIWitness(
+                "descriptor" if desc else "lyapunov", su.omega,
+                tuple(float(v) for v in self._na_scaled(su, x)),
+                tuple(tuple(float(v) for v in r) for r in P),
+                float(y_a[-1]) if desc else float("nan"),
+                tuple(float(v) for v in self._df_scaled(su, x)),
+                tuple(tuple(float(v) for v in r) for r in _smat(y_f, su.n)))
         cert = aspr_certificate(gp[0], gp[1], num, den, lm, lf, pm)
         stats = SolverStats("CLARABEL", len(statuses), solve_secs, setup_seconds,
                             solver_iters, newton, tuple(statuses))
@@ -1066,7 +1099,7 @@ class PFCDesigner:
                          J_hist[-1], tuple(J_hist), iterations, status,
                          fitting_rate(gp[0], gp[1], num, den, gr[0], gr[1]), cert, stats,
                          time.perf_counter() - t_start, offset, message,
-                         tuple(t_hist))
+                         tuple(t_hist), witness)
 
 
 class _InfeasibleStart(DesignError):
