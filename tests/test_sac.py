@@ -163,3 +163,12 @@ def test_reference_model_eq49():
 def test_loop_rejects_bad_ts(params):
     with pytest.raises(ConfigError, match="Ts"):
         SACLoop(params, 0.0)
+
+
+def test_ideal_derivative_is_close_to_the_filtered_one(params):
+    # tau = 0: the PD loop of Eq. 41's model (ideal derivative); tau = 1 ms barely differs
+    plant = PADDLE_VARIANTS["P2"]
+    a = simulate_sac_continuous(params, plant, 5.0, tau=0.0)
+    b = simulate_sac_continuous(params, plant, 5.0, tau=1e-3)
+    assert np.linalg.norm(a.y_p - b.y_p) / np.linalg.norm(b.y_p) < 0.01
+    assert np.linalg.norm(a.u_p - b.u_p) / np.linalg.norm(b.u_p) < 0.02

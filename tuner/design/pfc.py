@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, replace
 from typing import Sequence
 
 import numpy as np
@@ -539,6 +539,8 @@ class PFCResult:
     message : str
     t_history : tuple of float
         Wall time since the start of the design at each entry of ``J_history`` [s].
+    witness : LMIWitness or None
+        P matrices and scaled rows that certify the solution (None if not evaluated).
     """
 
     method: str
@@ -607,7 +609,6 @@ class _Setup:
     omega: float
     kappa: float           # descriptor row normaliser
     b_lead: float | None   # conventional: fixed b_am
-    extra: dict = field(default_factory=dict)
 
 
 class PFCDesigner:
@@ -1023,7 +1024,6 @@ class PFCDesigner:
         res = self._finish(gp, gr, su, x, x0, [float(r @ r), float(r1 @ r1)], 0, "converged",
                            "closed-form least-squares point is feasible, hence optimal",
                            y_a, y_f, [], 0, 0.0, 0.0, 0, t_start)
-        from dataclasses import replace
         return replace(res, method="closed-form")
 
     @staticmethod
