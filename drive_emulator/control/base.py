@@ -14,10 +14,10 @@ a controller. Two kinds exist:
   plugs in here: a module that calls :func:`register_structure` with a
   :class:`Structure` whose ``build`` returns such an object (``kind = "sample"``).
 
-Anti-windup: each realisation carries ``L_aw``; after saturation the stepper adds
-``L_aw * (u_applied - u)`` to the controller state (back-calculation with tracking time
-Ts, i.e. the integrator is clamped so that it holds exactly the saturated command).
-When the command is not saturated the correction is zero, so the loop stays linear.
+Anti-windup: integrator clamping (conditional integration). Each realisation marks its
+integrator states in ``hold``; in a sample whose command is saturated those states keep
+their value instead of integrating. When the command is not saturated nothing changes,
+so the loop stays linear (the condition of the block-wise fast path).
 """
 from __future__ import annotations
 
@@ -41,8 +41,8 @@ class LinearRealization:
     Attributes
     ----------
     Ac : (nc, nc) array;  Bc : (nc, 3) array;  Cc : (nc,) array;  Dc : (3,) array
-    L_aw : (nc,) array
-        Anti-windup injection of ``u_applied - u``.
+    hold : (nc,) array of 0/1
+        Integrator states, held during a saturated sample (anti-windup).
     fb_num, fb_den : arrays
         Feedback transfer function C(z) = -U(z)/Y(z), descending powers of z, for the
         characteristic polynomial (Eq. 8).
@@ -52,7 +52,7 @@ class LinearRealization:
     Bc: np.ndarray
     Cc: np.ndarray
     Dc: np.ndarray
-    L_aw: np.ndarray
+    hold: np.ndarray
     fb_num: np.ndarray
     fb_den: np.ndarray
 

@@ -56,14 +56,14 @@ def pd_realization(pd: MinorPD, Ts: float) -> LinearRealization:
     # -u/y = kp + kd b (z - 1)/(z - a)
     fb_num = np.polyadd(pd.kp * np.array([1.0, -a]), pd.kd * b * np.array([1.0, -1.0]))
     fb_den = np.array([1.0, -a])
-    return LinearRealization(Ac=Ac, Bc=Bc, Cc=Cc, Dc=Dc, L_aw=np.zeros(2), fb_num=fb_num,
+    return LinearRealization(Ac=Ac, Bc=Bc, Cc=Cc, Dc=Dc, hold=np.zeros(2), fb_num=fb_num,
                              fb_den=fb_den)
 
 
 def cascade(outer: LinearRealization, pd: MinorPD, Ts: float) -> LinearRealization:
     """Outer controller (output u_p) followed by the minor PD loop, as one realisation.
 
-    Anti-windup of the outer integrator is scaled by 1/kp (u_p moves u by kp).
+    The outer integrators stay the clamped ones (anti-windup).
     """
     inner = pd_realization(pd, Ts)
     no, ni = outer.n_states, inner.n_states
@@ -80,7 +80,7 @@ def cascade(outer: LinearRealization, pd: MinorPD, Ts: float) -> LinearRealizati
     B = np.vstack([outer.Bc, Bi_w + np.outer(Bi_v, outer.Dc)])
     C = np.r_[Di_v * outer.Cc, inner.Cc]
     D = Di_w + Di_v * outer.Dc
-    L = np.r_[outer.L_aw / Di_v, np.zeros(ni)]
+    hold = np.r_[outer.hold, np.zeros(ni)]
     num, den = signal.ss2tf(A, B[:, 1:2], C.reshape(1, -1), np.array([[D[1]]]))
-    return LinearRealization(Ac=A, Bc=B, Cc=C, Dc=D, L_aw=L, fb_num=-np.asarray(num[0]),
+    return LinearRealization(Ac=A, Bc=B, Cc=C, Dc=D, hold=hold, fb_num=-np.asarray(num[0]),
                              fb_den=np.asarray(den, dtype=float))

@@ -10,8 +10,7 @@ trapezoidal integrator, backward-difference derivative. Realisation with states
     D[k] = (Kd / T) ((1 - beta)(r[k] - r[k-1]) - (y[k] - y[k-1]))
     u[k] = Kp (I[k] + (1 - alpha) r[k] - y[k] + D[k])
 
-Anti-windup: back-calculation into I with gain 1/Kp (I is clamped so that u equals the
-applied command). The derivative uses the signals, not (1 - beta) r - y, so a new alpha /
+Anti-windup: integrator clamping, I is held in a sample whose command is saturated. The derivative uses the signals, not (1 - beta) r - y, so a new alpha /
 beta takes over without a derivative kick.
 """
 from __future__ import annotations
@@ -51,12 +50,12 @@ def build(params: Mapping[str, float], Ts: float) -> LinearRealization:
     Dc = Kp * np.array([h + 1.0 - alpha + g * (1.0 - beta), -h - 1.0 - g, 0.0])
     Ac = np.array([[1.0, h, -h], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
     Bc = np.array([[h, -h, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
-    L_aw = np.array([1.0 / Kp, 0.0, 0.0])
+    hold = np.array([1.0, 0.0, 0.0])
     # C(z) = Kp [h (z+1)/(z-1) + 1 + g (z-1)/z] = Kp [h z(z+1) + z(z-1) + g (z-1)^2]/(z(z-1))
     fb_num = Kp * (h * np.array([1.0, 1.0, 0.0]) + np.array([1.0, -1.0, 0.0])
                    + g * np.array([1.0, -2.0, 1.0]))
     fb_den = np.array([1.0, -1.0, 0.0])
-    return LinearRealization(Ac=Ac, Bc=Bc, Cc=Cc, Dc=Dc, L_aw=L_aw, fb_num=fb_num,
+    return LinearRealization(Ac=Ac, Bc=Bc, Cc=Cc, Dc=Dc, hold=hold, fb_num=fb_num,
                              fb_den=fb_den)
 
 

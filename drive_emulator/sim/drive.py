@@ -73,7 +73,7 @@ from protocol.plant import PlantModel
 __all__ = ["DriveConfig", "ServoDrive", "CycleResult"]
 
 BASE_SIGNALS = ("reference", "position", "error", "command", "plant_input", "excitation")
-FAST_WINDOW = 16384   # samples per fast-path attempt
+FAST_WINDOW = 2048    # samples per fast-path attempt (small: stays in single-threaded BLAS)
 SLOW_SPAN = 1024      # samples on the exact kernel after a saturation
 
 
@@ -114,6 +114,9 @@ class DriveConfig:
     minor_pd : bool or MinorPD
         Paddle minor PD loop inside the drive (True: kp, kd of the plant's catalog
         parameters, tau = 1 ms).
+    fast_path : bool
+        Allow the block-wise LTI path (False: every sample on the exact kernel; the
+        results agree to rounding, this is for verification).
     """
 
     plant: str | PlantModel = "lens"
@@ -131,6 +134,7 @@ class DriveConfig:
     seed: int = 0
     nominal: PlantModel | None = None
     minor_pd: bool | MinorPD = False
+    fast_path: bool = True
 
 
 @dataclass(frozen=True)
@@ -187,6 +191,9 @@ class ServoDrive:
         self.cycle_ratio = _int_in("cycle_ratio", cfg.cycle_ratio, 1, 1_000_000)
         self.plant_model = model
         self.plant: DiscretePlant = discretize_zoh(model, Ts)
+        if n == 0 and self.plant.Dd[0, 0] != 0.0:
+            raise ConfigError("a plant with direct feedthrough (D != 0) needs delay_samples "
+                              ">= 1 (otherwise the loop is algebraic)")
         self._nominal_torque = nominal.with_timing(Ts=Ts, delay_samples=n)
         nd = discretize_zoh(self._nominal_torque, Ts)
         self._nom_num, self._nom_den = nd.tf(0)
@@ -335,8 +342,7 @@ class ServoDrive:
         self._compiled.clear()
         if isinstance(ctrl, LinearRealization):
             if not same or self._xc.size != ctrl.n_states:
-                last = self._last.get("command", 0.0) if self._enabled else 0.0
-                self._xc = ctrl.L_aw * last if np.any(ctrl.L_aw) else np.zeros(ctrl.n_states)
+                self._xc = np.zeros(ctrl.n_states)
             self._real = ctrl
             self._ctrl = ctrl
         else:
@@ -345,7 +351,7 @@ class ServoDrive:
             self._ctrl = ctrl
             self._real = pd_realization(self._pd, self.Ts) if self._pd is not None else \
                 LinearRealization(Ac=np.zeros((0, 0)), Bc=np.zeros((0, 3)), Cc=np.zeros(0),
-                                  Dc=np.array([0.0, 0.0, 1.0]), L_aw=np.zeros(0),
+                                  Dc=np.array([0.0, 0.0, 1.0]), hold=np.zeros(0),
                                   fb_num=np.zeros(1), fb_den=np.ones(1))
             if self._xc.size != self._real.n_states or not same:
                 self._xc = np.zeros(self._real.n_states)
@@ -514,16 +520,18 @@ class ServoDrive:
         npl, n = self.plant.n_states, self.delay_samples
         self._xp = np.array(x[:npl], dtype=float)
         self._dl = np.array(x[npl:npl + n], dtype=float)
-        self._xc = np.array(x[npl + n:], dtype=float)
+        if self._enabled:      # a disabled drive runs without controller states
+            self._xc = np.array(x[npl + n:], dtype=float)
 
     def _run(self, ref: np.ndarray, exc: np.ndarray | None, noise: np.ndarray | None,
              external: bool) -> np.ndarray:
         n = ref.size
         nz = 3 + len(self.output_names)
         Z = np.empty((n, nz))
-        x = np.r_[self._xp, self._dl, self._xc]
+        x = np.r_[self._xp, self._dl, self._xc] if self._enabled else \
+            np.r_[self._xp, self._dl]
         lim = self._limit
-        fast_ok = not external and self._res is None
+        fast_ok = self.config.fast_path and not external and self._res is None
         pos = 0
         if fast_ok:
             cols = [ref]

@@ -8,7 +8,7 @@ One servo sample k (the order every path implements)::
     uc   = Cc xc + Dc [r, ym, v]               controller (v: output of a per-sample law)
     u    = uc + exc[k]                         torque-point excitation
     cmd  = clip(u, -limit, limit)              torque saturation
-    xc'  = Ac xc + Bc [r, ym, v] + L_aw (cmd - u)      anti-windup (zero when unsaturated)
+    xc'  = Ac xc + Bc [r, ym, v]   (integrator states held when cmd != u: anti-windup)
     xp'  = Ad xp + Bd (up + d)
     delay line shifts in cmd
 
@@ -43,7 +43,7 @@ N_INPUTS = 4  # r, exc, noise, d
 def zero_realization() -> LinearRealization:
     """A controller that outputs 0 (the disabled drive)."""
     return LinearRealization(Ac=np.zeros((0, 0)), Bc=np.zeros((0, 3)), Cc=np.zeros(0),
-                             Dc=np.zeros(3), L_aw=np.zeros(0), fb_num=np.zeros(1),
+                             Dc=np.zeros(3), hold=np.zeros(0), fb_num=np.zeros(1),
                              fb_den=np.ones(1))
 
 
@@ -235,12 +235,11 @@ def build_kernel(plant: DiscretePlant, ctrl: LinearRealization, delay: int,
         a("        u = u + exc[k]")
     if flags.sat:
         a("        if u > hi:")
-        a("            cmd = hi")
+        a("            cmd = hi; sat = True")
         a("        elif u < lo:")
-        a("            cmd = lo")
+        a("            cmd = lo; sat = True")
         a("        else:")
-        a("            cmd = u")
-        a("        aw = cmd - u")
+        a("            cmd = u; sat = False")
     else:
         a("        cmd = u")
     if n == 0:
@@ -254,9 +253,10 @@ def build_kernel(plant: DiscretePlant, ctrl: LinearRealization, delay: int,
             t += [(ctrl.Bc[j, 0], "r"), (ctrl.Bc[j, 1], "ym")]
             if flags.external:
                 t.append((ctrl.Bc[j, 2], "v"))
-            if flags.sat:
-                t.append((ctrl.L_aw[j], "aw"))
-            new.append(_lin(t))
+            expr = _lin(t)
+            if flags.sat and ctrl.hold[j]:
+                expr = f"({Cn[j]} if sat else {expr})"
+            new.append(expr)
         a(f"        {', '.join(Cn)} = {', '.join(new)}")
     if flags.dist:
         a("        pin = up + dist")
