@@ -1,0 +1,223 @@
+"""The thin seam between the CANopen node and the pure servo core.
+
+:class:`DriveCore` is what :class:`~drive_emulator.node.device.DriveNode` uses;
+:class:`ServoDrivePort` implements it on :class:`drive_emulator.sim.drive.ServoDrive`
+(the emulator core, owned elsewhere) without changing it. The adapter only translates:
+CANopen codes (integers in the object dictionary) to the core's names ("chirp",
+"torque", "move"), the recorder's states to :class:`protocol.od.RecorderState`, the
+recorder's arrays to :class:`protocol.codecs.RecorderData`, and exposes the simulated
+plant's catalog name, variant and physical parameters.
+"""
+from __future__ import annotations
+
+from dataclasses import replace
+from typing import Any, Callable, Mapping, Protocol, Sequence
+
+import numpy as np
+
+from drive_emulator.control.excitation import KINDS, POINTS
+from drive_emulator.sim.drive import CycleResult, DriveConfig, ServoDrive
+from drive_emulator.sim.recorder import TRIGGERS
+from drive_emulator.sim.recorder import RecorderState as CoreRecorderState
+from protocol.codecs import RecorderData
+from protocol.errors import ConfigError
+from protocol.od import ExcitationKind, InjectionPoint, RecorderState, RecorderTrigger
+from protocol.plant import PlantModel
+
+
+class RecorderCore(Protocol):
+    state_code: int
+    captured: int
+
+    def configure(self, signals: Sequence[str], length: int, decimation: int,
+                  trigger: int) -> None: ...
+
+    def arm(self) -> None: ...
+
+    def stop(self) -> None: ...
+
+    def capture(self) -> RecorderData | None: ...
+
+
+class ExcitationCore(Protocol):
+    active: bool
+
+    def start(self, kind: int, f0: float, f1: float, amplitude: float, point: int,
+              duration_s: float, seed: int) -> None: ...
+
+    def stop(self) -> None: ...
+
+
+class DriveCore(Protocol):
+    """What the node needs from a drive (see :class:`ServoDrivePort`)."""
+
+    Ts: float
+    cycle_ratio: int
+    delay_samples: int
+    structure: str
+    sample_index: int
+    enabled: bool
+    nominal_model: PlantModel
+    plant_name: str
+    plant_variant: str
+    plant_param_names: tuple[str, ...]
+    plant_param_values: tuple[float, ...]
+    active_params: Mapping[str, float] | None
+    has_params: bool
+    move_done: bool
+    recorder: RecorderCore
+    excitation: ExcitationCore
+
+    def param_names(self) -> tuple[str, ...]: ...
+
+    def validate_params(self, params: Mapping[str, float]) -> None: ...
+
+    def apply_params(self, params: Mapping[str, float]) -> None: ...
+
+    def set_position_setpoint(self, x: float) -> None: ...
+
+    def start_move(self, target: float, v_max: float, a_max: float) -> None: ...
+
+    def quick_stop(self, decel: float) -> None: ...
+
+    def advance_cycle(self) -> CycleResult: ...
+
+
+DriveFactory = Callable[[Mapping[str, float]], DriveCore]
+
+_REC_STATE = {CoreRecorderState.IDLE: RecorderState.IDLE,
+              CoreRecorderState.ARMED: RecorderState.ARMED,
+              CoreRecorderState.TRIGGERED: RecorderState.RECORDING,
+              CoreRecorderState.DONE: RecorderState.DONE}
+
+
+class _RecorderPort:
+    def __init__(self, drive: ServoDrive) -> None:
+        self._d = drive
+
+    @property
+    def state_code(self) -> int:
+        return int(_REC_STATE[self._d.recorder.state])
+
+    @property
+    def captured(self) -> int:
+        r = self._d.recorder
+        return int(r.count) if r.length else 0
+
+    def configure(self, signals: Sequence[str], length: int, decimation: int,
+                  trigger: int) -> None:
+        try:
+            trig = TRIGGERS[RecorderTrigger(trigger)]
+        except (ValueError, IndexError) as err:
+            raise ConfigError(f"recorder trigger (={trigger}) must be 0 now, 1 move, "
+                              "2 excitation") from err
+        self._d.recorder.configure(tuple(signals), int(length), int(decimation), trig)
+
+    def arm(self) -> None:
+        self._d.arm_recorder()
+
+    def stop(self) -> None:
+        self._d.recorder.disarm()
+
+    def capture(self) -> RecorderData | None:
+        r = self._d.recorder
+        if not r.length or r.count == 0:
+            return None
+        data = r.data()
+        idx = data.pop("sample_index")
+        cols = np.column_stack([data[s] for s in r.signals])
+        return RecorderData(tuple(r.signals), self._d.Ts * r.decimation, int(idx[0]), cols)
+
+
+class _ExcitationPort:
+    def __init__(self, drive: ServoDrive) -> None:
+        self._d = drive
+
+    @property
+    def active(self) -> bool:
+        return bool(self._d.excitation.active)
+
+    def start(self, kind: int, f0: float, f1: float, amplitude: float, point: int,
+              duration_s: float, seed: int) -> None:
+        try:
+            k = KINDS[ExcitationKind(kind) - 1]
+            p = POINTS[InjectionPoint(point)]
+        except (ValueError, IndexError) as err:
+            raise ConfigError(f"excitation type (={kind}) must be 1 chirp or 2 multisine, "
+                              f"injection point (={point}) 0 torque or 1 reference") from err
+        self._d.excitation.configure(kind=k, f0=f0, f1=f1, amplitude=amplitude, point=p,
+                                     duration_s=duration_s, seed=seed)
+        self._d.excitation.start()
+
+    def stop(self) -> None:
+        self._d.excitation.stop()
+
+
+class ServoDrivePort:
+    """:class:`DriveCore` on a :class:`ServoDrive` (delegation, no behaviour of its own)."""
+
+    def __init__(self, drive: ServoDrive) -> None:
+        self.core = drive
+        self.recorder = _RecorderPort(drive)
+        self.excitation = _ExcitationPort(drive)
+        cfg = drive.config
+        self.plant_name = cfg.plant if isinstance(cfg.plant, str) else cfg.plant.name
+        self.plant_variant = cfg.variant or drive.plant_model.variant or ""
+        params = dict(drive.plant_model.params)
+        self.plant_param_names = tuple(params)
+        self.plant_param_values = tuple(float(v) for v in params.values())
+
+    # plain delegation
+    Ts = property(lambda self: self.core.Ts)
+    cycle_ratio = property(lambda self: self.core.cycle_ratio)
+    delay_samples = property(lambda self: self.core.delay_samples)
+    structure = property(lambda self: self.core.structure)
+    sample_index = property(lambda self: self.core.sample_index)
+    nominal_model = property(lambda self: self.core.nominal_model)
+    active_params = property(lambda self: self.core.active_params)
+    move_done = property(lambda self: self.core.move_done)
+
+    @property
+    def has_params(self) -> bool:
+        return self.core.active_params is not None or self.core.staged_params is not None
+
+    @property
+    def enabled(self) -> bool:
+        return self.core.enabled
+
+    @enabled.setter
+    def enabled(self, on: bool) -> None:
+        self.core.enabled = on
+
+    def param_names(self) -> tuple[str, ...]:
+        return self.core.param_names()
+
+    def validate_params(self, params: Mapping[str, float]) -> None:
+        self.core.validate_params(params)
+
+    def apply_params(self, params: Mapping[str, float]) -> None:
+        self.core.apply_params(params)
+
+    def set_position_setpoint(self, x: float) -> None:
+        self.core.set_position_setpoint(x)
+
+    def start_move(self, target: float, v_max: float, a_max: float) -> None:
+        self.core.start_move(target, v_max, a_max)
+
+    def quick_stop(self, decel: float) -> None:
+        self.core.quick_stop(decel)
+
+    def advance_cycle(self) -> CycleResult:
+        return self.core.advance_cycle()
+
+
+def servo_drive_factory(config: DriveConfig) -> DriveFactory:
+    """A factory building a :class:`ServoDrivePort` from ``config`` with the plant
+    physical-parameter overrides the node holds (0x2001) merged in."""
+
+    def build(overrides: Mapping[str, float]) -> DriveCore:
+        merged: dict[str, Any] = dict(config.overrides)
+        merged.update(overrides)
+        return ServoDrivePort(ServoDrive(replace(config, overrides=merged)))
+
+    return build

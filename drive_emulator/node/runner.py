@@ -1,0 +1,230 @@
+"""The bus edge: python-can in, :class:`DriveNode` frames out, the clock and the pacer.
+
+This is the only module of the node that touches a bus or the clock. One
+:class:`NodeRunner` serves several nodes on one bus (one process can host several
+drives); frames one local node sends are also handed to the other local nodes, as a
+real bus would, and their copies that ``udp_multicast`` echoes back are dropped
+(matched by identifier and data against what this runner sent, each echo consumed
+once), so a node never processes its own frames twice.
+
+Lockstep mode: nothing runs without SYNC (each SYNC runs one cycle in the node).
+Real-time mode: the pacer runs a cycle every ``k * Ts`` of wall clock for every node;
+a cycle that starts more than one period late counts one overrun (0x2400:2) and the
+schedule restarts from now (cycles are skipped, never run in a burst).
+"""
+from __future__ import annotations
+
+import collections
+import threading
+import time
+from dataclasses import dataclass
+from typing import Any, Callable, Iterable, Sequence
+
+import can
+
+from drive_emulator.node.device import DriveNode, Frame
+from protocol.errors import ConfigError
+from protocol.od import DEFAULT_UDP_GROUP, DEFAULT_UDP_PORT
+
+INTERFACES = ("udp_multicast", "virtual", "socketcan")
+
+
+@dataclass(frozen=True)
+class BusConfig:
+    """Which CAN bus to open.
+
+    Parameters
+    ----------
+    interface : str
+        ``udp_multicast`` (default, a loopback multicast group), ``virtual`` (in-process)
+        or ``socketcan`` (vcan0, can0).
+    channel : str
+        Multicast group, virtual channel name, or network interface.
+    port : int
+        UDP port (udp_multicast only).
+    bitrate : int, optional
+        Informational for socketcan (set by ``ip link``), ignored by the others.
+    """
+
+    interface: str = "udp_multicast"
+    channel: str = DEFAULT_UDP_GROUP
+    port: int = DEFAULT_UDP_PORT
+    bitrate: int | None = None
+
+    def __post_init__(self) -> None:
+        if self.interface not in INTERFACES:
+            raise ConfigError(f"interface (={self.interface!r}) must be one of {INTERFACES}")
+        if not 1 <= int(self.port) <= 65535:
+            raise ConfigError(f"port (={self.port!r}) must be in [1, 65535]")
+
+    @property
+    def echoes(self) -> bool:
+        """udp_multicast delivers a process's own frames back to it."""
+        return self.interface == "udp_multicast"
+
+    def open(self) -> can.BusABC:
+        """Open the bus (the caller closes it with ``shutdown()``)."""
+        if self.interface == "udp_multicast":
+            return can.Bus(interface="udp_multicast", channel=self.channel, port=self.port,
+                           fd=False)
+        if self.interface == "virtual":
+            return can.Bus(interface="virtual", channel=self.channel)
+        return can.Bus(interface="socketcan", channel=self.channel)
+
+
+class EchoFilter:
+    """Drops the echoes of frames we sent (identifier + data), each at most once."""
+
+    def __init__(self, horizon: int = 4096) -> None:
+        self._pending: collections.Counter[tuple[int, bytes]] = collections.Counter()
+        self._order: collections.deque[tuple[int, bytes]] = collections.deque()
+        self._horizon = horizon
+
+    def sent(self, can_id: int, data: bytes) -> None:
+        key = (can_id, bytes(data))
+        self._pending[key] += 1
+        self._order.append(key)
+        if len(self._order) > self._horizon:      # echoes that never came (UDP loss)
+            old = self._order.popleft()
+            self._pending[old] -= 1
+            if self._pending[old] <= 0:
+                del self._pending[old]
+
+    def is_echo(self, can_id: int, data: bytes) -> bool:
+        key = (can_id, bytes(data))
+        if self._pending.get(key, 0) > 0:
+            self._pending[key] -= 1
+            if self._pending[key] == 0:
+                del self._pending[key]
+            try:
+                self._order.remove(key)
+            except ValueError:
+                pass
+            return True
+        return False
+
+
+class NodeRunner:
+    """Runs nodes on a bus until stopped.
+
+    Parameters
+    ----------
+    bus : can.BusABC
+        An open bus (owned by the caller).
+    nodes : sequence of DriveNode
+    realtime : bool
+        Pace cycles against the wall clock (else lockstep on SYNC).
+    echoes : bool
+        The bus echoes our own frames (udp_multicast): filter them.
+    clock : callable
+        Monotonic time source [s].
+    """
+
+    def __init__(self, bus: can.BusABC, nodes: Sequence[DriveNode], realtime: bool = False,
+                 echoes: bool = False, clock: Callable[[], float] = time.monotonic) -> None:
+        ids = [n.node_id for n in nodes]
+        if len(set(ids)) != len(ids):
+            raise ConfigError(f"node ids must be unique on one bus, got {ids}")
+        self.bus = bus
+        self.nodes = list(nodes)
+        self.realtime = realtime
+        self.clock = clock
+        self.echo = EchoFilter() if echoes else None
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.error: BaseException | None = None
+        self._next_cycle = 0.0
+
+    # ------------------------------------------------------------------ I/O
+    def _send(self, frames: Iterable[Frame], origin: DriveNode | None, depth: int = 0
+              ) -> None:
+        for f in frames:
+            if self.echo is not None:
+                self.echo.sent(f.can_id, f.data)
+            self.bus.send(can.Message(arbitration_id=f.can_id, data=f.data,
+                                      is_extended_id=False))
+            if depth < 2 and len(self.nodes) > 1:
+                now = self.clock()
+                for n in self.nodes:
+                    if n is not origin:
+                        self._send(n.handle(f, now), n, depth + 1)
+
+    def start(self) -> None:
+        """Power on every node (boot-up frames)."""
+        now = self.clock()
+        for n in self.nodes:
+            self._send(n.power_on(now), n)
+        self._next_cycle = now + min(n.cycle_period for n in self.nodes)
+
+    def poll(self, timeout: float) -> None:
+        """Receive at most one frame (waiting up to ``timeout``), dispatch it, run ticks
+        and, in real-time mode, the due cycles."""
+        msg = self.bus.recv(timeout=max(0.0, timeout))
+        now = self.clock()
+        if msg is not None and not msg.is_error_frame and not msg.is_remote_frame \
+                and not msg.is_extended_id:
+            data = bytes(msg.data)
+            if self.echo is None or not self.echo.is_echo(msg.arbitration_id, data):
+                f = Frame(msg.arbitration_id, data)
+                for n in self.nodes:
+                    self._send(n.handle(f, now), n)
+        for n in self.nodes:
+            out = n.tick(now)
+            if out:
+                self._send(out, n)
+        if self.realtime:
+            self._pace(now)
+
+    def _pace(self, now: float) -> None:
+        if now < self._next_cycle:
+            return
+        period = min(n.cycle_period for n in self.nodes)
+        late = now - self._next_cycle
+        for n in self.nodes:
+            if late > period:
+                n.count_overrun()
+            self._send(n.run_cycle(now), n)
+        self._next_cycle = now + period if late > period else self._next_cycle + period
+
+    def _timeout(self) -> float:
+        now = self.clock()
+        t = min(n.next_deadline(now) for n in self.nodes)
+        if self.realtime:
+            t = min(t, self._next_cycle)
+        return max(0.0, t - now)
+
+    def run(self) -> None:
+        """Serve until :meth:`stop` (or an error, kept in :attr:`error`)."""
+        try:
+            while not self._stop.is_set():
+                self.poll(min(self._timeout(), 0.05))
+        except BaseException as err:  # noqa: BLE001 - reported to the owner thread
+            self.error = err
+            raise
+
+    # -------------------------------------------------------------- thread
+    def start_thread(self) -> "NodeRunner":
+        """Power on and serve in a daemon thread (tests, embedding)."""
+        self.start()
+        self._thread = threading.Thread(target=self._run_quiet, name="drive-node-runner",
+                                        daemon=True)
+        self._thread.start()
+        return self
+
+    def _run_quiet(self) -> None:
+        try:
+            self.run()
+        except BaseException:  # noqa: BLE001 - kept in self.error
+            pass
+
+    def stop(self, timeout: float = 2.0) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout)
+            self._thread = None
+
+    def __enter__(self) -> "NodeRunner":
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.stop()
