@@ -204,7 +204,20 @@ def test_cli_json_and_plot(tmp_path):
         assert key in out
     assert out["aspr"]["holds"] is True and out["status"] == "converged"
     assert out["num"][0] == 6.371
+    assert out["sac"]["ref_scale"] == 1.0 and out["sac"]["Gf_b2"] == 6.371
     assert png.stat().st_size > 10000
+
+
+def test_cli_sac_set_with_offset_compensation():
+    from drive_emulator.control.sac import SACParams
+    from tuner.cli import main
+
+    buf = io.StringIO()
+    with redirect_stdout(buf):
+        assert main(["design", "pfc", "--shortcut", "--compensate-offset", "--json"]) == 0
+    out = json.loads(buf.getvalue())
+    assert out["sac"]["ref_scale"] == pytest.approx(1 / out["offset_ratio"])
+    assert SACParams.from_dict(out["sac"]).ref_scale == out["sac"]["ref_scale"]
 
 
 def test_cli_refusal_exit_code(capsys):

@@ -32,6 +32,9 @@ def register(subparsers: Any, group: str) -> None:
                    help="maximum Step-4 iterations (default 200)")
     p.add_argument("--shortcut", action="store_true",
                    help="return the closed-form least-squares point when it is feasible")
+    p.add_argument("--compensate-offset", action="store_true",
+                   help="scale the SAC reference by Ga(0)/Gp(0) so that y_p settles on the "
+                        "command (the set's ref_scale)")
     p.add_argument("--plot", type=Path, help="write Bode plots and the J trajectory (PNG)")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.set_defaults(func=run)
@@ -68,7 +71,8 @@ def _human(d: dict[str, Any]) -> str:
             f"  ASPR certificate holds: {d['aspr']['holds']} (max Re zero "
             f"{d['aspr']['max_zero_real']:.4g}, max Re PFC pole "
             f"{d['aspr']['max_pole_real']:.4g})\n"
-            f"  y_p settles at {d['offset_ratio']:.4f} y_m (Gp(0)/Ga(0))")
+            f"  y_p settles at {d['offset_ratio']:.4f} y_m (Gp(0)/Ga(0)); SAC ref_scale "
+            f"{d['sac']['ref_scale']:.4f}")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -91,6 +95,11 @@ def run(args: argparse.Namespace) -> int:
     res = designer.design(gp[0], gp[1], gr[0], gr[1], gf0[0], gf0[1], d=gf0[1],
                           freqs_hz=PAPER_FREQS_HZ)
     out = result_dict(res)
+    from tuner.design.sac_design import offset_ref_scale, sac_parameter_set
+
+    scale = offset_ref_scale(gp[0], gp[1], res.num, res.den) if args.compensate_offset else 1.0
+    # the SAC set of Eqs. 49-52 around this PFC, as a drive stages it
+    out["sac"] = sac_parameter_set(res.num, res.den, ref_scale=scale)
     if args.plot is not None:
         from tuner.report.pfc_plots import plot_pfc
 
