@@ -23,7 +23,7 @@ import numpy as np
 
 from protocol.errors import ConfigError, DesignError
 from protocol.plant import PlantModel
-from tuner.design.cdm import sort_poles
+from tuner.design.cdm import least_damped_pair, sort_poles
 from tuner.design.discrete import DiscretePlant, zoh
 
 
@@ -402,7 +402,10 @@ def open_loop_response(plant: DiscretePlant, ctrl: DiscreteController, f: np.nda
 
 def margins(plant: DiscretePlant, ctrl: DiscreteController, n_grid: int = 20000
             ) -> Margins:
-    """Gain and phase margins on a dense log grid up to Nyquist, interpolated."""
+    """Gain and phase margins on a dense log grid up to Nyquist, interpolated.
+
+    With several crossovers, the margin closest to zero (most critical) is reported.
+    """
     fn = 0.5 / plant.Ts
     f = np.geomspace(fn * 1e-6, fn * (1 - 1e-9), n_grid)
     L = open_loop_response(plant, ctrl, f)
@@ -414,7 +417,6 @@ def margins(plant: DiscretePlant, ctrl: DiscreteController, n_grid: int = 20000
     for i in np.nonzero(np.sign(lm[:-1]) != np.sign(lm[1:]))[0]:
         w = lm[i] / (lm[i] - lm[i + 1])
         phi = ph[i] + w * (ph[i + 1] - ph[i])
-        marg = math.degrees((phi + math.pi) % (2 * math.pi) - (0 if phi > -math.pi else 0))
         marg = (math.degrees(phi) + 180.0 + 180.0) % 360.0 - 180.0
         if abs(marg) < abs(pm) or math.isinf(pm):
             pm, fpm = marg, float(f[i] + w * (f[i + 1] - f[i]))
@@ -525,14 +527,10 @@ def continuous_pid_poles(model: PlantModel, Kp: float, Ki: float, Kd: float) -> 
 
 
 def oscillating_pair(poles: np.ndarray, Ts: float | None = None) -> complex:
-    """The least damped complex pole (+imag member); z-plane poles when ``Ts`` is given
-    are mapped to s = ln(z)/Ts first. Returns the continuous pole [rad/s]."""
-    p = np.asarray(poles, dtype=complex)
-    s = np.log(p) / Ts if Ts is not None else p
-    cands = [x for x in s if x.imag > 1e-9 * max(1.0, abs(x))]
-    if not cands:
-        raise DesignError("the loop has no oscillating pole pair")
-    return min(cands, key=lambda x: -x.real / abs(x))
+    """The least damped closed-loop pole (+imag member) as a continuous pole [rad/s];
+    z-plane poles (``Ts`` given) are mapped by s = ln(z)/Ts."""
+    p = least_damped_pair(poles, Ts)
+    return complex(np.log(p)) / Ts if Ts is not None else p
 
 
 def residual_vibration(t: np.ndarray, y: np.ndarray, target: float, t_after: float

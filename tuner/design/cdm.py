@@ -118,6 +118,41 @@ def sort_poles(p: np.ndarray) -> np.ndarray:
     return np.array(cplx + real, dtype=complex)
 
 
+def least_damped_pair(poles: np.ndarray, Ts: float | None = None) -> complex:
+    """The +imag member of the complex pair with the smallest damping ratio.
+
+    Parameters
+    ----------
+    poles : numpy.ndarray
+        s-plane poles, or z-plane poles when ``Ts`` is given (damping of ln(z)/Ts).
+    Ts : float, optional
+        Sample period [s] for z-plane poles.
+
+    Returns
+    -------
+    complex
+        The pole, in the plane it was given in.
+
+    Raises
+    ------
+    DesignError
+        No complex pair.
+    """
+    from protocol.errors import DesignError
+
+    vals = np.asarray(poles, dtype=complex).ravel().tolist()
+    cands = [x for x in vals if x.imag > 1e-12 * max(1.0, abs(x))]
+    if not cands:
+        raise DesignError(f"the poles (={vals!r}) have no complex pair (nothing oscillates "
+                          "to cancel); give the zeros explicitly")
+
+    def zeta(x: complex) -> float:
+        s = complex(np.log(x)) / Ts if Ts is not None else x
+        return -s.real / abs(s)
+
+    return min(cands, key=zeta)
+
+
 @dataclass(frozen=True)
 class CdmTarget:
     """A CDM target: coefficients, continuous poles and their z-plane images.

@@ -89,5 +89,8 @@ def zoh(model: PlantModel, Ts: float | None = None, delay: int | None = None
     num = np.trim_zeros(num, "f")
     if num.size == 0:
         raise ModelError(f"plant {model.name!r} has a zero transfer function at Ts = {T}")
-    return DiscretePlant(Ad=Ad, Bd=Bd, C=C, D=D, num=num, den=den / den[0], Ts=float(T),
+    den = den / den[0]
+    for arr in (Ad, Bd, C, D, num, den):      # shared by cached structures: read-only
+        arr.setflags(write=False)
+    return DiscretePlant(Ad=Ad, Bd=Bd, C=C, D=D, num=num, den=den, Ts=float(T),
                          delay=int(n_del))

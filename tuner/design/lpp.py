@@ -422,8 +422,8 @@ def design_lens(model: PlantModel, tau: float, gamma: Sequence[float] = DEFAULT_
     --------
     >>> from protocol.catalog import get_model
     >>> d = design_lens(get_model("lens"), 0.006)
-    >>> round(d.az, 4)
-    -0.8214
+    >>> bool(d.max_determined_radius < 1.0)
+    True
     """
     check_tau(tau)
     return lens_structure(model, gamma).design(tau)

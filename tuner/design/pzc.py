@@ -22,7 +22,7 @@ from typing import TYPE_CHECKING, Sequence
 import numpy as np
 
 from protocol.errors import DesignError
-from tuner.design.cdm import sort_poles
+from tuner.design.cdm import least_damped_pair, sort_poles
 from tuner.design.direct import zero_pair
 
 if TYPE_CHECKING:
@@ -48,28 +48,6 @@ class PzcResult:
     dz_scaled: float
     ez_scaled: float
     zeros: np.ndarray
-
-
-def oscillatory_pair(poles: np.ndarray, Ts: float) -> tuple[complex, complex]:
-    """The complex pair with the smallest damping ratio of s = ln(z)/Ts.
-
-    Raises
-    ------
-    DesignError
-        If ``poles`` holds no complex pair.
-    """
-    p = np.asarray(poles, dtype=complex)
-    cands = [x for x in p if x.imag > 0.0]
-    if not cands:
-        raise DesignError(f"the assigned poles (={p.tolist()!r}) have no complex pair to "
-                          "cancel; give the zeros explicitly")
-
-    def zeta(z: complex) -> float:
-        s = np.log(z) / Ts
-        return -s.real / abs(s)
-
-    best = min(cands, key=zeta)
-    return best, best.conjugate()
 
 
 def pzc_coefficients(bz: float, cz: float, zeros: Sequence[complex] | complex
@@ -98,8 +76,11 @@ def digital_pzc(design: "LensDesign", zeros: Sequence[complex] | complex | None 
     zeros : complex or pair, optional
         z-plane zeros; default the oscillatory assigned pair (cancelled).
     """
-    zs = oscillatory_pair(design.assigned_poles, design.Ts) if zeros is None \
-        else zero_pair(zeros)
+    if zeros is None:
+        p = least_damped_pair(design.assigned_poles, design.Ts)
+        zs = (p, p.conjugate())
+    else:
+        zs = zero_pair(zeros)
     dz, ez = pzc_coefficients(design.bz, design.cz, zs)
     if not (math.isfinite(dz) and math.isfinite(ez)):
         raise DesignError(f"non-finite feedforward dz = {dz}, ez = {ez}")

@@ -21,7 +21,9 @@ import numpy as np
 
 from protocol.errors import DesignError
 from protocol.plant import PlantModel
-from tuner.design.cdm import DEFAULT_GAMMA, cdm_poles, check_gamma, check_tau, sort_poles
+from tuner.design.analysis import lens_loop_poles
+from tuner.design.cdm import (DEFAULT_GAMMA, cdm_poles, check_gamma, check_tau,
+                              least_damped_pair, sort_poles)
 from tuner.design.direct import zero_pair
 from tuner.design.discrete import zoh
 from tuner.design.lpp import design_lpp
@@ -125,8 +127,6 @@ def design_tustin(model: PlantModel, tau: float, gamma: Sequence[float] = DEFAUL
     DesignError
         Wrong number of stability indices, singular placement.
     """
-    from tuner.design.analysis import lens_loop_poles   # late: analysis imports lpp
-
     tau = check_tau(tau)
     g = check_gamma(gamma)
     s_poles = cdm_poles(tau, g)
@@ -151,7 +151,11 @@ def design_tustin(model: PlantModel, tau: float, gamma: Sequence[float] = DEFAUL
     b = b1 / b2 / tau
     c = b0 / b2 / tau ** 2
     s_det = sort_poles(sol.determined_poles / tau)
-    zs = _osc_pair_s(s_poles) if zeros is None else zero_pair(zeros)
+    if zeros is None:
+        p = least_damped_pair(s_poles)
+        zs = (p, p.conjugate())
+    else:
+        zs = zero_pair(zeros)
     S, P = (zs[0] + zs[1]).real, (zs[0] * zs[1]).real
     if P == 0.0:
         raise DesignError("a reference zero at s = 0 cannot be placed (c fixes the s^0 "
@@ -172,12 +176,3 @@ def design_tustin(model: PlantModel, tau: float, gamma: Sequence[float] = DEFAUL
                         z_zeros=sort_poles(np.roots(zq)), closed_loop_poles=cl,
                         assigned_poles=sort_poles(np.exp(s_poles * T)), tau=tau, Ts=T,
                         delay=plant.delay)
-
-
-def _osc_pair_s(s_poles: np.ndarray) -> tuple[complex, complex]:
-    cands = [p for p in s_poles if p.imag > 0]
-    if not cands:
-        raise DesignError("the CDM poles have no complex pair to cancel; give the zeros")
-    best = min(cands, key=lambda p: -p.real / abs(p))
-    return best, best.conjugate()
-
