@@ -210,6 +210,28 @@ def test_arm_report_numbers():
     assert ea < 0.03 and er < 0.03
 
 
+def test_fixed_known_poles_are_kept():
+    m, plan, r, u, y = arm_experiment(seed=2)
+    frf = estimate_frf(plan, u, y, r=r)
+    p_real = -(ARM_VARIANTS["default"].Bm + ARM_VARIANTS["default"].BL) / (
+        ARM_VARIANTS["default"].Jm + ARM_VARIANTS["default"].JL)   # rigid-body pole
+    fit = fit_plant_model(frf, 4, integrators=1, fixed_poles=[p_real], relative_degree=2)
+    assert p_real in fit.poles and fit.poles[0] == 0
+    p = ARM_VARIANTS["default"]
+    assert abs(fit.resonances[0].f_hz - p.resonance_hz) / p.resonance_hz < 0.03
+    assert abs(fit.antiresonances[0].f_hz - p.antiresonance_hz) / p.antiresonance_hz < 0.03
+    # all poles known: only the numerator is fitted
+    num0, den0 = m.tf()
+    known = [complex(q) for q in np.roots(den0) if q.imag > 0 or (q.imag == 0 and q.real < -1)]
+    only_num = fit_plant_model(frf, 4, integrators=1, fixed_poles=known, relative_degree=2)
+    assert only_num.n_iter == 0
+    assert only_num.fit_error <= 1.02 * fit_error(m, frf)
+    with pytest.raises(ConfigError, match="exceed order"):
+        fit_plant_model(frf, 2, integrators=1, fixed_poles=known, relative_degree=2)
+    with pytest.raises(ConfigError, match="use integrators"):
+        fit_plant_model(frf, 4, fixed_poles=[0.0])
+
+
 def test_closed_loop_h1_is_biased_instrument_estimate_is_not():
     """Measurement noise fed back makes u correlated with it: H1 drifts towards -1/C."""
     m, plan, r, u, y = arm_experiment(seed=1, sigma=2e-3, dist=0.0, amp=0.2, n_periods=16)

@@ -584,19 +584,18 @@ def _relocate(real: np.ndarray, cplx: np.ndarray, c: np.ndarray, d: float) -> np
 
 
 def _vector_fit_z(x: np.ndarray, H: np.ndarray, w: np.ndarray, n_free: int,
-                  n_int: int, init: np.ndarray, n_iter: int, tol: float
+                  fixed: np.ndarray, init: np.ndarray, n_iter: int, tol: float
                   ) -> tuple[np.ndarray, int, bool, list[str]]:
     """Relaxed vector fitting in z of a strictly proper response, free poles only returned.
 
     Model (Gustavsen-Semlyen 1999, relaxed: Gustavsen 2006):
     sigma(x) H(x) ~ sum_i c_i / (x - a_i) + sum_m e_m / (x - 1)^m, sigma = d~ + sum c~_i/(x - a_i)
-    with Re sum_k sigma(x_k) = K (non-triviality). Fixed integrator poles at x = 1 are in
-    the numerator basis only, so they are never relocated.
+    with Re sum_k sigma(x_k) = K (non-triviality). Known poles (integrators at x = 1,
+    ``fixed_poles``) are columns of ``fixed`` in the numerator basis only, so they are
+    never relocated.
     """
     notes: list[str] = []
     K = x.size
-    fixed = np.stack([1.0 / (x - 1.0) ** m for m in range(1, n_int + 1)], axis=1) \
-        if n_int else np.zeros((K, 0), dtype=complex)
     poles = init.copy()
     converged = False
     it = 0
@@ -717,7 +716,7 @@ def _zoh_numerator_fit(x: np.ndarray, H: np.ndarray, w: np.ndarray, den: np.ndar
 
 
 def fit_plant_model(frf: FrfEstimate, order: int, *, integrators: int = 0,
-                    relative_degree: int = 1, weighting: str = "coherence",
+                    fixed_poles: Sequence[complex] = (), relative_degree: int = 1, weighting: str = "coherence",
                     band: tuple[float, float] | None = None, io_delay_samples: int = 0,
                     delay_samples: int = 0, n_iter: int = 30, tol: float = 1e-10,
                     name: str = "identified", input_unit: str = "",
@@ -732,6 +731,10 @@ def fit_plant_model(frf: FrfEstimate, order: int, *, integrators: int = 0,
         Degree of ``D(s)`` (integrators included), >= 1.
     integrators : int
         Known poles at ``s = 0`` (``z = 1``), fixed during the fit (0 .. 2, <= order).
+    fixed_poles : sequence of complex
+        Other known continuous poles [rad/s], kept during the fit: a real pole, or a
+        complex one with ``Im > 0`` standing for its conjugate pair (counts 2). They
+        count towards ``order``; ``s = 0`` goes through ``integrators``.
     relative_degree : int
         ``deg D - deg N`` of the continuous model (0 .. order); a mechanical plant with
         force/torque input and position output has 2.
@@ -773,6 +776,27 @@ def fit_plant_model(frf: FrfEstimate, order: int, *, integrators: int = 0,
     n_int = _int_at_least("integrators", integrators, 0)
     if n_int > min(2, order):
         raise ConfigError(f"integrators (={integrators}) must be in [0, {min(2, order)}]")
+    fx_r: list[float] = []
+    fx_c: list[complex] = []
+    for p in fixed_poles:
+        try:
+            pc = complex(p)
+        except (TypeError, ValueError) as err:
+            raise ConfigError(f"fixed_poles entry {p!r} must be a number [rad/s]") from err
+        if not (math.isfinite(pc.real) and math.isfinite(pc.imag)) or pc == 0:
+            raise ConfigError(f"fixed_poles entry {p!r} must be finite and non-zero "
+                              "(s = 0: use integrators)")
+        if pc.imag < 0:
+            raise ConfigError(f"fixed_poles entry {p!r}: give a complex pair by its root "
+                              "with Im > 0")
+        if pc.imag > 0:
+            fx_c.append(pc)
+        else:
+            fx_r.append(pc.real)
+    n_fixed = n_int + len(fx_r) + 2 * len(fx_c)
+    if n_fixed > order:
+        raise ConfigError(f"integrators + fixed_poles (= {n_fixed} poles) exceed order "
+                          f"(={order})")
     rd = _int_at_least("relative_degree", relative_degree, 0)
     if rd > order:
         raise ConfigError(f"relative_degree (={relative_degree}) must be in [0, {order}]")
@@ -785,7 +809,7 @@ def fit_plant_model(frf: FrfEstimate, order: int, *, integrators: int = 0,
         raise ConfigError(f"frf must be an FrfEstimate, got {type(frf).__name__}")
     data = frf if band is None else frf.band(*_band(band, frf.Ts))
     Ts = data.Ts
-    n_free = order - n_int
+    n_free = order - n_fixed
     if data.f.size < 2 * order + 2:
         raise ConfigError(f"{data.f.size} frequencies are too few for order {order} "
                           f"(need >= 2 order + 2 = {2 * order + 2})")
@@ -800,7 +824,12 @@ def fit_plant_model(frf: FrfEstimate, order: int, *, integrators: int = 0,
         init = _initial_poles(n_free, float(data.f[0]), float(data.f[-1]), Ts)
         init_r, init_c = _split(init)
         init = np.concatenate([init_r.astype(complex), init_c, np.conj(init_c)])
-        free_z, it, conv, vf_notes = _vector_fit_z(x, H, w, n_free, n_int, init, n_iter, tol)
+        fixed = np.hstack([
+            np.stack([1.0 / (x - 1.0) ** m for m in range(1, n_int + 1)], axis=1)
+            if n_int else np.zeros((x.size, 0), dtype=complex),
+            _basis(x, np.exp(np.array(fx_r) * Ts),
+                   np.exp(np.array(fx_c, dtype=complex) * Ts))])
+        free_z, it, conv, vf_notes = _vector_fit_z(x, H, w, n_free, fixed, init, n_iter, tol)
         notes += vf_notes
     else:
         free_z, it, conv = np.zeros(0, dtype=complex), 0, True
@@ -819,8 +848,8 @@ def fit_plant_model(frf: FrfEstimate, order: int, *, integrators: int = 0,
             notes.append(f"discrete pole {p.real:.4g} on the negative real axis mapped to "
                          f"the real continuous pole ln|z|/Ts")
             s_real.append(math.log(abs(p.real)) / Ts)
-    s_r = np.array(s_real, dtype=complex)
-    s_c = np.array(s_cplx, dtype=complex)
+    s_r = np.array(s_real + fx_r, dtype=complex)
+    s_c = np.array(s_cplx + fx_c, dtype=complex)
     roots = np.concatenate([np.zeros(n_int, dtype=complex), s_r, s_c,
                             np.conj(s_c)])
     den = np.real(np.poly(roots)) if roots.size else np.array([1.0])
@@ -836,6 +865,7 @@ def fit_plant_model(frf: FrfEstimate, order: int, *, integrators: int = 0,
     model = PlantModel(name=name, Ts=Ts, delay_samples=delay_samples, num=tuple(num),
                        den=tuple(den), input_unit=input_unit, output_units=(output_unit,),
                        description=f"identified: order {order}, {n_int} integrator(s), "
+                                   f"{n_fixed - n_int} other fixed pole(s), "
                                    f"relative degree {rd}, {data.method}, "
                                    f"{data.f[0]:.3g}-{data.f[-1]:.3g} Hz")
     zeros = tuple(complex(z) for z in (np.roots(num) if num.size > 1 else []))
