@@ -42,6 +42,19 @@ Pure math, no I/O. Three steps, each a function with a frozen record out:
 
 3. :func:`resonances`, :func:`antiresonances` (lightly damped pole / zero pairs of the
    continuous model) and :func:`fit_error` (coherence-weighted relative RMS error).
+
+Use (the drive's recorder signals of ``drive_emulator/sim/drive.py``)::
+
+    plan = plan_excitation(Ts, record_samples, "integrating", 0.5, modes_hz=(16.5, 23.3))
+    # configure the generator with drive_excitation_args(plan), record plant_input,
+    # position and excitation for plan.n_samples samples from the excitation start
+    frf = estimate_frf(plan, u=plant_input, y=position, r=excitation)
+    fit = fit_plant_model(frf, 4, integrators=1, relative_degree=2,
+                          delay_samples=drive_delay)
+    fit.model, fit.resonances, fit.antiresonances, fit.fit_error
+
+Pass ``r`` whenever the drive's loop is closed during the experiment (it usually is);
+recording ``command`` instead of ``plant_input`` needs ``io_delay_samples = delay``.
 """
 from __future__ import annotations
 
@@ -716,7 +729,8 @@ def _zoh_numerator_fit(x: np.ndarray, H: np.ndarray, w: np.ndarray, den: np.ndar
 
 
 def fit_plant_model(frf: FrfEstimate, order: int, *, integrators: int = 0,
-                    fixed_poles: Sequence[complex] = (), relative_degree: int = 1, weighting: str = "coherence",
+                    fixed_poles: Sequence[complex] = (), relative_degree: int = 1,
+                    weighting: str = "coherence",
                     band: tuple[float, float] | None = None, io_delay_samples: int = 0,
                     delay_samples: int = 0, n_iter: int = 30, tol: float = 1e-10,
                     name: str = "identified", input_unit: str = "",
