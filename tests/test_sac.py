@@ -42,6 +42,9 @@ def test_parameter_set_round_trip(params):
     assert [d[f"k_I0_{i}"] for i in range(4)] == [-20, 0, 0, 1]
     assert (d["sigma_1"], d["sigma_2"]) == (1e-2, 1e-5)
     assert all(isinstance(v, float) for v in d.values())
+    assert SACParams.from_dict(d) == params
+    with pytest.raises(ValueError):
+        params.gamma_p[0] = 5.0                     # the set is immutable
 
 
 @pytest.mark.parametrize("change, err, match", [

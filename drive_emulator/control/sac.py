@@ -53,7 +53,7 @@ def _ccf(b: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarr
     return A, B, C
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class SACParams:
     """SAC parameter set: Gm, Gamma_P, Gamma_I (diagonals), sigma_1, sigma_2, k_I(0),
     the PFC and a reference scale.
@@ -85,6 +85,15 @@ class SACParams:
     gf_b: np.ndarray
     gf_a: np.ndarray
     ref_scale: float = 1.0
+
+    def __post_init__(self) -> None:
+        for name in ("gm_b", "gm_a", "gamma_p", "gamma_i", "k_i0", "gf_b", "gf_a"):
+            arr = np.array(getattr(self, name), dtype=float)
+            arr.setflags(write=False)                      # frozen all the way down
+            object.__setattr__(self, name, arr)
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, SACParams) and self.to_dict() == other.to_dict()
 
     @property
     def n_z(self) -> int:
