@@ -260,7 +260,9 @@ def test_estimate_frf_requires_r_in_closed_loop():
 def test_noise_free_fit_is_exact_for_zoh_data():
     """On exact ZOH data the continuous poles and zeros come back to 1e-6."""
     for name, order, n_int, f in (("lens", 2, 0, np.geomspace(2, 2000, 200)),
-                                  ("arm", 4, 1, np.geomspace(0.3, 400, 300))):
+                                  ("arm", 4, 1, np.geomspace(0.3, 400, 300)),
+                                  ("arm-exact", 4, 1, np.geomspace(0.3, 400, 300)),
+                                  ("paddle", 4, 0, np.geomspace(0.05, 100, 300))):
         m = get_model(name)
         frf = FrfEstimate(f=f, H=model_frf(m, f), coherence=np.ones(f.size),
                           n_averages=2, method="periodic-H1", Ts=m.Ts)
