@@ -112,6 +112,8 @@ BAD = [
     (["design", "pid", "--digital", "--ts", "0"], "Ts (=0.0)"),
     (["design", "pid", "--digital", "--delay", "-1"], "delay (=-1)"),
     (["design", "pzc", "--zeros", "1,0"], "z = 1"),
+    (["design", "pid", "--ts", "0.001"], "add --digital"),
+    (["design", "lpp", "--radius", "0.5"], "applies to --stability-bound"),
 ]
 
 

@@ -192,6 +192,19 @@ def test_digital_pid_properties(T0, p, delay, zr, zi):
     assert np.max(np.abs(got - np.sort_complex(np.array([zz, zz.conjugate()])))) < 1e-7
 
 
+def test_cdm_coefficients_and_poles():
+    from tuner.design.cdm import cdm_coefficients, cdm_poles
+
+    tau = 0.006
+    a = cdm_coefficients(tau, (2.5, 2.0, 2.0))
+    np.testing.assert_allclose(a, [1.0, tau, tau ** 2 / 2.5, tau ** 3 / (2.0 * 2.5 ** 2),
+                                   tau ** 4 / (2.0 * 2.0 ** 2 * 2.5 ** 3)], rtol=1e-15)
+    for p in cdm_poles(tau):
+        assert rel_residual(a[::-1], p) < 1e-12
+    # poles scale as 1/tau
+    np.testing.assert_allclose(cdm_poles(0.003), 2 * cdm_poles(0.006), rtol=1e-14)
+
+
 def test_wrong_number_of_assigned_poles():
     st_ = lpp_structure([1.0, 0.5], [1.0, -1.5, 0.7, 0.0], 1, 2)
     with pytest.raises(DesignError, match="assigns exactly 4 poles; got 5"):

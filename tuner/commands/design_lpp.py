@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 
+from protocol.errors import ConfigError, DesignError
 from tuner.commands._common import emit
 from tuner.commands.design_common import (add_plant_arguments, fmt_list, load_plant,
                                           parse_gamma, plant_info)
@@ -95,10 +96,15 @@ def plot_locus(path: Any, model: Any, gamma: tuple[float, ...], tau: float | Non
     from tuner.report.design_plots import plot_pole_locus
 
     st = lens_structure(model, gamma)
-    tb = stability_bound(st, radius).tau_bound
-    hi = max(6e-3, 2.0 * (tau or tb), 2.5 * tb)
-    taus, q = locus(model, gamma, 0.97 * tb, hi)
-    marks = sorted({round(x, 9) for x in ([tau] if tau else []) + [tb, hi]})
+    try:
+        tb: float | None = stability_bound(st, radius).tau_bound
+    except DesignError:                      # no bound: sweep around tau instead
+        tb = None
+    ref = tb if tb is not None else (tau or 100.0 * model.Ts)
+    hi = max(2.0 * (tau or ref), 2.5 * ref)
+    taus, q = locus(model, gamma, 0.97 * ref if tb is not None else ref / 3.0, hi)
+    marks = sorted({round(x, 9) for x in ([tau] if tau else []) + ([tb] if tb else [])
+                    + [hi]})
     mq = np.array([st.design(t).determined_poles for t in marks])
     return plot_pole_locus(path, taus, q, marked_taus=marks, marked=mq, tau_bound=tb,
                            radius=radius,
@@ -106,6 +112,8 @@ def plot_locus(path: Any, model: Any, gamma: tuple[float, ...], tau: float | Non
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.radius != 1.0 and not args.stability_bound:
+        raise ConfigError(f"--radius (={args.radius!r}) applies to --stability-bound; add it")
     model = load_plant(args)
     gamma = parse_gamma(args.gamma)
     tau = args.tau if (args.tau is not None or args.stability_bound) else 0.006

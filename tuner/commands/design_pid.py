@@ -215,6 +215,9 @@ def plot(path: Any, resp: dict[str, Any], title: str) -> Any:
 
 
 def run(args: argparse.Namespace) -> int:
+    if not args.digital and (args.ts is not None or args.delay is not None):
+        raise ConfigError("--ts and --delay set the digital loop; add --digital (the "
+                          "continuous direct method has no sample period)")
     model = load_plant(args)
     r, data = compute(model, args.pole, parse_pair("--zeros", args.zeros), args.digital,
                       args.ts, args.delay, args.cancel_on)
