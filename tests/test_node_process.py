@@ -1,0 +1,208 @@
+"""Process level: the `drive-emulator` command in its own process on `udp_multicast`,
+driven from this process with the `canopen` library; persistence under SIGKILL."""
+from __future__ import annotations
+
+import json
+import os
+import random
+import signal
+import struct
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import canopen
+import pytest
+
+from drive_emulator.node.store import decode_store
+from protocol import codecs
+from test_node_support import lens_params, no_leaks, open_bus, unique_group  # noqa: F401
+
+EDS = str(Path(__file__).resolve().parents[1] / "protocol" / "servotwin.eds")
+EXE = Path(sys.executable).with_name("drive-emulator")
+
+
+def _command() -> list[str]:
+    return [str(EXE)] if EXE.exists() else [sys.executable, "-m", "drive_emulator.cli"]
+
+
+class Emulator:
+    """A `drive-emulator` process; always reaped."""
+
+    def __init__(self, *args: str) -> None:
+        self.proc = subprocess.Popen(_command() + list(args), stdout=subprocess.PIPE,
+                                     stderr=subprocess.PIPE, text=True)
+        self.ready = self._read_ready(30.0)
+
+    def _read_ready(self, timeout: float) -> dict:
+        box: list[str] = []
+        t = threading.Thread(target=lambda: box.append(self.proc.stdout.readline()),
+                             daemon=True)
+        t.start()
+        t.join(timeout)
+        if not box or not box[0]:
+            self.kill()
+            err = self.proc.stderr.read() if self.proc.stderr else ""
+            raise AssertionError(f"drive-emulator did not get ready: {err}")
+        return json.loads(box[0])
+
+    def kill(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.kill()
+        self.proc.wait(10)
+        for f in (self.proc.stdout, self.proc.stderr):
+            if f:
+                f.close()
+
+    def stop(self, sig: int = signal.SIGINT) -> int:
+        self.proc.send_signal(sig)
+        try:
+            rc = self.proc.wait(10)
+        finally:
+            self.kill()
+        return rc
+
+
+@pytest.fixture
+def emulators(no_leaks):  # noqa: F811
+    started: list[Emulator] = []
+    yield started
+    for e in started:
+        e.kill()
+
+
+def _master(group: str, port: int, *ids: int) -> tuple[canopen.Network, list]:
+    net = canopen.Network(open_bus(interface="udp_multicast", channel=group, port=port,
+                                   fd=False))
+    net.connect()
+    nodes = []
+    for i in ids:
+        n = canopen.RemoteNode(i, EDS)
+        n.sdo.RESPONSE_TIMEOUT = 3.0
+        net.add_node(n)
+        nodes.append(n)
+    return net, nodes
+
+
+def _commit(node: canopen.RemoteNode, params: dict[str, float], set_id: int) -> None:
+    names = node.sdo[0x2101].raw.split(",")
+    node.sdo[0x2106].raw = codecs.pack_params([params[n] for n in names])
+    node.sdo[0x2102].raw = set_id
+
+
+def test_two_drives_in_a_process_echo_frames_ignored(emulators, tmp_path):
+    group, port = unique_group()
+    emu = Emulator("--node", "5", "--node", "6:lens", "--channel", group, "--port", str(port),
+                   "--store", str(tmp_path / "s.json"))
+    emulators.append(emu)
+    assert [n["id"] for n in emu.ready["nodes"]] == [5, 6]
+    net, (n5, n6) = _master(group, port, 5, 6)
+    try:
+        assert n5.sdo[0x1018][4].raw == 5 and n6.sdo[0x1018][4].raw == 6
+        assert n5.sdo[0x1000].raw == 0x00020192
+        _commit(n5, lens_params(), 11)
+        # node 6 listens to node 5's TPDO1 (RPDO4, CiA 301 re-mapping procedure)
+        n6.sdo[0x1403][1].raw = 0x80000000 | 0x185
+        n6.sdo[0x1603][0].raw = 0
+        n6.sdo[0x1603][1].raw = (0x6081 << 16) | 32
+        n6.sdo[0x1603][2].raw = (0x6083 << 16) | 32
+        n6.sdo[0x1603][0].raw = 2
+        n6.sdo[0x1403][1].raw = 0x185
+        seen: list[bytes] = []
+        net.subscribe(0x185, lambda cid, data, ts: seen.append(bytes(data)))
+        net.nmt.state = "OPERATIONAL"
+        n_sync = 40
+        for k in range(n_sync):
+            before = len(seen)
+            net.sync.transmit()
+            deadline = time.monotonic() + 3
+            while len(seen) == before and time.monotonic() < deadline:
+                time.sleep(0.0005)
+        time.sleep(0.2)
+        assert len(seen) == n_sync
+        assert n5.sdo[0x2400][4].raw == n_sync          # each SYNC once, no echo
+        assert n5.sdo[0x2400][1].raw == n_sync          # one cycle per SYNC (lockstep)
+        assert n6.sdo[0x2400][5].raw == n_sync          # node 5's TPDO heard once each
+        assert n5.sdo[0x2400][6].raw == 3 * n_sync      # TPDO1-3, each SYNC
+        assert n5.sdo[0x2103][1].raw == 11
+    finally:
+        net.disconnect()
+    assert emu.stop(signal.SIGINT) == 0                  # Ctrl-C stops it cleanly
+
+
+def test_restarted_drive_comes_back_with_what_was_saved(emulators, tmp_path):
+    group, port = unique_group()
+    store = tmp_path / "drive.json"
+    args = ("--node", "7", "--channel", group, "--port", str(port), "--store", str(store))
+    emu = Emulator(*args)
+    emulators.append(emu)
+    net, (n,) = _master(group, port, 7)
+    try:
+        p = lens_params()
+        _commit(n, p, 5)
+        n.sdo[0x6065].raw = 777
+        n.store()
+        assert emu.stop(signal.SIGTERM) == 0
+        emu2 = Emulator(*args)
+        emulators.append(emu2)
+        assert n.sdo[0x6065].raw == 777
+        assert n.sdo[0x2103][1].raw == 5
+        names = n.sdo[0x2101].raw.split(",")
+        assert n.sdo[0x2103][2].raw == codecs.param_set_crc32([p[k] for k in names])
+    finally:
+        net.disconnect()
+
+
+def _set_for(set_id: int) -> dict[str, float]:
+    p = lens_params()
+    p["Kpz"] *= 1.0 + 0.002 * set_id       # a distinct, stable set per id
+    return p
+
+
+def test_sigkill_during_save_leaves_old_or_new(emulators, tmp_path):
+    group, port = unique_group()
+    store = tmp_path / "kill.json"
+    args = ("--node", "9", "--channel", group, "--port", str(port), "--store", str(store))
+    rng = random.Random(4)
+    saved: set[int] = set()
+    net, (n,) = _master(group, port, 9)
+    try:
+        for it in range(1, 5):
+            emu = Emulator(*args)
+            emulators.append(emu)
+            back = n.sdo[0x2103][1].raw
+            if store.exists():
+                body = decode_store(store.read_bytes())      # never a torn file
+                sid = body["controller"]["set_id"]
+                assert sid in saved and sid == back
+                names = body["controller"]["names"]
+                assert body["controller"]["values"] == [_set_for(sid)[k] for k in names]
+                assert body["controller"]["crc32"] == codecs.param_set_crc32(
+                    body["controller"]["values"])
+            _commit(n, _set_for(it), it)
+            if it == 1:
+                n.store()
+                saved.add(1)
+                emu.stop(signal.SIGKILL)
+                continue
+            saved.add(it)            # the kill may land before, during or after the save
+            req = struct.pack("<BHBI", 0x23, 0x1010, 1, 0x65766173)
+            net.send_message(0x609, req)
+            time.sleep(rng.uniform(0.0, 0.004))
+            os.kill(emu.proc.pid, signal.SIGKILL)
+            emu.kill()
+        leftovers = [p.name for p in tmp_path.iterdir() if p.name != store.name]
+        assert all(name.endswith(".tmp") for name in leftovers)
+    finally:
+        net.disconnect()
+
+
+def test_bad_arguments_exit_2():
+    r = subprocess.run(_command() + ["--node", "300"], capture_output=True, text=True,
+                       timeout=60)
+    assert r.returncode == 2 and "node_id" in r.stderr
+    r = subprocess.run(_command() + ["--node", "5", "--cycle", "0.15ms"],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "whole multiple" in r.stderr
