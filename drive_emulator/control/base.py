@@ -96,7 +96,7 @@ class Structure:
 _STRUCTURES: dict[str, Structure] = {}
 _LAZY: dict[str, str] = {"lpp": "drive_emulator.control.lpp",
                          "pid": "drive_emulator.control.pid",
-                         "sac": "drive_emulator.control.sac"}
+                         "sac": "drive_emulator.control.sac_structure"}
 
 
 def register_structure(s: Structure) -> None:
