@@ -16,6 +16,7 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings, strategies as st
 from scipy import signal
 
 from protocol.catalog import ARM_VARIANTS, get_model
@@ -275,6 +276,32 @@ def test_noise_free_fit_is_exact_for_zoh_data():
         z1 = np.sort_complex(np.array(fit.zeros))
         assert z0.size == z1.size and np.max(np.abs(z1 - z0) / np.abs(z0), initial=0) < 1e-6
         assert fit.fit_error < 1e-7 and fit.converged
+
+
+def test_periodic_estimator_is_exact_in_steady_state_and_coherence_sees_noise():
+    m, plan, u, y = lens_experiment(seed=1, q=0.0, sigma=0.0, sat=1.0)
+    frf = estimate_frf(plan, u, y)
+    assert np.max(np.abs(frf.H / model_frf(m, frf.f) - 1)) < 1e-9
+    assert np.min(frf.coherence) > 1 - 1e-9
+    noise = np.random.default_rng(0).standard_normal(u.size)     # y unrelated to u
+    g = estimate_frf(plan, u, noise).coherence
+    assert abs(np.mean(g) - 1 / 3) < 0.05                         # E[g] = 1/M, M = 3
+
+
+@settings(max_examples=25, deadline=None)
+@given(f0=st.floats(5.0, 500.0), zeta=st.floats(0.01, 0.6), gain=st.floats(1e-3, 1e6))
+def test_any_second_order_plant_is_recovered_exactly(f0, zeta, gain):
+    w = 2 * math.pi * f0
+    m = PlantModel(name="p", Ts=1e-4, num=[gain], den=[1.0, 2 * zeta * w, w * w])
+    f = np.geomspace(f0 / 20, min(20 * f0, 4000.0), 150)
+    frf = FrfEstimate(f=f, H=model_frf(m, f), coherence=np.ones(f.size), n_averages=2,
+                      method="periodic-H1", Ts=m.Ts)
+    fit = fit_plant_model(frf, 2, relative_degree=2)
+    p0 = np.roots(m.den)
+    p0 = p0[np.argmax(p0.imag)]
+    p1 = max(fit.poles, key=lambda p: p.imag)
+    assert abs(p1 - p0) / abs(p0) < 1e-6
+    assert fit.model.num[0] == pytest.approx(gain, rel=1e-6)
 
 
 def test_cross_check_against_scikit_rf_vector_fitting():
