@@ -130,9 +130,9 @@ class LppSolution:
 class LppStructure:
     """The tau-independent part of an LPP problem, built once and solved many times.
 
-    Use :func:`lpp_structure` to build one. ``solve(P_p)`` fills the P_p rows of E and
-    psi and solves Eq. 11; everything that depends on the plant only (the d and n rows)
-    is precomputed here.
+    Use :func:`lpp_structure` to build one. ``solve(assigned_poles)`` (or the hot-path
+    ``solve_theta(P_p)``) fills the P_p rows of E and psi and solves Eq. 11; everything
+    that depends on the plant only (the d and n rows) is precomputed here.
     """
 
     fixed_num: np.ndarray
@@ -162,13 +162,15 @@ class LppStructure:
 
     def solve_theta(self, P_p: np.ndarray) -> np.ndarray:
         """theta of Eq. 12 from theta^T E = psi^T (Eq. 11)."""
-        E, psi = self.matrices(P_p)
+        return self._solve(*self.matrices(P_p))
+
+    @staticmethod
+    def _solve(E: np.ndarray, psi: np.ndarray) -> np.ndarray:
         try:
             theta = np.linalg.solve(E.T, psi)
         except np.linalg.LinAlgError as err:
-            raise DesignError("the LPP matrix E is singular: the plant and the fixed "
-                              "controller factors share a root (d(z) and n(z) not coprime) "
-                              "or a parameter has no effect") from err
+            raise DesignError("the LPP matrix E is singular: an assigned pole coincides "
+                              "with a root shared by d(z) and n(z)") from err
         if not np.all(np.isfinite(theta)):
             raise DesignError("the LPP solution is not finite (E is numerically singular)")
         return theta
@@ -193,7 +195,7 @@ class LppStructure:
         if np.linalg.cond(E) > 1e14:
             raise DesignError("the LPP matrix E is singular for these assigned poles (an "
                               "assigned pole coincides with a root shared by d(z) and n(z))")
-        theta = self.solve_theta(P_p)
+        theta = self._solve(E, psi)
         na, nb = self.n_alpha, self.n_beta
         Q = self.determined(theta)
         return LppSolution(alpha=theta[:na + 1][::-1].copy(),

@@ -27,6 +27,7 @@ from tuner.design.cdm import (DEFAULT_GAMMA, cdm_poles, check_gamma, check_tau,
 from tuner.design.direct import zero_pair
 from tuner.design.discrete import zoh
 from tuner.design.lpp import design_lpp
+from tuner.design.pzc import reference_zeros
 
 
 @dataclass(frozen=True)
@@ -167,12 +168,11 @@ def design_tustin(model: PlantModel, tau: float, gamma: Sequence[float] = DEFAUL
     dz, ez = Dz / Kpz, Ez / Kpz
     plant = zoh(model)
     cl = lens_loop_poles(plant, Kpz, az, bz, cz)
-    zq = np.array([1.0 - dz, bz + dz - ez, cz + ez])
     Kpz, az, bz, cz, Dz, Ez = (float(v) for v in (Kpz, az, bz, cz, Dz, Ez))
     return TustinDesign(Kp=float(Kp), a=float(a), b=float(b), c=float(c), d=float(d),
                         e=float(e), s_poles=s_poles, s_determined=s_det,
                         s_zeros=sort_poles(np.array(zs)), Kpz=Kpz, az=az, bz=bz, cz=cz,
                         dz=dz, ez=ez, dz_scaled=Dz, ez_scaled=Ez,
-                        z_zeros=sort_poles(np.roots(zq)), closed_loop_poles=cl,
+                        z_zeros=reference_zeros(bz, cz, dz, ez), closed_loop_poles=cl,
                         assigned_poles=sort_poles(np.exp(s_poles * T)), tau=tau, Ts=T,
                         delay=plant.delay)
