@@ -72,7 +72,10 @@ def _choice(name: str, value: Any, allowed: Sequence[str]) -> str:
 
 @dataclass(frozen=True)
 class ExcitationPlan:
-    """Parameters of a periodic excitation injected at the torque command.
+    """Parameters of an excitation injected at the torque command.
+
+    Construct with :func:`plan_excitation` (which chooses the band); the constructor
+    only checks. ``duration_s`` (property) is ``n_periods * period_samples * Ts``.
 
     Parameters
     ----------
@@ -84,7 +87,8 @@ class ExcitationPlan:
     amplitude : float
         Peak of the injected torque command [input unit].
     period_samples : int
-        Samples of one period; the frequency resolution is ``1/(period_samples Ts)`` [Hz].
+        Samples of one period (multisine line spacing ``1/(period_samples Ts)`` [Hz]);
+        the whole sweep for a chirp.
     n_periods : int
         Periods generated (transient ones included); 1 for a chirp (one sweep).
     transient_periods : int
