@@ -113,6 +113,8 @@ BAD = [
     (["design", "pid", "--digital", "--delay", "-1"], "delay (=-1)"),
     (["design", "pzc", "--zeros", "1,0"], "z = 1"),
     (["design", "pid", "--ts", "0.001"], "add --digital"),
+    (["design", "pid", "--zeros", "-1,1", "--cancel-on", "arm"], "give one of them"),
+    (["design", "pid", "--cancel-on", "nope"], "unknown plant 'nope'"),
     (["design", "lpp", "--radius", "0.5"], "applies to --stability-bound"),
 ]
 

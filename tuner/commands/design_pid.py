@@ -218,6 +218,9 @@ def run(args: argparse.Namespace) -> int:
     if not args.digital and (args.ts is not None or args.delay is not None):
         raise ConfigError("--ts and --delay set the digital loop; add --digital (the "
                           "continuous direct method has no sample period)")
+    if args.zeros is not None and args.cancel_on is not None:
+        raise ConfigError(f"--zeros (={args.zeros!r}) and --cancel-on (={args.cancel_on!r}) "
+                          "both choose the reference zeros; give one of them")
     model = load_plant(args)
     r, data = compute(model, args.pole, parse_pair("--zeros", args.zeros), args.digital,
                       args.ts, args.delay, args.cancel_on)
