@@ -518,18 +518,19 @@ class ServoDrive:
 
     def _split(self, x: np.ndarray) -> None:
         npl, n = self.plant.n_states, self.delay_samples
-        self._xp = np.array(x[:npl], dtype=float)
-        self._dl = np.array(x[npl:npl + n], dtype=float)
+        x = np.asarray(x, dtype=float)
+        self._xp = x[:npl].copy()
+        self._dl = x[npl:npl + n].copy()
         if self._enabled:      # a disabled drive runs without controller states
-            self._xc = np.array(x[npl + n:], dtype=float)
+            self._xc = x[npl + n:].copy()
 
     def _run(self, ref: np.ndarray, exc: np.ndarray | None, noise: np.ndarray | None,
              external: bool) -> np.ndarray:
         n = ref.size
         nz = 3 + len(self.output_names)
         Z = np.empty((n, nz))
-        x = np.r_[self._xp, self._dl, self._xc] if self._enabled else \
-            np.r_[self._xp, self._dl]
+        x = np.concatenate((self._xp, self._dl, self._xc) if self._enabled else
+                           (self._xp, self._dl))
         lim = self._limit
         fast_ok = self.config.fast_path and not external and self._res is None
         pos = 0
@@ -554,7 +555,9 @@ class ServoDrive:
                 Zb, xe = lifted.run(x, W[pos:end], selt)
                 j = end - pos
                 if lim is not None:
-                    viol = np.flatnonzero(np.abs(Zb[:, 1]) > lim)
+                    # conservative margin: a command within rounding of the limit is
+                    # decided by the exact kernel
+                    viol = np.flatnonzero(np.abs(Zb[:, 1]) > lim * (1.0 - 1e-9))
                     if viol.size:
                         j = int(viol[0])
                 if j == end - pos:
@@ -610,7 +613,7 @@ class ServoDrive:
 
     def state_vector(self) -> np.ndarray:
         """[plant states, delay line (newest first), controller states] (a copy)."""
-        return np.r_[self._xp, self._dl, self._xc]
+        return np.concatenate((self._xp, self._dl, self._xc))
 
     @staticmethod
     def structures() -> tuple[str, ...]:
