@@ -163,3 +163,21 @@ def test_controller_validation():
         an.DiscreteController(num_r=[1.0, 0, 0, 0], num_y=[1.0], den=[1.0, -1.0])
     with pytest.raises(ConfigError, match="finite"):
         an.DiscreteController(num_r=[float("nan")], num_y=[1.0], den=[1.0, -1.0])
+
+
+@pytest.mark.parametrize("delay", [0, 1, 2])
+def test_simulation_matches_state_matrix_for_any_delay(delay):
+    model = get_model("arm")
+    d = design_digital_pid(get_model("arm-onemass"), -150, delay=delay)
+    plant = zoh(model, d.Ts, delay)
+    ctrl = an.pid_controller(d.Kp, d.Ki, d.Kd, d.alpha, d.beta, d.Ts)
+    r, _ = an.trapezoid(0.2, 2.0, 50.0, d.Ts, t_end=0.3)
+    res = an.simulate_loop(plant, ctrl, r)
+    A, B, C = an.loop_matrix(plant, ctrl)
+    assert A.shape[0] == 4 + delay + 2
+    x = np.zeros(A.shape[0])
+    y = np.empty((2, r.size))
+    for k in range(r.size):
+        y[:, k] = C @ x
+        x = A @ x + B[:, 0] * r[k]
+    np.testing.assert_allclose(res.y, y, rtol=1e-9, atol=1e-12)
