@@ -364,3 +364,26 @@ def test_move_profile_quick_stop_and_cycles():
     s3 = d.advance(100)
     assert set(np.round(s3["reference"][:80], 12)) == {0.1, -0.1}
     assert s3["reference"][-1] == 0.0 and d.move_done
+
+
+# ----------------------------------------------------------------------- property
+from hypothesis import given, settings, strategies as st  # noqa: E402
+
+
+@settings(max_examples=25, deadline=None)
+@given(chunks=st.lists(st.integers(1, 700), min_size=1, max_size=6),
+       limit=st.one_of(st.none(), st.floats(0.5, 3.0)),
+       target=st.floats(-3.0, 3.0), kpz_scale=st.floats(0.5, 1.5),
+       noise=st.sampled_from([0.0, 1e-3]))
+def test_fast_path_equals_per_sample_path(chunks, limit, target, kpz_scale, noise):
+    p = dict(LPP6, Kpz=LPP6["Kpz"] * kpz_scale)
+    outs = []
+    for fast in (True, False):
+        d = ServoDrive(DriveConfig(plant="lens", structure="lpp", params=p, torque_limit=limit,
+                                   noise_std=noise, seed=3, fast_path=fast))
+        d.enable()
+        d.step(target)
+        outs.append(np.concatenate([np.column_stack([v for v in d.advance(c).values()])
+                                    for c in chunks]))
+    scale = max(1.0, float(np.max(np.abs(outs[1]))))
+    assert np.max(np.abs(outs[0] - outs[1])) < 1e-9 * scale
