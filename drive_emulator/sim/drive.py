@@ -15,18 +15,47 @@ Attributes
 Ts : float                 servo sample period [s]
 cycle_ratio : int          servo samples per communication cycle (k)
 delay_samples : int        computation delay controller -> plant input [samples]
-structure : str            active controller structure ("lpp", "pid", "sac", ...)
-nominal_model : PlantModel the model the drive declares (for the master to design with)
+structure : str            active controller structure ("lpp", "pid", "sac")
+nominal_model : PlantModel the model the drive declares (for the master to design with),
+                           at the drive's Ts and delay; with ``minor_pd`` the paddle
+                           model with the minor PD loop closed (input u_p)
 plant_model : PlantModel   the model actually simulated (may be perturbed)
+plant : DiscretePlant      its exact ZOH at Ts
 sample_index : int         servo samples run so far (= index of the next sample)
-enabled : bool             False: command 0, controller reset, reference tracks actual
-move_done : bool           the trajectory (move, quick stop) has finished
+enabled : bool             settable; False: command 0, controller reset, reference
+                           tracks the actual position
+move_done : bool           the trajectory (move, quick stop, square cycles) has finished
+reference : float          the trajectory's reference at the next sample
+position_actual : float    last measured position
 active_params, staged_params : Mapping[str, float] | None
-excitation : ExcitationGenerator   configure(kind, f0, f1, amplitude, point, duration_s,
-                                   seed, sweep, phases, period_s); start(); stop()
-recorder : Recorder        configure(signals, length, decimation, trigger, pre_trigger);
-                           arm() via ``drive.arm_recorder()``; state; data()
+excitation : ExcitationGenerator   configure(kind="chirp"|"multisine", f0, f1, amplitude,
+                                   point="torque"|"reference", duration_s, seed, sweep=
+                                   "linear"|"log", phases="random"|"schroeder", period_s);
+                                   start() -> start sample; stop(); active
+recorder : Recorder        configure(signals, length, decimation=1, trigger="now"|"move"|
+                           "excitation", pre_trigger=0); state (RecorderState IDLE/ARMED/
+                           TRIGGERED/DONE); data() -> dict incl. "sample_index"; disarm()
 signal_names : tuple[str, ...]
+
+Methods
+-------
+advance(n) -> dict[str, ndarray]        n servo samples, every signal
+advance_cycle() -> CycleResult          cycle_ratio samples, the last values
+enable() / disable()                    (or ``enabled = True/False``)
+set_position_setpoint(x)                CSP: held reference, no recorder trigger
+step(target)                            reference step ("move" trigger)
+start_move(target, v_max, a_max)        PP: trapezoidal profile ("move" trigger)
+start_trajectory(traj)                  Square, Ramp, Trapezoid, ... ("move" trigger)
+quick_stop(decel)                       ramp the reference velocity down to zero
+set_disturbance(d)                      held load disturbance at the plant input
+param_names(structure=None) -> tuple[str, ...]
+validate_params(params, structure=None) ConfigError / UnknownNameError naming the value,
+                                        DesignError "closed loop unstable on the
+                                        declared model: max |pole| = ..."
+apply_params(params, structure=None)    validated whole, staged, swapped in at the next
+                                        sample boundary (the next advance / enable)
+arm_recorder()                          arm at the next sample
+state_vector() -> ndarray               [plant states, delay line, controller states]
 
 Signals (advance() and the recorder)
 ------------------------------------
@@ -44,6 +73,10 @@ the whole set (finite, ranges, closed-loop stability with delay on the declared 
 and stages it; it becomes active at the start of the next sample (the next
 ``advance``), atomically. ``advance`` is deterministic for a given seed.
 
+Saturation and anti-windup: ``command = clip(u, -torque_limit, torque_limit)``; the
+controller's integrator states are held in every saturated sample (integrator clamping,
+:mod:`drive_emulator.control.base`).
+
 Fast path: when the structure is linear and no encoder quantisation is configured, blocks
 of samples run as one LTI closed loop (:class:`drive_emulator.sim.kernel.LiftedLoop`);
 if the torque command would leave the limits, the samples from the first violation run
@@ -52,7 +85,7 @@ on the exact per-sample kernel, then the fast path resumes. Both agree to roundi
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Mapping
 
 import numpy as np
@@ -269,10 +302,7 @@ class ServoDrive:
     # ------------------------------------------------------------------ model
     def _declare(self, nominal: PlantModel) -> PlantModel:
         if self._pd is not None and "J1" in nominal.params:
-            p = PaddleParams(**nominal.params)
-            from dataclasses import replace
-
-            p = replace(p, kp=self._pd.kp, kd=self._pd.kd)
+            p = replace(PaddleParams(**nominal.params), kp=self._pd.kp, kd=self._pd.kd)
             A, B, C, D = p.ss()
             return PlantModel(name=nominal.name, variant=nominal.variant, Ts=self.Ts,
                               delay_samples=self.delay_samples, A=A, B=B, C=C, D=D,
@@ -324,10 +354,9 @@ class ServoDrive:
         """Validate the whole set and stage it; it is swapped in, atomically, at the next
         sample boundary. Nothing changes when validation fails."""
         st = structure or self.structure
-        frozen = {k: float(v) for k, v in dict(params).items()} if isinstance(
-            params, Mapping) else params
-        ctrl = self._build(frozen, st)   # raises before anything is touched
-        self._staged = (st, dict(frozen), ctrl)
+        ctrl = self._build(params, st)   # raises before anything is touched
+        frozen = {str(k): float(v) for k, v in params.items()}
+        self._staged = (st, frozen, ctrl)
         self.staged_params = dict(frozen)
 
     def _swap(self) -> None:
