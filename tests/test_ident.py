@@ -139,9 +139,9 @@ def test_lens_resonance_from_single_sweep_or_single_period_by_welch(kw):
     m, plan, u, y = lens_experiment(seed=3, sat=1.0, **kw)
     assert plan.estimator == "welch"
     frf = estimate_frf(plan, u, y)
-    assert frf.method == "welch-H1" and frf.n_averages == 7
+    assert frf.method == "welch-H1" and frf.n_averages == (7 if plan.kind == "multisine" else 8)
     fit = fit_plant_model(frf, 2, relative_degree=2)
-    assert abs(fit.resonances[0].f_hz - 60.0) / 60.0 < 0.02
+    assert abs(fit.resonances[0].f_hz - 60.0) / 60.0 < 0.005       # well inside 2 %
     assert fit.fit_error <= 1.05 * fit_error(m, frf)
 
 

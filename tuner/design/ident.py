@@ -369,7 +369,10 @@ def estimate_frf(plan: ExcitationPlan, u: Any, y: Any, *, r: Any | None = None
     A periodic plan (:attr:`ExcitationPlan.is_periodic`) is estimated per period on its
     excited lines (:func:`estimate_frf_periodic`); a single-period multisine or a chirp by
     Welch (:func:`estimate_frf_welch`, Hann window, 50 % overlap,
-    ``plan.welch_nperseg`` samples per segment) over ``[plan.f0, plan.f1]``.
+    ``plan.welch_nperseg`` samples per segment) over ``[plan.f0, plan.f1]``. A chirp
+    record must start with the sweep, the plant at rest (recorder triggered by the
+    excitation start): half a segment of its first values is prepended so that the
+    start of the sweep lies under a full window.
     With ``plan.closed_loop`` the injected excitation ``r`` is required (instrument);
     ``r`` may also be given in open loop (then ``S_ry/S_ru`` as well).
 
@@ -389,8 +392,19 @@ def estimate_frf(plan: ExcitationPlan, u: Any, y: Any, *, r: Any | None = None
         return estimate_frf_periodic(ua, y, plan.Ts, plan.period_samples,
                                      transient_periods=plan.transient_periods,
                                      harmonics=plan.harmonics(), r=r)
-    return estimate_frf_welch(ua, y, plan.Ts, nperseg=plan.welch_nperseg, overlap=0.5,
-                              window="hann", r=r, band=(plan.f0, plan.f1))
+    ya = _signal("y", y)
+    ra = None if r is None else _signal("r", r)
+    if plan.kind != "multisine" and ya.size == ua.size and (ra is None or ra.size == ua.size):
+        # A sweep is not stationary: its low band passes in the first segment, where the
+        # window rises, and the lagging response is weighted more than the input (H1
+        # biased high at a lightly damped mode, ~1 % on the lens with a linear chirp).
+        # The record starts with the sweep and the plant at rest: half a segment of the
+        # resting values before it puts the start under a full window (COLA coverage).
+        pad = (plan.welch_nperseg // 2, 0)
+        ua, ya = np.pad(ua, pad, mode="edge"), np.pad(ya, pad, mode="edge")
+        ra = None if ra is None else np.pad(ra, pad, mode="edge")
+    return estimate_frf_welch(ua, ya, plan.Ts, nperseg=plan.welch_nperseg, overlap=0.5,
+                              window="hann", r=ra, band=(plan.f0, plan.f1))
 
 
 def estimate_frf_welch(u: Any, y: Any, Ts: float, *, nperseg: int, overlap: float = 0.5,
