@@ -64,8 +64,8 @@ def hand_loop(p: dict[str, float], n: int) -> tuple[float, np.ndarray]:
     return dt, np.array(ys)
 
 
-def drive_run(p: dict[str, float], n: int) -> tuple[float, float, np.ndarray]:
-    d = ServoDrive(DriveConfig(plant="lens", structure="lpp", params=p))
+def drive_run(p: dict[str, float], n: int, **cfg: object) -> tuple[float, float, np.ndarray]:
+    d = ServoDrive(DriveConfig(plant="lens", structure="lpp", params=p, **cfg))
     d.enable()
     d.step(STEP)
     t0 = time.perf_counter()
@@ -91,6 +91,8 @@ def main(argv: list[str] | None = None) -> int:
     _, y_hand = hand_loop(p, N)
     cold, warm, y_drive = drive_run(p, N)
     agree = float(np.max(np.abs(y_hand - y_drive)) / STEP)
+    _, exact, y_exact = drive_run(p, N, fast_path=False, torque_limit=1e3)
+    _, real, _ = drive_run(p, N, torque_limit=40.0, encoder_resolution=1e-3, noise_std=1e-3)
 
     drives = []
     for i in range(8):
@@ -120,6 +122,9 @@ def main(argv: list[str] | None = None) -> int:
         "drive_cold_samples_per_s": N / cold,
         "hand_samples_per_s": N / hand_t,
         "ratio_drive_to_hand": hand_t / warm,
+        "exact_per_sample_samples_per_s": N / exact,
+        "quantised_noisy_saturating_samples_per_s": N / real,
+        "max_rel_difference_exact_vs_hand": float(np.max(np.abs(y_hand - y_exact)) / STEP),
         "max_rel_difference_drive_vs_hand": agree,
         "eight_drives_bulk_samples_per_s": 8 * N / bulk8,
         "eight_drives_lockstep_samples_per_s": 8 * cycles * 10 / lock8,
@@ -137,11 +142,16 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  hand-written loop      {res['hand_samples_per_s']:>12,.0f} samples/s")
         print(f"  ratio drive / hand     {res['ratio_drive_to_hand']:>12.2f}   (target >= 0.4)")
         print(f"  max |y_drive - y_hand| / step = {agree:.2e}")
+        print(f"  exact per-sample path  {res['exact_per_sample_samples_per_s']:>12,.0f} "
+              f"samples/s (fast_path=False, saturation armed)")
+        print(f"  + quantisation, noise  {res['quantised_noisy_saturating_samples_per_s']:>12,.0f}"
+              " samples/s (encoder 1e-3 um, noise 1e-3 um, limit 40 A)")
         print(f"8 drives, bulk advance   {res['eight_drives_bulk_samples_per_s']:>12,.0f} samples/s")
         print(f"8 drives, 1 kHz lockstep {res['eight_drives_lockstep_samples_per_s']:>12,.0f} "
               f"samples/s ({res['eight_drives_lockstep_realtime_factor']:.1f}x real time)")
         print(f"RSS with 8 drives        {res['rss_mb_8_drives']:>12.1f} MB (recorders "
-              f"{res['recorder_mb_8_drives']:.1f} MB; target < 300 MB)")
+              f"{res['recorder_mb_8_drives']:.1f} MB, process after imports "
+              f"{res['rss_mb_before']:.1f} MB; target < 300 MB)")
     return 0
 
 
