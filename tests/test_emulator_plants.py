@@ -121,3 +121,20 @@ def test_drive_config_typed_errors():
             ServoDrive(DriveConfig(plant="lens", **kw))
     assert math.isclose(ServoDrive(DriveConfig(plant="arm", encoder_counts_per_rev=4096))
                         ._res, 2 * math.pi / 4096)
+
+
+def test_a_json_plant_runs_like_the_catalog_plant():
+    """The lens as a user's JSON transfer function gives the catalog lens loop."""
+    from protocol.catalog import get_model
+
+    text = get_model("lens").to_json()
+    user = plant_from_json(text.replace('"lens"', '"my-lens"', 1))
+    p = dict(Kpz=2.6979, az=-0.8214, bz=-1.9653, cz=0.9662, dz=0.0, ez=0.0)
+    out = []
+    for plant in (user, "lens"):
+        d = ServoDrive(DriveConfig(plant=plant, structure="lpp", params=p))
+        assert d.delay_samples == 3 and d.Ts == 1e-4
+        d.enable()
+        d.step(1.0)
+        out.append(d.advance(500)["position"])
+    np.testing.assert_allclose(out[0], out[1], rtol=0, atol=1e-12)
