@@ -138,3 +138,7 @@ def test_a_json_plant_runs_like_the_catalog_plant():
         d.step(1.0)
         out.append(d.advance(500)["position"])
     np.testing.assert_allclose(out[0], out[1], rtol=0, atol=1e-12)
+    from protocol.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="overrides"):
+        ServoDrive(DriveConfig(plant=user, overrides={"f0": 70.0}))

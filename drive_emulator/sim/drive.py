@@ -207,6 +207,10 @@ class ServoDrive:
         if not isinstance(cfg, DriveConfig):
             raise ConfigError(f"config must be a DriveConfig, got {type(cfg).__name__}")
         if isinstance(cfg.plant, PlantModel):
+            if cfg.variant or cfg.overrides:
+                raise ConfigError(f"variant (={cfg.variant!r}) and overrides "
+                                  f"(={dict(cfg.overrides)!r}) apply to catalog plants only, "
+                                  "not to a PlantModel")
             model = cfg.plant
             nominal = cfg.nominal if cfg.nominal is not None else model
         else:
