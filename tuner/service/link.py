@@ -1,0 +1,303 @@
+"""The service's bus edge: one python-can bus, one reader loop, the SYNC producer.
+
+:class:`BusLoop` is the only part of the service that touches the CAN bus and the clock.
+Its one thread receives every frame and feeds it, through one seam, to
+
+* a ``canopen.Network`` (``network.notify``: SDO clients, the master's DriveClient) that
+  sends through the same bus (``network.bus``) -- no second reader, no notifier thread;
+* the pure :class:`~tuner.service.decode.BusMonitor`, whose outputs go to ``sink``.
+
+SYNC production (the service is the bus master):
+
+``lockstep``
+    send SYNC ``k``, wait until every operational drive has sent all its synchronous
+    TPDOs of that cycle (or ``lockstep_timeout``), then SYNC ``k + 1``: drives advance one
+    communication cycle per SYNC, as fast as they answer (``speed=None``) or paced at
+    ``speed`` times real time. No SYNC while no drive is operational (the drives wait
+    with their clocks stopped until the master takes their TPDOs).
+``realtime``
+    SYNC every cycle period of wall clock (the drives' pacers run the loops).
+``off``
+    no SYNC (another master produces it).
+
+:meth:`BusLoop.hold_sync` pauses the producer (a commissioning that drives SYNC itself).
+"""
+from __future__ import annotations
+
+import contextlib
+import queue
+import threading
+import time
+from dataclasses import dataclass
+from typing import Any, Callable, Iterator, Sequence
+
+import can
+
+from protocol.bus import BusConfig
+from protocol.errors import ConfigError
+from protocol.od import NmtCommand
+from tuner.service.decode import SYNC_ID, BusMonitor, Output, StartNode
+
+SYNC_MODES = ("lockstep", "realtime", "off")
+
+
+@dataclass(frozen=True)
+class SyncSettings:
+    """How the service produces SYNC.
+
+    Parameters
+    ----------
+    mode : str
+        ``lockstep``, ``realtime`` or ``off``.
+    cycle : float
+        Communication cycle [s] (1 ms: 1 kHz telemetry).
+    speed : float or None
+        Lockstep only: pace at ``speed`` x real time; None = as fast as the drives answer.
+    lockstep_timeout : float
+        Lockstep: longest wait for a cycle's TPDOs before the next SYNC [s].
+    max_cycles : int or None
+        Stop producing SYNC after this many (tests, benchmarks).
+    """
+
+    mode: str = "lockstep"
+    cycle: float = 1e-3
+    speed: float | None = 1.0
+    lockstep_timeout: float = 0.1
+    max_cycles: int | None = None
+
+    def __post_init__(self) -> None:
+        if self.mode not in SYNC_MODES:
+            raise ConfigError(f"sync mode (={self.mode!r}) must be one of {list(SYNC_MODES)}")
+        if not (isinstance(self.cycle, (int, float)) and 1e-4 <= self.cycle <= 1.0):
+            raise ConfigError(f"cycle (={self.cycle!r}) must be in [0.0001, 1] s")
+        if self.speed is not None and not self.speed > 0:
+            raise ConfigError(f"speed (={self.speed!r}) must be > 0 (or None: unpaced)")
+        if not 0 < self.lockstep_timeout <= 10:
+            raise ConfigError(f"lockstep timeout (={self.lockstep_timeout!r}) must be in "
+                              "(0, 10] s")
+        if self.max_cycles is not None and (not isinstance(self.max_cycles, int)
+                                            or self.max_cycles < 0):
+            raise ConfigError(f"max cycles (={self.max_cycles!r}) must be an integer >= 0")
+
+
+class BusLoop:
+    """Reader loop + SYNC producer on one bus.
+
+    Parameters
+    ----------
+    bus : can.BusABC
+        An open bus; :meth:`close` shuts it down when ``owns_bus``.
+    monitor : BusMonitor
+    sink : callable
+        ``sink(outputs)`` for every non-empty list of monitor outputs (loop thread).
+    sync : SyncSettings
+    echoes : bool
+        The bus returns our own frames (udp_multicast); SYNC/NMT echoes are ignored.
+    """
+
+    def __init__(self, bus: can.BusABC, monitor: BusMonitor,
+                 sink: Callable[[Sequence[Output]], None], sync: SyncSettings = SyncSettings(),
+                 echoes: bool = False, owns_bus: bool = True,
+                 clock: Callable[[], float] = time.monotonic,
+                 wall: Callable[[], float] = time.time) -> None:
+        import canopen
+
+        self.bus = bus
+        self.monitor = monitor
+        self.sink = sink
+        self.sync = sync
+        self.echoes = echoes
+        self.owns_bus = owns_bus
+        self.clock = clock
+        self.wall = wall
+        self.network = canopen.Network(bus)     # fed by notify() from this loop
+        self._send_lock = self.network.send_lock
+        self._stop = threading.Event()
+        self._hold = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.error: BaseException | None = None
+        self.sync_sent = 0
+        self.late_cycles = 0
+        self.frames_in = 0
+        self._taps: list[Callable[[int, bytes, float], None]] = []
+        self._calls: "queue.SimpleQueue[Callable[[], Sequence[Output] | None]]" = \
+            queue.SimpleQueue()
+
+    @classmethod
+    def open(cls, config: BusConfig, monitor: BusMonitor,
+             sink: Callable[[Sequence[Output]], None], sync: SyncSettings = SyncSettings()
+             ) -> "BusLoop":
+        """Open the bus of ``config`` and build the loop on it."""
+        try:
+            bus = can.Bus(**config.can_kwargs())
+        except Exception as err:  # python-can raises several types here
+            raise ConfigError(f"cannot open CAN bus {config.interface} {config.channel!r}: "
+                              f"{err}") from err
+        return cls(bus, monitor, sink, sync, echoes=config.echoes)
+
+    # ----------------------------------------------------------------- send
+    def send(self, can_id: int, data: bytes) -> None:
+        """Send one frame (thread safe)."""
+        with self._send_lock:
+            self.bus.send(can.Message(arbitration_id=can_id, data=bytes(data),
+                                      is_extended_id=False))
+
+    def nmt(self, command: NmtCommand, node: int = 0) -> None:
+        self.send(0x000, bytes([int(command), node]))
+
+    def tap(self, fn: Callable[[int, bytes, float], None]) -> None:
+        """Also call ``fn(can_id, data, t)`` for every received frame (benchmarks)."""
+        self._taps.append(fn)
+
+    def call_soon(self, fn: Callable[[], Sequence[Output] | None]) -> None:
+        """Run ``fn()`` in the loop thread (the monitor is not thread safe); its
+        outputs, if any, go to the sink."""
+        self._calls.put(fn)
+
+    def _run_calls(self) -> None:
+        while True:
+            try:
+                fn = self._calls.get_nowait()
+            except queue.Empty:
+                return
+            out = fn()
+            if out:
+                self._emit(out)
+
+    @contextlib.contextmanager
+    def hold_sync(self) -> Iterator[None]:
+        """Pause SYNC production while the block runs."""
+        self._hold.set()
+        try:
+            yield
+        finally:
+            self._hold.clear()
+
+    # ----------------------------------------------------------------- loop
+    def _dispatch(self, msg: can.Message) -> None:
+        if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
+            return
+        cid = msg.arbitration_id
+        if cid in (0, SYNC_ID):         # our own NMT / SYNC (udp echo) or another master
+            return
+        data = bytes(msg.data)
+        self.frames_in += 1
+        t = msg.timestamp or self.wall()
+        for fn in self._taps:
+            fn(cid, data, t)
+        self.network.notify(cid, data, t)
+        out = self.monitor.notify(cid, data, t)
+        if out:
+            self._emit(out)
+
+    def _emit(self, out: Sequence[Output]) -> None:
+        for o in out:
+            if isinstance(o, StartNode):
+                self.nmt(NmtCommand.START, o.node)
+        self.sink(out)
+
+    def _send_sync(self) -> None:
+        idx = self.sync_sent + 1
+        out = self.monitor.on_sync(idx)
+        if out:
+            self._emit(out)
+        self.send(SYNC_ID, b"")
+        self.sync_sent = idx
+
+    def _sync_due(self) -> bool:
+        s = self.sync
+        return s.mode != "off" and not self._hold.is_set() and \
+            (s.max_cycles is None or self.sync_sent < s.max_cycles)
+
+    def run(self) -> None:
+        """Serve until :meth:`stop`; errors are kept in :attr:`error` and re-raised."""
+        s = self.sync
+        period = s.cycle if s.speed is None else s.cycle / s.speed
+        if s.mode == "realtime":
+            period = s.cycle
+        next_sync = self.clock()
+        sent_at = -1.0
+        next_check = self.clock()
+        try:
+            while not self._stop.is_set():
+                now = self.clock()
+                if now >= next_check:
+                    self._run_calls()
+                    out = self.monitor.check(self.wall())
+                    if out:
+                        self._emit(out)
+                    next_check = now + 0.05
+                if self._sync_due():
+                    if s.mode == "lockstep":
+                        waiting = sent_at >= 0 and not self.monitor.cycle_complete()
+                        if waiting and now - sent_at > s.lockstep_timeout:
+                            self.late_cycles += 1
+                            waiting = False
+                        # no SYNC before a drive is operational: lockstep drives only
+                        # advance when their TPDOs will be taken
+                        if not waiting and self._operational() and \
+                                (s.speed is None or now >= next_sync):
+                            self._send_sync()
+                            sent_at = now
+                            next_sync = max(next_sync + period, now) if s.speed else now
+                            continue
+                    elif now >= next_sync:
+                        self._send_sync()
+                        next_sync += period
+                        if next_sync < now:         # overrun: restart the schedule
+                            self.late_cycles += 1
+                            next_sync = now + period
+                        continue
+                    if s.mode == "lockstep" and (waiting or not self._operational()):
+                        timeout = 0.002 if waiting else 0.01
+                    else:
+                        timeout = next_sync - now
+                    timeout = max(0.0, min(timeout, next_check - now, 0.01))
+                else:
+                    timeout = max(0.0, min(next_check - now, 0.05))
+                    sent_at = -1.0
+                msg = self.bus.recv(timeout)
+                if msg is not None:
+                    self._dispatch(msg)
+                    # drain what is already queued without waiting
+                    while True:
+                        msg = self.bus.recv(0.0)
+                        if msg is None:
+                            break
+                        self._dispatch(msg)
+        except BaseException as err:  # noqa: BLE001 - reported to the owner
+            self.error = err
+            raise
+
+    def _operational(self) -> bool:
+        return self.monitor.operational()
+
+    # --------------------------------------------------------------- thread
+    def start(self) -> "BusLoop":
+        self._thread = threading.Thread(target=self._run_quiet, name="tuner-bus-loop",
+                                        daemon=True)
+        self._thread.start()
+        return self
+
+    def _run_quiet(self) -> None:
+        try:
+            self.run()
+        except BaseException:  # noqa: BLE001 - kept in self.error
+            pass
+
+    def stop(self, timeout: float = 2.0) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout)
+            self._thread = None
+
+    def close(self) -> None:
+        self.stop()
+        if self.owns_bus:
+            self.bus.shutdown()
+
+    def __enter__(self) -> "BusLoop":
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
