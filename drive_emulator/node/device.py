@@ -70,13 +70,14 @@ class NodeConfig:
     realtime : bool
         False: lockstep (each SYNC runs a cycle); True: the runner's pacer runs cycles.
     sdo_timeout : float
-        SDO transfer timeout [s].
+        SDO transfer timeout [s]; longer than a client's own response timeout so that a
+        client's block-upload retransmission request still finds the transfer open.
     """
 
     node_id: int
     increments_per_unit: float = 1000.0
     realtime: bool = False
-    sdo_timeout: float = 1.0
+    sdo_timeout: float = 5.0
 
     def __post_init__(self) -> None:
         if isinstance(self.node_id, bool) or not isinstance(self.node_id, int) \
@@ -185,6 +186,7 @@ class DriveNode:
         self._defaults(0x1000, 0x2000)
         self._overlay(stored, 0x1000, 0x2000)
         self._sync_count = 0
+        self._map_cache: dict[int, list[Entry]] = {}
         self._rpdo_pending: dict[int, bytes] = {}
         self._tpdo_state = {n: {"last": None, "t_last": -math.inf, "t_event": 0.0,
                                 "syncs": 0, "armed": False, "dirty": True}
@@ -252,6 +254,13 @@ class DriveNode:
             if n is not None:
                 return self._on_rpdo(n, frame.data, now)
         return []
+
+    def consumes(self, can_id: int) -> bool:
+        """Whether a frame with this identifier is for this node (local delivery)."""
+        if not self.started:
+            return False
+        return can_id in (0, self.values[(0x1005, 0)] & 0x7FF, 0x600 + self.node_id) or \
+            self._rpdo_for(can_id) is not None
 
     def tick(self, now: float) -> list[Frame]:
         """Time-driven work: heartbeat, SDO timeout, event-driven TPDOs."""
@@ -631,12 +640,16 @@ class DriveNode:
         return None
 
     def _mapping(self, map_index: int) -> list[Entry]:
+        cached = self._map_cache.get(map_index)
+        if cached is not None:
+            return cached
         out = []
         for i in range(1, int(self.values[(map_index, 0)]) + 1):
             m = self.values[(map_index, i)]
             e = self.od.entry(m >> 16, (m >> 8) & 0xFF)
             if e is not None:
                 out.append(e)
+        self._map_cache[map_index] = out
         return out
 
     def _on_rpdo(self, n: int, data: bytes, now: float) -> list[Frame]:
@@ -786,6 +799,7 @@ class DriveNode:
                 raise _abort(SdoAbort.INVALID_VALUE,
                              f"transmission type {value} not supported (0-240, 254, 255)")
         self.values[(idx, sub)] = value
+        self._map_cache.clear()
         n = (idx & 0x1FF) + 1
         if 0x1800 <= idx < 0x1C00 and n in self._tpdo_state:
             self._tpdo_state[n].update(last=None, armed=False, syncs=0, dirty=True)

@@ -65,11 +65,29 @@ class BusConfig:
     def open(self) -> can.BusABC:
         """Open the bus (the caller closes it with ``shutdown()``)."""
         if self.interface == "udp_multicast":
-            return can.Bus(interface="udp_multicast", channel=self.channel, port=self.port,
-                           fd=False)
+            bus = can.Bus(interface="udp_multicast", channel=self.channel, port=self.port,
+                          fd=False)
+            enlarge_receive_buffer(bus)
+            return bus
         if self.interface == "virtual":
             return can.Bus(interface="virtual", channel=self.channel)
         return can.Bus(interface="socketcan", channel=self.channel)
+
+
+def enlarge_receive_buffer(bus: can.BusABC, nbytes: int = 1 << 22) -> bool:
+    """Best effort: a larger socket receive buffer for a ``udp_multicast`` bus, so that
+    a burst (a block of 127 SDO segments, a SYNC train) is not dropped by the kernel.
+    Returns False when the bus has no such socket."""
+    import socket
+
+    sock = getattr(getattr(bus, "_multicast", None), "_socket", None)
+    if sock is None:
+        return False
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, nbytes)
+    except OSError:
+        return False
+    return True
 
 
 class EchoFilter:
@@ -134,6 +152,9 @@ class NodeRunner:
         self._thread: threading.Thread | None = None
         self.error: BaseException | None = None
         self._next_cycle = 0.0
+        self._next_tick = 0.0
+        #: heartbeat, SDO timeout and event-TPDO checks run at most this often [s]
+        self.tick_period = 5e-4
 
     # ------------------------------------------------------------------ I/O
     def _send(self, frames: Iterable[Frame], origin: DriveNode | None, depth: int = 0
@@ -146,7 +167,7 @@ class NodeRunner:
             if depth < 2 and len(self.nodes) > 1:
                 now = self.clock()
                 for n in self.nodes:
-                    if n is not origin:
+                    if n is not origin and n.consumes(f.can_id):
                         self._send(n.handle(f, now), n, depth + 1)
 
     def start(self) -> None:
@@ -157,21 +178,31 @@ class NodeRunner:
         self._next_cycle = now + min(n.cycle_period for n in self.nodes)
 
     def poll(self, timeout: float) -> None:
-        """Receive at most one frame (waiting up to ``timeout``), dispatch it, run ticks
-        and, in real-time mode, the due cycles."""
+        """Receive the frames that are waiting (the first up to ``timeout``), dispatch
+        them, run the node ticks when due (every :attr:`tick_period`) and, in real-time
+        mode, the due cycles."""
         msg = self.bus.recv(timeout=max(0.0, timeout))
+        for i in range(64):
+            if i:
+                msg = self.bus.recv(timeout=0.0)
+            if msg is None:
+                break
+            now = self.clock()
+            if not msg.is_error_frame and not msg.is_remote_frame and not msg.is_extended_id:
+                data = bytes(msg.data)
+                if self.echo is None or not self.echo.is_echo(msg.arbitration_id, data):
+                    f = Frame(msg.arbitration_id, data)
+                    for n in self.nodes:
+                        out = n.handle(f, now)
+                        if out:
+                            self._send(out, n)
         now = self.clock()
-        if msg is not None and not msg.is_error_frame and not msg.is_remote_frame \
-                and not msg.is_extended_id:
-            data = bytes(msg.data)
-            if self.echo is None or not self.echo.is_echo(msg.arbitration_id, data):
-                f = Frame(msg.arbitration_id, data)
-                for n in self.nodes:
-                    self._send(n.handle(f, now), n)
-        for n in self.nodes:
-            out = n.tick(now)
-            if out:
-                self._send(out, n)
+        if now >= self._next_tick:
+            self._next_tick = now + self.tick_period
+            for n in self.nodes:
+                out = n.tick(now)
+                if out:
+                    self._send(out, n)
         if self.realtime:
             self._pace(now)
 
@@ -188,7 +219,7 @@ class NodeRunner:
 
     def _timeout(self) -> float:
         now = self.clock()
-        t = min(n.next_deadline(now) for n in self.nodes)
+        t = min(min(n.next_deadline(now) for n in self.nodes), self._next_tick)
         if self.realtime:
             t = min(t, self._next_cycle)
         return max(0.0, t - now)
