@@ -1,0 +1,114 @@
+"""Opening the CAN bus and the CANopen network, and a loss-injecting bus for tests.
+
+The only place of the tuner that creates a python-can bus: :func:`open_network` takes a
+:class:`protocol.bus.BusConfig`, opens ``can.Bus(**cfg.can_kwargs())`` (optionally
+wrapped, e.g. in :class:`LossyBus`) and starts a ``canopen.Network`` on it. The caller
+closes it with :func:`close_network` (or ``network.disconnect()``).
+"""
+from __future__ import annotations
+
+import random
+import threading
+from typing import Any, Callable
+
+import can
+import canopen
+
+from protocol.bus import BusConfig
+from protocol.errors import ConfigError
+
+#: receive timeout of the network's notifier thread [s] (bounds the shutdown time)
+NOTIFIER_CYCLE = 0.05
+
+
+class LossyBus(can.BusABC):
+    """A bus wrapper that drops a fraction of the frames, with a seeded RNG (tests).
+
+    Parameters
+    ----------
+    inner : can.BusABC
+        The real bus (owned: shut down with this one).
+    drop_rate : float
+        Probability in [0, 0.5] that one frame is dropped.
+    seed : int
+        Seed of the random generator (the same seed drops the same frame numbers).
+    drop_send, drop_recv : bool
+        Drop frames this side sends, receives, or both.
+    """
+
+    def __init__(self, inner: can.BusABC, drop_rate: float, seed: int = 0,
+                 drop_send: bool = True, drop_recv: bool = True, **kwargs: Any) -> None:
+        if not isinstance(drop_rate, (int, float)) or not 0.0 <= float(drop_rate) <= 0.5:
+            raise ConfigError(f"drop_rate (={drop_rate!r}) must be in [0, 0.5]")
+        self.inner = inner
+        self.drop_rate = float(drop_rate)
+        self.drop_send = drop_send
+        self.drop_recv = drop_recv
+        self._rng = random.Random(seed)
+        self._lock = threading.Lock()
+        self.sent = self.received = self.dropped_sent = self.dropped_received = 0
+        super().__init__(channel=getattr(inner, "channel_info", "lossy"), **kwargs)
+        self.channel_info = f"lossy({getattr(inner, 'channel_info', '?')})"
+
+    def _drop(self) -> bool:
+        with self._lock:
+            return self._rng.random() < self.drop_rate
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self.sent += 1
+        if self.drop_send and self._drop():
+            self.dropped_sent += 1
+            return
+        self.inner.send(msg, timeout)
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        msg = self.inner.recv(timeout)
+        if msg is None:
+            return None, False
+        self.received += 1
+        if self.drop_recv and self._drop():
+            self.dropped_received += 1
+            return None, False
+        return msg, False
+
+    def shutdown(self) -> None:
+        try:
+            self.inner.shutdown()
+        finally:
+            super().shutdown()
+
+
+BusWrapper = Callable[[can.BusABC], can.BusABC]
+
+
+def open_bus(cfg: BusConfig, wrap: BusWrapper | None = None) -> can.BusABC:
+    """Open the bus of ``cfg`` (``wrap`` may wrap it, e.g. in a :class:`LossyBus`).
+
+    Raises
+    ------
+    ConfigError
+        The bus cannot be opened (names interface and channel).
+    """
+    try:
+        bus = can.Bus(**cfg.can_kwargs())
+    except Exception as err:  # python-can raises several types here
+        raise ConfigError(f"cannot open {cfg.interface} bus {cfg.channel!r}: {err}") from err
+    return wrap(bus) if wrap is not None else bus
+
+
+def open_network(cfg: BusConfig, wrap: BusWrapper | None = None) -> canopen.Network:
+    """A connected ``canopen.Network`` on the bus of ``cfg`` (notifier thread started)."""
+    bus = open_bus(cfg, wrap)
+    net = canopen.Network(bus)
+    net.NOTIFIER_CYCLE = NOTIFIER_CYCLE
+    net.NOTIFIER_SHUTDOWN_TIMEOUT = 2.0
+    net.connect()
+    return net
+
+
+def close_network(net: canopen.Network) -> None:
+    """Stop the notifier and shut the bus down (idempotent)."""
+    try:
+        net.disconnect()
+    except Exception:  # noqa: BLE001 - best effort at shutdown
+        pass
