@@ -14,8 +14,9 @@ Manufacturer objects (0x2000-0x5FFF) -- each is documented in its :class:`ODObje
 
 ======  =========================================================================
 0x2000  plant: catalog name, variant, names of the physical parameters
-0x2001  plant physical parameters (REAL64 array, names in 0x2000:3; writable only
-        when not operation enabled, the drive then rebuilds its plant)
+0x2001  physical parameters of the SIMULATED plant (REAL64 array, names in 0x2000:3;
+        writable only when not operation enabled; a write rebuilds the simulated
+        plant, the declared model 0x2002 stays the nominal catalog model)
 0x2002  declared plant model (DOMAIN, JSON ``servotwin.plant/1``, see codecs)
 0x2010  loop: sample period, delay, controller structure, cycle ratio, ...
 0x2100  staged controller set (REAL64 array, entry i = parameter i of 0x2101)
@@ -672,7 +673,8 @@ def _build() -> ObjectDictionary:
                                           "operation enabled (device state abort otherwise)"))
     add(ODObject(0x2001, "Plant physical parameters", ObjectType.ARRAY, tuple(plant),
                  "physical parameters of the simulated plant (names in 0x2000:3); "
-                 "a write rebuilds the plant and its declared model"))
+                 "a write rebuilds the simulated plant (a perturbation); the declared "
+                 "model 0x2002 stays the nominal one"))
     add(_var(0x2002, "Declared plant model", T.DOMAIN, RO, b"",
              "nominal model the drive declares, JSON servotwin.plant/1 (codecs)"))
     add(_record(0x2010, "Loop", (
@@ -791,7 +793,8 @@ def _build() -> ObjectDictionary:
     add(_var(0x6083, "Profile acceleration", T.UNSIGNED32, RW, 10000000, low=1, pdo=True,
              persist=True, doc="[inc/s^2]"))
     add(_var(0x6084, "Profile deceleration", T.UNSIGNED32, RW, 10000000, low=1, pdo=True,
-             persist=True, doc="[inc/s^2]"))
+             persist=True, doc="[inc/s^2] used by halt (bit 8); the PP trapezoid of the "
+                               "servo core is symmetric and uses 0x6083 for both ramps"))
     add(_var(0x6085, "Quick stop deceleration", T.UNSIGNED32, RW, 50000000, low=1,
              persist=True, doc="[inc/s^2]"))
     add(_var(0x60F4, "Following error actual value", T.INTEGER32, RO, 0, pdo=True,

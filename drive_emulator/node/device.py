@@ -400,8 +400,7 @@ class DriveNode:
                 self._win_time * 1000.0 >= v[(0x6068, 0)]
         self._refresh_recorder()
         self._update_statusword()
-        for st in self._tpdo_state.values():
-            st["dirty"] = True
+        self._touch()
         return out
 
     # ================================================================ CiA 402
@@ -683,6 +682,7 @@ class DriveNode:
                 out.extend(self.write_entry(e, decode_value(e.data_type, chunk)))
             except (SdoAbortError, ConfigError):
                 pass    # an RPDO value out of range is dropped, the others still apply
+        self._touch()
         return out
 
     def _pack_tpdo(self, n: int) -> bytes:
@@ -853,6 +853,12 @@ class DriveNode:
         except ConfigError as err:
             raise _abort(SdoAbort.LENGTH_MISMATCH, str(err)) from err
         self._pending_out.extend(self.write_entry(e, value))
+        self._touch()
+
+    def _touch(self) -> None:
+        """Mapped data may have changed: event-driven TPDOs compare at the next tick."""
+        for st in self._tpdo_state.values():
+            st["dirty"] = True
 
     def write_entry(self, e: Entry, value: Any) -> list[Frame]:
         """Write one entry through its checks and side effects (SDO and RPDO path).
