@@ -32,6 +32,7 @@ from dataclasses import dataclass
 from typing import Any, Callable, Iterator, Sequence
 
 import can
+import canopen
 
 from protocol.bus import BusConfig
 from protocol.errors import ConfigError
@@ -80,6 +81,20 @@ class SyncSettings:
             raise ConfigError(f"max cycles (={self.max_cycles!r}) must be an integer >= 0")
 
 
+class _Network(canopen.Network):
+    """The loop's ``canopen.Network``: SYNC sent through it by another producer (the
+    commissioning's lockstep handshake) is counted like the loop's own."""
+
+    def __init__(self, loop: "BusLoop", bus: can.BusABC) -> None:
+        super().__init__(bus)
+        self._loop = loop
+
+    def send_message(self, can_id: int, data: bytes, remote: bool = False) -> None:
+        if can_id == SYNC_ID and not remote:
+            self._loop._count_sync()
+        super().send_message(can_id, data, remote)
+
+
 class BusLoop:
     """Reader loop + SYNC producer on one bus.
 
@@ -100,8 +115,6 @@ class BusLoop:
                  echoes: bool = False, owns_bus: bool = True,
                  clock: Callable[[], float] = time.monotonic,
                  wall: Callable[[], float] = time.time) -> None:
-        import canopen
-
         self.bus = bus
         self.monitor = monitor
         self.sink = sink
@@ -110,8 +123,9 @@ class BusLoop:
         self.owns_bus = owns_bus
         self.clock = clock
         self.wall = wall
-        self.network = canopen.Network(bus)     # fed by notify() from this loop
+        self.network = _Network(self, bus)      # fed by notify() from this loop
         self._send_lock = self.network.send_lock
+        self._mon_lock = threading.RLock()      # monitor + sink: one thread at a time
         self._stop = threading.Event()
         self._hold = threading.Event()
         self._thread: threading.Thread | None = None
@@ -186,9 +200,10 @@ class BusLoop:
         for fn in self._taps:
             fn(cid, data, t)
         self.network.notify(cid, data, t)
-        out = self.monitor.notify(cid, data, t)
-        if out:
-            self._emit(out)
+        with self._mon_lock:
+            out = self.monitor.notify(cid, data, t)
+            if out:
+                self._emit(out)
 
     def _emit(self, out: Sequence[Output]) -> None:
         for o in out:
@@ -197,12 +212,17 @@ class BusLoop:
         self.sink(out)
 
     def _send_sync(self) -> None:
-        idx = self.sync_sent + 1
-        out = self.monitor.on_sync(idx)
-        if out:
-            self._emit(out)
+        self._count_sync()
         self.send(SYNC_ID, b"")
-        self.sync_sent = idx
+
+    def _count_sync(self) -> None:
+        """A SYNC goes out (ours or the commissioning's): close the cycle."""
+        with self._mon_lock:
+            idx = self.sync_sent + 1
+            out = self.monitor.on_sync(idx)
+            self.sync_sent = idx
+            if out:
+                self._emit(out)
 
     def _sync_due(self) -> bool:
         s = self.sync
@@ -222,10 +242,11 @@ class BusLoop:
             while not self._stop.is_set():
                 now = self.clock()
                 if now >= next_check:
-                    self._run_calls()
-                    out = self.monitor.check(self.wall())
-                    if out:
-                        self._emit(out)
+                    with self._mon_lock:
+                        self._run_calls()
+                        out = self.monitor.check(self.wall())
+                        if out:
+                            self._emit(out)
                     next_check = now + 0.05
                 if self._sync_due():
                     if s.mode == "lockstep":

@@ -469,15 +469,15 @@ class TunerService:
                 pass
 
     def _after_job(self, drive: str, node: int, job_id: str, result: Any) -> None:
-        """Events for what the job did to the drive (commit, rollback, store)."""
-        if not isinstance(result, dict):
-            return
-        for kind in ("commit", "rollback", "store"):
-            info = result.get(kind) or result.get(f"{kind}ted") or result.get(f"{kind}d")
-            if info:
-                self.publish_event(drive, kind, f"job {job_id}: {kind}",
-                                   {"job": job_id, kind: info if isinstance(info, dict)
-                                    else bool(info)})
+        """Publish the events the job reports (commit, rollback, store); re-read the
+        active set for the ``state`` topic."""
+        if isinstance(result, dict):
+            for ev in result.get("events") or ():
+                if isinstance(ev, dict) and ev.get("kind") in ("commit", "rollback",
+                                                               "store"):
+                    self.publish_event(drive, ev["kind"],
+                                       f"job {job_id}: {ev.get('message', '')}",
+                                       {"job": job_id, **dict(ev.get("detail") or {})})
         self._workers.submit(self._discover, node)
 
     def _default_backend(self) -> TuneBackend:

@@ -1,0 +1,90 @@
+"""The ``tune`` queryable's backend: the master's commissioning workflow on the service's bus.
+
+:func:`options_from_request` maps a :class:`~protocol.schemas.TuneRequest` onto
+:class:`tuner.master.commission.CommissionOptions` (pure); :func:`result_record` turns a
+:class:`~tuner.master.commission.CommissionResult` into the reply body with ``verified``
+and the ``events`` (commit, rollback, store) the service publishes; :func:`master_backend`
+runs :func:`tuner.master.commission.commission` on the service's ``canopen.Network``,
+with the service's own SYNC producer held in lockstep mode (the workflow's lockstep
+handshake drives the cycles; the service counts those SYNCs for telemetry time).
+"""
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any, Callable, Mapping
+
+from protocol.errors import ConfigError
+from protocol.plant import PlantModel
+from protocol.schemas import TuneRequest
+
+if TYPE_CHECKING:  # pragma: no cover
+    from tuner.master.commission import CommissionOptions, CommissionResult
+    from tuner.service.jobs import TuneBackend
+    from tuner.service.service import TunerService
+
+
+def options_from_request(request: TuneRequest) -> "CommissionOptions":
+    """The commissioning options of a remote request (pure).
+
+    Raises
+    ------
+    ConfigError
+        When the request cannot be run by the workflow (e.g. a bad inline model).
+    """
+    from tuner.master.commission import CommissionOptions
+
+    model: str | PlantModel
+    if isinstance(request.model, str):
+        model = request.model
+    else:
+        try:
+            model = PlantModel.from_dict(request.model)
+        except ConfigError as err:
+            raise ConfigError(f"model: {err}") from err
+    return CommissionOptions(method=request.method, model=model, tau=request.tau,
+                             radius=request.radius, verify=request.verify,
+                             store=request.store)
+
+
+def result_record(result: "CommissionResult") -> dict[str, Any]:
+    """Reply body of a finished job: the result's dict plus ``verified`` and ``events``."""
+    d = result.to_dict()
+    events: list[dict[str, Any]] = []
+    committed = d.get("committed")
+    if committed is not None:
+        events.append({"kind": "commit", "message": f"set {committed['set_id']} committed",
+                       "detail": committed})
+    if result.status == "rejected" and committed is not None:
+        events.append({"kind": "rollback", "message": result.reason,
+                       "detail": {"active": d.get("active")}})
+    if result.stored:
+        events.append({"kind": "store", "message": "stored (0x1010 save)",
+                       "detail": {"active": d.get("active")}})
+    d["verified"] = bool(result.accepted)
+    d["events"] = events
+    return d
+
+
+def master_backend(service: "TunerService") -> "TuneBackend":
+    """A backend that runs the master's ``commission`` on ``service``'s bus."""
+    from tuner.master.commission import commission
+
+    def run(node: int, request: TuneRequest,
+            progress: Callable[[str, str, Mapping[str, Any]], None]) -> Mapping[str, Any]:
+        opts = options_from_request(request)
+        loop = service.loop
+        assert loop is not None
+        hold = loop.hold_sync() if service.config.sync.mode == "lockstep" else _null()
+        with hold:
+            res = commission(loop.network, node, opts,
+                             progress=lambda step, msg: progress(step, msg, {}))
+        return result_record(res)
+
+    return run
+
+
+class _null:
+    def __enter__(self) -> None:
+        return None
+
+    def __exit__(self, *exc: Any) -> None:
+        return None
