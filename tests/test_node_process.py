@@ -67,10 +67,16 @@ class Emulator:
 
 @pytest.fixture
 def emulators(no_leaks):  # noqa: F811
+    import psutil
+
     started: list[Emulator] = []
     yield started
     for e in started:
         e.kill()
+    alive = [c for c in psutil.Process().children(recursive=True)
+             if "drive-emulator" in " ".join(c.cmdline()) or
+             "drive_emulator.cli" in " ".join(c.cmdline())]
+    assert not alive, f"test leaked drive-emulator processes {alive}"
 
 
 def _master(group: str, port: int, *ids: int) -> tuple[canopen.Network, list]:
@@ -197,6 +203,48 @@ def test_sigkill_during_save_leaves_old_or_new(emulators, tmp_path):
         assert all(name.endswith(".tmp") for name in leftovers)
     finally:
         net.disconnect()
+
+
+def test_realtime_mode_runs_without_sync(emulators):
+    group, port = unique_group()
+    emu = Emulator("--node", "8", "--mode", "realtime", "--cycle", "2ms", "--channel", group,
+                   "--port", str(port))
+    emulators.append(emu)
+    assert emu.ready["mode"] == "realtime" and emu.ready["nodes"][0]["cycle_ratio"] == 20
+    net, (n,) = _master(group, port, 8)
+    try:
+        c0 = n.sdo[0x2400][1].raw
+        time.sleep(0.3)
+        c1 = n.sdo[0x2400][1].raw
+        assert c1 > c0                                   # the pacer runs cycles
+        assert n.sdo[0x2400][4].raw == 0                 # without any SYNC
+        assert n.sdo[0x2010][6].raw == 1
+        ov = n.sdo[0x2400][2].raw                        # overruns are counted (readable)
+        assert ov >= 0
+    finally:
+        net.disconnect()
+    assert emu.stop(signal.SIGTERM) == 0
+
+
+def test_config_file_and_precedence(tmp_path):
+    from drive_emulator.cli import build_parser, config_from_args
+
+    cfg_file = tmp_path / "drives.json"
+    cfg_file.write_text(json.dumps({"interface": "virtual", "channel": "bench", "mode":
+                                    "realtime", "cycle": "2ms",
+                                    "nodes": [{"id": 3, "plant": "arm-onemass"},
+                                              {"id": 4}], "store": str(tmp_path / "s.json")}))
+    cfg = config_from_args(build_parser().parse_args(["--config", str(cfg_file),
+                                                      "--mode", "lockstep"]))
+    assert cfg.bus.interface == "virtual" and cfg.bus.channel == "bench"
+    assert not cfg.realtime and cfg.cycle == 0.002                 # flag beats the file
+    assert [(s.node_id, s.plant) for s in cfg.nodes] == [(3, "arm-onemass"), (4, "lens")]
+    assert cfg.nodes[0].store.endswith("s.node3.json")
+    from protocol.errors import ConfigError
+
+    cfg_file.write_text(json.dumps({"nodez": []}))
+    with pytest.raises(ConfigError, match="nodez"):
+        config_from_args(build_parser().parse_args(["--config", str(cfg_file)]))
 
 
 def test_bad_arguments_exit_2():

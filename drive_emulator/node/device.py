@@ -485,13 +485,10 @@ class DriveNode:
         self._target_reached = False
         self._win_time = 0.0
         self._setpoint_ack = True
-        if self.values[(0x2200, 6)] == RecorderState.ARMED:
-            self._refresh_recorder()
+        self._refresh_recorder()           # a "move" trigger may have started the recorder
 
     def _update_statusword(self) -> None:
         sw = cia402.state_bits(self.state402) | Statusword.REMOTE
-        if self.state402 in cia402.ENABLED_STATES or self.state402 is S.SWITCHED_ON:
-            pass
         mode = self.values.get((0x6061, 0), 0)
         if mode == ModeOfOperation.PROFILE_POSITION:
             if self._target_reached:
@@ -503,8 +500,8 @@ class DriveNode:
                 sw |= Statusword.SETPOINT_ACK      # drive follows the command value
         if self._fe_flag:
             sw |= Statusword.FOLLOWING_ERROR
-        if self.values.get((0x1001, 0), 0):
-            sw |= Statusword.WARNING if self.state402 is not S.FAULT else 0
+        if self.values.get((0x1001, 0), 0) and self.state402 is not S.FAULT:
+            sw |= Statusword.WARNING       # an error was reported by EMCY (0x1001 != 0)
         self.values[(0x6041, 0)] = int(sw)
 
     # ============================================================ controller
