@@ -144,8 +144,14 @@ def default_move(method: str, Ts: float) -> MoveSpec:
     return MoveSpec(1.0, a * t, a, duration=300 * Ts)
 
 
-def _default_settle(method: str) -> float:
-    return 0.5 if method == "pid-pzc" else 0.1
+def _default_settle(method: str) -> tuple[float, float]:
+    """(rest disabled before a move, hold enabled after the return move) [s].
+
+    The lens rests in 0.1 s (60 Hz, zeta 0.25) and needs no hold. The arm is held in
+    closed loop for 2 s after returning (its least damped closed-loop pair decays at
+    about 2.4 rad/s; disabled earlier it would coast away from the start), then rests
+    0.3 s disabled (open-loop mode about 9 rad/s)."""
+    return (0.3, 2.0) if method == "pid-pzc" else (0.1, 0.02)
 
 
 # ------------------------------------------------------------------ records
@@ -347,8 +353,8 @@ class _Session:
         self.r["method"] = method
         self.verify_th = self.opts.verify or default_thresholds(method)
         self.move = self.opts.move or default_move(method, loop.Ts)
-        self.settle_s = self.opts.settle_s if self.opts.settle_s is not None \
-            else _default_settle(method)
+        rest, self.hold_s = _default_settle(method)
+        self.settle_s = self.opts.settle_s if self.opts.settle_s is not None else rest
         c.watch()
         self.sync = SyncProducer(self.net, [c], loop.cycle, timeout=self.opts.sync_timeout,
                                  realtime=loop.realtime)
@@ -515,6 +521,11 @@ class _Session:
         c.start_move(demand + d_inc, v_inc, a_inc)
         self.run_until_recorded(n, f"{label} move")
         st = c.state402()
+        if st is State402.OPERATION_ENABLED:
+            # back to the start under the same set: the next move starts at rest at the
+            # same place (the drive's PID enables with zero signal memory, see notes)
+            c.start_move(demand, v_inc, a_inc)
+            self.sync.advance(self.cycles(mv.move_time + self.hold_s), f"{label} return")
         c.disable()
         if st is not State402.OPERATION_ENABLED:
             raise ProtocolError(f"drive {c.node_id} left OPERATION ENABLED during the "

@@ -1,0 +1,172 @@
+"""``tuner commission``: tune a drive on the bus, verify it, store it or roll back.
+
+::
+
+    tuner commission --node 5 [--method lpp-pzc|pid-pzc|pfc-sac]
+                     [--model declared|identify|FILE] [--tau S] [--radius R]
+                     [--interface udp_multicast --channel 239.74.163.12 --port 43114]
+                     [--max-overshoot PCT] [--max-settling S] [--min-vibration-ratio X]
+                     [--no-store] [--json] [--report DIR]
+
+Progress goes to stderr, the result to stdout (``--json``: one JSON object). Exit
+status 0 when accepted, 1 when rejected or failed (the previous set is active), 2 for
+bad arguments.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+from protocol.bus import INTERFACES, BusConfig
+from protocol.errors import ConfigError
+from protocol.od import DEFAULT_UDP_GROUP, DEFAULT_UDP_PORT
+from tuner.commands._common import jsonable
+
+
+def add_bus_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--interface", choices=INTERFACES, default="udp_multicast",
+                   help="python-can interface (default udp_multicast)")
+    p.add_argument("--channel", default=None,
+                   help=f"multicast group / virtual channel / netdev ({DEFAULT_UDP_GROUP})")
+    p.add_argument("--port", type=int, default=DEFAULT_UDP_PORT,
+                   help=f"UDP port (default {DEFAULT_UDP_PORT})")
+
+
+def bus_from_args(args: argparse.Namespace) -> BusConfig:
+    ch = args.channel or (DEFAULT_UDP_GROUP if args.interface == "udp_multicast" else
+                          "vcan0" if args.interface == "socketcan" else "servotwin")
+    return BusConfig(interface=args.interface, channel=ch, port=args.port)
+
+
+def register(subparsers: Any, group: str) -> None:
+    if group != "top":
+        return
+    p = subparsers.add_parser("commission", help="identify, design, write, verify and "
+                                                 "store (or roll back) a drive's tuning")
+    p.add_argument("--node", type=int, required=True, help="node id (1-127)")
+    p.add_argument("--method", choices=("lpp-pzc", "pid-pzc", "pfc-sac"), default=None,
+                   help="design method (default: from the drive's controller structure)")
+    p.add_argument("--model", default="declared",
+                   help="declared (the drive's nominal model), identify, or a plant model "
+                        "JSON file (servotwin.plant/1)")
+    p.add_argument("--tau", type=float, default=None, help="LPP tau [s] (default: the "
+                   "smallest tau whose determined poles stay inside --radius)")
+    p.add_argument("--radius", type=float, default=0.9,
+                   help="determined-pole radius for the automatic tau (default 0.9)")
+    p.add_argument("--pole", type=float, default=-200.0,
+                   help="PID triple pole [rad/s] (default -200)")
+    p.add_argument("--max-overshoot", type=float, default=None, help="verify: %% limit")
+    p.add_argument("--max-settling", type=float, default=None, help="verify: [s] limit")
+    p.add_argument("--min-vibration-ratio", type=float, default=None,
+                   help="verify: old / new residual vibration at least this")
+    p.add_argument("--max-prediction-error", type=float, default=None,
+                   help="verify: relative RMS measured vs predicted (default 0.2)")
+    p.add_argument("--ident-samples", type=int, default=16384,
+                   help="identification record [samples] (default 16384)")
+    p.add_argument("--no-store", action="store_true", help="do not store (0x1010) when "
+                   "accepted")
+    p.add_argument("--no-baseline", action="store_true",
+                   help="skip the move with the previous set")
+    add_bus_arguments(p)
+    p.add_argument("--report", type=Path, default=None, help="write PNGs + summary.md here")
+    p.add_argument("--json", action="store_true", help="print the result as JSON")
+    p.set_defaults(func=run)
+
+
+def options_from_args(args: argparse.Namespace) -> Any:
+    """The frozen CommissionOptions of the command line (ConfigError on bad values)."""
+    from dataclasses import replace
+
+    from protocol.plant import PlantModel
+    from protocol.schemas import VerifyThresholds
+    from tuner.master.commission import CommissionOptions, default_thresholds
+
+    model: Any = args.model
+    if model not in ("declared", "identify"):
+        path = Path(model)
+        try:
+            model = PlantModel.from_json(path.read_text())
+        except OSError as err:
+            raise ConfigError(f"--model {args.model!r}: not 'declared', 'identify' or a "
+                              f"readable plant model file ({err})") from err
+    verify = None
+    if any(v is not None for v in (args.max_overshoot, args.max_settling,
+                                   args.min_vibration_ratio, args.max_prediction_error)):
+        base = default_thresholds(args.method or "lpp-pzc")
+        kw = {}
+        if args.max_overshoot is not None:
+            kw["max_overshoot_pct"] = args.max_overshoot
+        if args.max_settling is not None:
+            kw["max_settling_s"] = args.max_settling
+        if args.min_vibration_ratio is not None:
+            kw["min_vibration_ratio"] = args.min_vibration_ratio
+        if args.max_prediction_error is not None:
+            kw["max_prediction_error"] = args.max_prediction_error
+        verify = replace(base, **kw) if isinstance(base, VerifyThresholds) else None
+    return CommissionOptions(method=args.method, model=model, tau=args.tau,
+                             radius=args.radius, pole=args.pole, verify=verify,
+                             store=not args.no_store, baseline=not args.no_baseline,
+                             ident_samples=args.ident_samples)
+
+
+def human(d: dict[str, Any]) -> str:
+    lines = [f"drive {d['node_id']}: {d['status'].upper()} - {d['reason']}"]
+    des = d.get("design")
+    if des:
+        lines.append(f"  {des['method']} set: " + ", ".join(
+            f"{k} = {v:.6g}" for k, v in des["params"].items()))
+        if des.get("tau") is not None:
+            lines.append(f"  tau = {des['tau'] * 1e3:.4f} ms")
+    ident = d.get("identification")
+    if ident:
+        lines.append(f"  identified: resonances {[round(f, 2) for f in ident['resonances_hz']]}"
+                     f" Hz, anti-resonances {[round(f, 2) for f in ident['antiresonances_hz']]}"
+                     f" Hz, fit error {ident['fit_error']:.3g}")
+    for key in ("before", "after"):
+        m = d.get(key)
+        if m:
+            mm, pm = m["metrics"], m["predicted"]
+            lines.append(f"  {key:6s}: overshoot {mm['overshoot_pct']:.3f} % (predicted "
+                         f"{pm['overshoot_pct']:.3f}), settling {mm['settling_time'] * 1e3:.2f}"
+                         f" ms, residual vibration {mm['residual_vibration']:.3g}, "
+                         f"prediction error {m['prediction_error']:.2g}")
+    for c in d.get("checks", []):
+        lines.append(f"  [{'ok' if c['passed'] else 'FAIL'}] {c['text']}")
+    for s in d.get("steps", []):
+        lines.append(f"  step {s['name']:9s} {s['wall_s']:7.3f} s wall  {s['sim_s']:7.3f} s "
+                     "simulated")
+    a = d.get("active")
+    if a:
+        lines.append(f"  active set: id {a['set_id']} CRC {a['crc32']}"
+                     f"{' (stored)' if d['stored'] else ''}")
+    return "\n".join(lines)
+
+
+def run(args: argparse.Namespace) -> int:
+    from tuner.master.bus import close_network, open_network
+    from tuner.master.commission import commission
+
+    opts = options_from_args(args)
+    cfg = bus_from_args(args)
+
+    def progress(step: str, msg: str) -> None:
+        print(f"[node {args.node}] {step}: {msg}", file=sys.stderr, flush=True)
+
+    net = open_network(cfg)
+    try:
+        res = commission(net, args.node, opts, progress)
+    finally:
+        close_network(net)
+    d = res.to_dict()
+    if args.report is not None:
+        from tuner.report.commission_report import write_report
+
+        d["report"] = [str(p) for p in write_report(args.report, [res])]
+    if args.json:
+        print(json.dumps(jsonable(d)))
+    else:
+        print(human(jsonable(d)))
+    return 0 if res.accepted else 1
