@@ -27,7 +27,7 @@ import math
 import re
 import signal
 import sys
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
@@ -66,6 +66,7 @@ class NodeSpec:
     store: str | None = None
     params: Mapping[str, float] | None = None
     increments_per_unit: float | None = None
+    minor_pd: bool = False
 
 
 @dataclass(frozen=True)
@@ -75,7 +76,7 @@ class EmulatorConfig:
     bus: BusConfig
     nodes: tuple[NodeSpec, ...]
     realtime: bool = False
-    cycle: float = 1e-3
+    cycle: float | None = None     # None: 1 ms, or one servo sample when Ts is longer
     extra: Mapping[str, Any] = field(default_factory=dict)
 
 
@@ -104,7 +105,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--port", type=int, default=None, help=f"UDP port ({DEFAULT_UDP_PORT})")
     p.add_argument("--bitrate", type=int, default=None)
     p.add_argument("--mode", choices=("lockstep", "realtime"), default=None)
-    p.add_argument("--cycle", default=None, help="communication cycle (1ms)")
+    p.add_argument("--cycle", default=None,
+                   help="communication cycle (default 1ms, or Ts when the plant's is longer)")
+    p.add_argument("--minor-pd", action="store_true", default=None,
+                   help="run the paddle's minor PD loop inside the drive")
     p.add_argument("--store", default=None,
                    help="store file for 0x1010 (with several nodes: '{node}' in the name, "
                         "else .nodeID is added)")
@@ -133,7 +137,7 @@ def config_from_args(args: argparse.Namespace) -> EmulatorConfig:
             raise ConfigError("the config file must hold a JSON object")
         unknown = set(file) - {"interface", "channel", "port", "bitrate", "mode", "cycle",
                                "nodes", "plant", "variant", "structure", "store", "params",
-                               "increments_per_unit"}
+                               "increments_per_unit", "minor_pd"}
         if unknown:
             raise ConfigError(f"unknown config key(s) {sorted(unknown)}")
 
@@ -154,12 +158,13 @@ def config_from_args(args: argparse.Namespace) -> EmulatorConfig:
         else params_file
     if params is not None and not isinstance(params, dict):
         raise ConfigError("the controller parameters must be a JSON object name -> value")
+    minor_pd = bool(pick(args.minor_pd, "minor_pd", False))
     specs: list[NodeSpec] = []
     if args.node:
         for text in args.node:
             s = _node_arg(text, plant, variant)
             specs.append(NodeSpec(s.node_id, s.plant, s.variant, structure, None, params,
-                                  args.increments_per_unit))
+                                  args.increments_per_unit, minor_pd))
     else:
         for i, nd in enumerate(file.get("nodes", [])):
             if not isinstance(nd, dict) or "id" not in nd:
@@ -167,19 +172,20 @@ def config_from_args(args: argparse.Namespace) -> EmulatorConfig:
             specs.append(NodeSpec(int(nd["id"]), nd.get("plant", plant),
                                   nd.get("variant", variant), nd.get("structure", structure),
                                   nd.get("store"), nd.get("params", params),
-                                  nd.get("increments_per_unit", args.increments_per_unit)))
+                                  nd.get("increments_per_unit", args.increments_per_unit),
+                                  bool(nd.get("minor_pd", minor_pd))))
     if not specs:
         raise ConfigError("no drive: give --node ID (or nodes in --config)")
     store = pick(args.store, "store", None)
     if store:
-        specs = [s if s.store else NodeSpec(s.node_id, s.plant, s.variant, s.structure,
-                                            _store_path(store, s.node_id, len(specs)),
-                                            s.params, s.increments_per_unit) for s in specs]
+        specs = [s if s.store else replace(s, store=_store_path(store, s.node_id, len(specs)))
+                 for s in specs]
     mode = pick(args.mode, "mode", "lockstep")
     if mode not in ("lockstep", "realtime"):
         raise ConfigError(f"mode (={mode!r}) must be lockstep or realtime")
+    cycle = pick(args.cycle, "cycle", None)
     return EmulatorConfig(bus=bus, nodes=tuple(specs), realtime=mode == "realtime",
-                          cycle=parse_duration(pick(args.cycle, "cycle", "1ms")))
+                          cycle=None if cycle is None else parse_duration(cycle))
 
 
 def _store_path(template: str, node_id: int, n: int) -> str:
@@ -191,9 +197,11 @@ def _store_path(template: str, node_id: int, n: int) -> str:
     return str(p.with_name(f"{p.stem}.node{node_id}{p.suffix}"))
 
 
-def build_node(spec: NodeSpec, cycle: float, realtime: bool) -> DriveNode:
+def build_node(spec: NodeSpec, cycle: float | None, realtime: bool) -> DriveNode:
     """One :class:`DriveNode` with its ServoDrive factory and store."""
     model = plant_model(spec.plant, spec.variant)
+    if cycle is None:
+        cycle = max(1e-3, model.Ts)
     k = cycle / model.Ts
     if abs(k - round(k)) > 1e-6 * k or round(k) < 1:
         raise ConfigError(f"cycle (={cycle:g} s) must be a whole multiple of the plant's "
@@ -201,7 +209,7 @@ def build_node(spec: NodeSpec, cycle: float, realtime: bool) -> DriveNode:
     inc = spec.increments_per_unit or _UNIT_SCALE.get(model.output_units[0], 1000.0)
     cfg = DriveConfig(plant=spec.plant, variant=spec.variant, structure=spec.structure,
                       params=dict(spec.params) if spec.params else None,
-                      cycle_ratio=int(round(k)))
+                      cycle_ratio=int(round(k)), minor_pd=spec.minor_pd)
     store = FileStore(spec.store) if spec.store else MemoryStore()
     return DriveNode(NodeConfig(spec.node_id, increments_per_unit=inc, realtime=realtime),
                      servo_drive_factory(cfg), store)

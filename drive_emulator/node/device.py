@@ -30,7 +30,7 @@ from __future__ import annotations
 import math
 import struct
 from dataclasses import dataclass
-from typing import Any, Callable, Mapping, Sequence
+from typing import Any, Mapping, Sequence
 
 from drive_emulator.node import cia402
 from drive_emulator.node.drive_port import DriveCore, DriveFactory
@@ -39,10 +39,9 @@ from drive_emulator.node.store import MemoryStore, ParameterStore
 from protocol import codecs
 from protocol.errors import ConfigError, DesignError, ServotwinError
 from protocol.od import (
-    LOAD_SIGNATURE, MAX_PARAMS, MAX_PLANT_PARAMS, OD, SAVE_SIGNATURE, Access, Command402,
-    ControllerStructure, Controlword, DataType, EmcyCode, Entry, ErrorRegister,
-    ModeOfOperation, NmtCommand, NmtState, ObjectDictionary, RecorderState, SdoAbort,
-    State402, Statusword, decode_value, encode_value, type_size,
+    LOAD_SIGNATURE, MAX_PARAMS, MAX_PLANT_PARAMS, OD, SAVE_SIGNATURE, ControllerStructure,
+    Controlword, EmcyCode, Entry, ErrorRegister, ModeOfOperation, NmtCommand, NmtState,
+    ObjectDictionary, SdoAbort, State402, Statusword, decode_value, encode_value, type_size,
 )
 
 S = State402
@@ -133,6 +132,7 @@ class DriveNode:
         self._stats = {k: 0 for k in range(1, 8)}
         self._pending_out: list[Frame] = []
         self.started = False
+        self._build_drive()          # fail early on a bad drive configuration
 
     # =================================================================== power
     def power_on(self, now: float) -> list[Frame]:
