@@ -1,0 +1,352 @@
+"""pytest plugin: emulated servotwin drives, a Zenoh router and the tuner service as fixtures.
+
+Registered under the ``pytest11`` entry point (``servotwin``), so installing servotwin
+makes these fixtures available to any test suite. All fixtures are function scoped,
+use a fresh CAN channel and free loopback ports each, turn multicast scouting off, and
+close what they opened (a leaked process or bus would fail the next test).
+
+Fixtures
+--------
+``servotwin_router``
+    An embedded Zenoh router on ``tcp/127.0.0.1:<free port>`` (:class:`Router`).
+``servotwin_virtual_drives``
+    Factory: ``servotwin_virtual_drives("5:lens", "6:arm")`` starts the drives in this
+    process on a fresh python-can ``virtual`` channel (:class:`VirtualDrives`).
+``servotwin_udp_drives``
+    Factory: the ``drive-emulator`` CLI in a subprocess on a fresh ``udp_multicast``
+    group/port, ready when it printed its ready line (:class:`EmulatorProcess`, with
+    ``kill()`` and ``restart()``).
+``servotwin_service``
+    Factory: ``servotwin_service(bus_config, remote_tuning=True)`` runs
+    :class:`tuner.service.service.TunerService` in this process as a Zenoh client of
+    ``servotwin_router`` (lockstep SYNC, as fast as the drives answer).
+``servotwin_zenoh``
+    Factory: a Zenoh client session on the router (closed at teardown).
+``servotwin_stack``
+    The whole thing, ready: one lens drive (node 5) on a virtual channel, the service,
+    the router and a client session (:class:`Stack`), e.g.::
+
+        def test_my_drive_software(servotwin_stack):
+            st = servotwin_stack
+            st.wait_alive("virtual-5")
+            batch = st.next_telemetry("virtual-5")
+            assert batch.statusword[-1] & 0x40          # switch on disabled
+            reply = st.tune("virtual-5", {"method": "lpp-pzc", "model": "declared"})
+            assert reply["result"]["verified"]
+
+See docs/testing.md for a complete example.
+"""
+from __future__ import annotations
+
+import json
+import os
+import queue
+import random
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Iterator, Sequence
+
+import pytest
+
+READY_TIMEOUT = 20.0
+
+
+def free_port() -> int:
+    """A free TCP port on 127.0.0.1."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def free_udp_bus() -> tuple[str, int]:
+    """A fresh (multicast group, port) pair for udp_multicast."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port = int(s.getsockname()[1])
+    return f"239.74.{random.randint(164, 250)}.{random.randint(1, 254)}", port
+
+
+def wait_until(pred: Callable[[], bool], timeout: float = 10.0, step: float = 0.02) -> bool:
+    """Poll ``pred`` until true or ``timeout`` [s] (test helper; never in product code)."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if pred():
+            return True
+        time.sleep(step)
+    return bool(pred())
+
+
+# ------------------------------------------------------------------ router
+@dataclass
+class Router:
+    """An embedded Zenoh router on loopback."""
+
+    endpoint: str
+    session: Any
+
+    def client_settings(self, user: str | None = None, password: str | None = None) -> Any:
+        from tuner.service.zconfig import ZenohSettings
+
+        return ZenohSettings(mode="client", connect=(self.endpoint,), listen=(), user=user,
+                             password=password)
+
+    def client(self) -> Any:
+        import zenoh
+
+        return zenoh.open(self.client_settings().to_config())
+
+
+def open_router(port: int | None = None) -> Router:
+    import zenoh
+
+    from tuner.service.zconfig import ZenohSettings
+
+    ep = f"tcp/127.0.0.1:{port or free_port()}"
+    s = zenoh.open(ZenohSettings(mode="router", listen=(ep,)).to_config())
+    return Router(ep, s)
+
+
+@pytest.fixture
+def servotwin_router() -> Iterator[Router]:
+    r = open_router()
+    try:
+        yield r
+    finally:
+        r.session.close()
+
+
+# ------------------------------------------------------------ virtual drives
+@dataclass
+class VirtualDrives:
+    """Drives running in this process on a ``virtual`` channel."""
+
+    bus_config: Any
+    runner: Any
+    nodes: list[Any]
+    bus: Any
+
+    def close(self) -> None:
+        self.runner.stop()
+        self.bus.shutdown()
+
+
+def start_virtual_drives(*specs: str, channel: str | None = None,
+                         cycle: float = 1e-3) -> VirtualDrives:
+    """Start ``ID:PLANT[:VARIANT]`` drives (lockstep) on a fresh virtual channel."""
+    import can
+
+    from drive_emulator.cli import _node_arg, build_node
+    from drive_emulator.node.runner import NodeRunner
+    from protocol.bus import BusConfig
+
+    cfg = BusConfig("virtual", channel or f"servotwin-{os.getpid()}-{free_port()}")
+    nodes = [build_node(_node_arg(s, "lens", None), cycle, False) for s in specs or ("5:lens",)]
+    bus = can.Bus(**cfg.can_kwargs())
+    runner = NodeRunner(bus, nodes).start_thread()
+    return VirtualDrives(cfg, runner, nodes, bus)
+
+
+@pytest.fixture
+def servotwin_virtual_drives() -> Iterator[Callable[..., VirtualDrives]]:
+    made: list[VirtualDrives] = []
+
+    def make(*specs: str, cycle: float = 1e-3) -> VirtualDrives:
+        v = start_virtual_drives(*specs, cycle=cycle)
+        made.append(v)
+        return v
+
+    try:
+        yield make
+    finally:
+        for v in made:
+            v.close()
+
+
+# ------------------------------------------------------------- udp emulator
+@dataclass
+class EmulatorProcess:
+    """``drive-emulator`` in a subprocess on udp_multicast."""
+
+    args: list[str]
+    bus_config: Any
+    proc: subprocess.Popen | None = None
+    ready: dict[str, Any] = field(default_factory=dict)
+
+    def start(self) -> "EmulatorProcess":
+        self.proc = subprocess.Popen(self.args, stdout=subprocess.PIPE,
+                                     stderr=subprocess.PIPE, text=True)
+        lines: queue.Queue[str] = queue.Queue()
+        threading.Thread(target=lambda: lines.put(self.proc.stdout.readline()),  # type: ignore[union-attr]
+                         daemon=True).start()
+        try:
+            line = lines.get(timeout=READY_TIMEOUT)
+        except queue.Empty:
+            self.kill()
+            raise RuntimeError(f"drive-emulator not ready within {READY_TIMEOUT} s")
+        if not line:
+            err = self.proc.stderr.read() if self.proc.stderr else ""
+            raise RuntimeError(f"drive-emulator exited: {err.strip()}")
+        self.ready = json.loads(line)
+        return self
+
+    def kill(self) -> None:
+        """SIGKILL: the drives vanish without a word (no NMT, no more heartbeats)."""
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait(5)
+
+    def stop(self) -> None:
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(5)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(5)
+        for f in (self.proc.stdout, self.proc.stderr) if self.proc else ():
+            if f:
+                f.close()
+
+    def restart(self) -> "EmulatorProcess":
+        self.stop()
+        return self.start()
+
+
+def emulator_command() -> list[str]:
+    exe = Path(sys.executable).with_name("drive-emulator")
+    return [str(exe)] if exe.exists() else [sys.executable, "-m", "drive_emulator.cli"]
+
+
+@pytest.fixture
+def servotwin_udp_drives() -> Iterator[Callable[..., EmulatorProcess]]:
+    from protocol.bus import BusConfig
+
+    made: list[EmulatorProcess] = []
+
+    def make(*specs: str, mode: str = "lockstep", extra: Sequence[str] = ()
+             ) -> EmulatorProcess:
+        group, port = free_udp_bus()
+        args = emulator_command()
+        for s in specs or ("5:lens",):
+            args += ["--node", s]
+        args += ["--interface", "udp_multicast", "--channel", group, "--port", str(port),
+                 "--mode", mode, *extra]
+        e = EmulatorProcess(args, BusConfig("udp_multicast", group, port))
+        made.append(e)
+        return e.start()
+
+    try:
+        yield make
+    finally:
+        for e in made:
+            e.stop()
+
+
+# ----------------------------------------------------------------- service
+@pytest.fixture
+def servotwin_service(servotwin_router: Router) -> Iterator[Callable[..., Any]]:
+    from tuner.service.link import SyncSettings
+    from tuner.service.service import ServiceConfig, TunerService
+
+    made: list[Any] = []
+
+    def make(bus_config: Any, remote_tuning: bool = True, sync: str = "lockstep",
+             speed: float | None = None, max_cycles: int | None = None, **kw: Any) -> Any:
+        cfg = ServiceConfig(bus=bus_config,
+                            sync=SyncSettings(sync, speed=speed, max_cycles=max_cycles),
+                            zenoh=servotwin_router.client_settings(),
+                            enable_remote_tuning=remote_tuning, **kw)
+        svc = TunerService(cfg).__enter__()
+        made.append(svc)
+        return svc
+
+    try:
+        yield make
+    finally:
+        for s in made:
+            s.close()
+
+
+@pytest.fixture
+def servotwin_zenoh(servotwin_router: Router) -> Iterator[Callable[[], Any]]:
+    made: list[Any] = []
+
+    def make() -> Any:
+        s = servotwin_router.client()
+        made.append(s)
+        return s
+
+    try:
+        yield make
+    finally:
+        for s in made:
+            s.close()
+
+
+# ------------------------------------------------------------------- stack
+@dataclass
+class Stack:
+    """A ready servotwin stack: drives, service, router and a client session."""
+
+    router: Router
+    drives: Any
+    service: Any
+    zenoh: Any
+
+    def alive(self) -> list[str]:
+        from protocol.keys import split_key
+
+        return [split_key(str(r.ok.key_expr))[0]
+                for r in self.zenoh.liveliness().get("servo/@v1/*/alive", timeout=2.0)
+                if r.ok is not None]
+
+    def wait_alive(self, drive: str, timeout: float = 10.0) -> None:
+        if not wait_until(lambda: drive in self.alive(), timeout, 0.1):
+            raise AssertionError(f"{drive} not alive within {timeout} s")
+
+    def next_telemetry(self, drive: str, timeout: float = 10.0) -> Any:
+        """The next telemetry batch of ``drive`` (subscribes, waits, unsubscribes)."""
+        from protocol.keys import key
+        from tuner.service.service import decode_telemetry
+
+        q: queue.Queue[Any] = queue.Queue()
+        sub = self.zenoh.declare_subscriber(key(drive, "telemetry"),
+                                            lambda s: q.put(decode_telemetry(s)))
+        try:
+            return q.get(timeout=timeout)
+        finally:
+            sub.undeclare()
+
+    def get_json(self, drive: str, topic: str, payload: Any = None,
+                 timeout: float = 60.0) -> dict[str, Any]:
+        """Query ``params`` or ``tune``; the decoded reply (``{"error": ...}`` replies
+        are returned too, with ``"ok": False``)."""
+        from protocol.keys import key
+
+        body = None if payload is None else json.dumps(payload).encode()
+        for r in self.zenoh.get(key(drive, topic), payload=body, timeout=timeout):
+            if r.ok is not None:
+                return {"ok": True, **json.loads(r.ok.payload.to_bytes())}
+            return {"ok": False, **json.loads(r.err.payload.to_bytes())}
+        raise AssertionError(f"no reply from {key(drive, topic)} within {timeout} s")
+
+    def tune(self, drive: str, request: dict[str, Any], timeout: float = 120.0
+             ) -> dict[str, Any]:
+        req = {"schema": "servotwin.tune-request/1", **request}
+        return self.get_json(drive, "tune", req, timeout)
+
+
+@pytest.fixture
+def servotwin_stack(servotwin_router: Router, servotwin_virtual_drives: Any,
+                    servotwin_service: Any, servotwin_zenoh: Any) -> Iterator[Stack]:
+    drives = servotwin_virtual_drives("5:lens")
+    svc = servotwin_service(drives.bus_config)
+    st = Stack(servotwin_router, drives, svc, servotwin_zenoh())
+    st.wait_alive("virtual-5")
+    yield st
