@@ -281,3 +281,54 @@ def test_socketcan_vcan0(no_leaks):  # noqa: F811
         runner.stop()
         bus.shutdown()
         master.shutdown()
+
+
+def _enable_pp(node):
+    node.handle(Frame(0, bytes([1, N])), 0.0)
+    assert code(w8(node, 0x6060, 0, 1)) is None
+    for cw in (6, 7, 0x0F):
+        assert code(w16(node, 0x6040, 0, cw)) is None
+    assert node.state402 is State402.OPERATION_ENABLED
+
+
+def _run(node, cycles, t0=0.0):
+    for k in range(cycles):
+        sync(node, t0 + 0.001 * k)
+
+
+def test_relative_moves_add_up(node):
+    _enable_pp(node)
+    for _ in range(2):
+        assert code(w32(node, 0x607A, 0, 500)) is None         # +5 um, relative (bit 6)
+        w16(node, 0x6040, 0, 0x5F)
+        assert node.values[(0x6041, 0)] & 0x1000                 # set-point acknowledged
+        w16(node, 0x6040, 0, 0x4F)
+        assert not node.values[(0x6041, 0)] & 0x1000
+        _run(node, 150)
+    assert node.values[(0x6041, 0)] & 0x0400                     # target reached
+    assert abs(node.values[(0x6064, 0)] - 1000) <= node.values[(0x6067, 0)]
+
+
+def test_halt_stops_the_profile(node):
+    _enable_pp(node)
+    assert code(w32(node, 0x607A, 0, 100000)) is None            # 1 mm, far away
+    w16(node, 0x6040, 0, 0x1F)
+    _run(node, 20)
+    w16(node, 0x6040, 0, 0x11F)                                   # halt
+    _run(node, 200, 0.02)
+    stopped = node.values[(0x6064, 0)]
+    _run(node, 50, 0.3)
+    assert abs(node.values[(0x6064, 0)] - stopped) <= 5          # standing still
+    assert stopped < 90000
+    assert not node.values[(0x6041, 0)] & 0x0400                 # target not reached
+
+
+def test_quick_stop_option_6_stays_and_resumes(node):
+    _enable_pp(node)
+    assert code(w16(node, 0x605A, 0, 6)) is None
+    w16(node, 0x6040, 0, 0x02)                                    # quick stop
+    _run(node, 20)
+    assert node.state402 is State402.QUICK_STOP_ACTIVE
+    assert node.values[(0x6041, 0)] & 0x6F == 0x07
+    w16(node, 0x6040, 0, 0x0F)                                    # transition 16
+    assert node.state402 is State402.OPERATION_ENABLED
