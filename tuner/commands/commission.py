@@ -64,8 +64,8 @@ def register(subparsers: Any, group: str) -> None:
                    help="verify: old / new residual vibration at least this")
     p.add_argument("--max-prediction-error", type=float, default=None,
                    help="verify: relative RMS measured vs predicted (default 0.2)")
-    p.add_argument("--ident-samples", type=int, default=16384,
-                   help="identification record [samples] (default 16384)")
+    p.add_argument("--ident-samples", type=int, default=8192,
+                   help="identification record [samples] (default 8192)")
     p.add_argument("--no-store", action="store_true", help="do not store (0x1010) when "
                    "accepted")
     p.add_argument("--no-baseline", action="store_true",

@@ -1,10 +1,15 @@
-"""``tuner demo``: the main job of ``make demo`` (for now: the LPP/PZC design demo).
+"""``tuner demo``: the main job of ``make demo``.
 
-Runs, on the catalog plants: the lens LPP design at tau = 6 ms and its stability bound,
-PZC with and without the feedforward (step metrics of the discrete loop with its delay),
-the Tustin baseline, and the arm's 2DOF PID + PZC (continuous direct method and digital
-LPP), cancelling the two-mass arm's least damped closed-loop pair. Writes PNGs,
-``summary.md`` and ``result.json`` into ``--report DIR`` and prints a summary.
+1. Commissioning over CAN: starts ONE ``drive-emulator`` process with a lens drive
+   (node 5, LPP structure, factory set = LPP at tau = 6 ms without feedforward) and an
+   arm drive (node 6, 2DOF PID, factory set = the sec. 4.2 PID with the double zero on
+   the pole) on the default ``udp_multicast`` channel in lockstep mode, commissions the
+   lens with ``--model identify`` (LPP + PZC) and the arm with its declared model
+   (PID + PZC), prints the before / after step metrics side by side, writes the report
+   (``node*_*.png``, ``commission.json``) and stops the emulator.
+2. The design-only summary (lens LPP/PZC at tau = 6 ms and its stability bound, the
+   Tustin baseline, the arm's continuous and digital PID + PZC): PNGs and
+   ``result.json``; ``summary.md`` holds both parts.
 """
 from __future__ import annotations
 
@@ -26,13 +31,17 @@ ARM_POLE = -200.0    # the paper's sec. 4 design pole [rad/s]
 def register(subparsers: Any, group: str) -> None:
     if group != "top":
         return
-    p = subparsers.add_parser("demo", help="run the demo (design: LPP/PZC lens, Tustin, "
-                                           "arm PID + PZC) and write a report")
+    p = subparsers.add_parser("demo", help="run the demo: commission a lens and an arm "
+                                           "drive over CAN, plus the design summary")
     p.add_argument("--report", type=Path, default=Path("out/demo"),
                    help="report directory (default out/demo)")
     p.add_argument("--arm", default="arm", help="two-mass arm plant for PZC (default arm; "
                                                 "arm-exact is the exact-fit variant)")
-    p.add_argument("--json", action="store_true", help="print result.json to stdout")
+    p.add_argument("--json", action="store_true", help="print the results as JSON")
+    p.add_argument("--design-only", action="store_true",
+                   help="only the design summary (no drive emulator, no bus)")
+    p.add_argument("--port", type=int, default=None,
+                   help="UDP port of the bus (default: the project's fixed port)")
     p.set_defaults(func=run)
 
 
@@ -152,12 +161,103 @@ def write_report(out: Path, result: dict[str, Any], curves: dict[str, Any]) -> l
     return files + ["summary.md", "result.json"]
 
 
+LENS_NODE, ARM_NODE = 5, 6
+
+
+def factory_sets() -> tuple[dict[str, float], dict[str, float]]:
+    """Pure: the drives' factory sets (the 'before'): lens LPP at tau = 6 ms without
+    feedforward, arm sec. 4.2 PID (triple pole -200 rad/s, double zero on the pole)."""
+    from tuner.master.design_step import design_lpp_pzc, design_pid_pzc
+
+    lens = design_lpp_pzc(get_model("lens"), tau=TAU, pzc=False).params
+    arm = design_pid_pzc(get_model("arm"), ARM_POLE, pzc=False).params
+    return dict(lens), dict(arm)
+
+
+def commissioning(port: int | None = None, progress: Any = None) -> list[Any]:
+    """I/O: one emulator process with both drives, commission both, stop it."""
+    import tempfile
+
+    from protocol.bus import BusConfig
+    from protocol.od import DEFAULT_UDP_GROUP, DEFAULT_UDP_PORT
+    from tuner.master.bus import close_network, open_network
+    from tuner.master.commission import CommissionOptions, commission
+    from tuner.master.emulator import EmulatorProcess
+
+    lens, arm = factory_sets()
+    port = port or DEFAULT_UDP_PORT
+    cfg = {"interface": "udp_multicast", "channel": DEFAULT_UDP_GROUP, "port": port,
+           "mode": "lockstep", "cycle": "10ms",
+           "nodes": [{"id": LENS_NODE, "plant": "lens", "structure": "lpp",
+                      "store": "lens.json", "params": lens},
+                     {"id": ARM_NODE, "plant": "arm", "structure": "pid",
+                      "store": "arm.json", "params": arm}]}
+    with tempfile.TemporaryDirectory(prefix="servotwin-demo-") as tmp:
+        with EmulatorProcess(cfg, tmp):
+            net = open_network(BusConfig("udp_multicast", DEFAULT_UDP_GROUP, port))
+            try:
+                r1 = commission(net, LENS_NODE, CommissionOptions(model="identify"),
+                                progress)
+                r2 = commission(net, ARM_NODE, CommissionOptions(model="declared"),
+                                progress)
+            finally:
+                close_network(net)
+    return [r1, r2]
+
+
+def side_by_side(results: list[Any]) -> str:
+    """Before / after table of the commissioned drives."""
+    rows = [f"{'drive':<16}{'':>9}{'overshoot %':>13}{'settling ms':>13}"
+            f"{'resid. vib.':>13}{'pred. overshoot %':>19}"]
+    for r in results:
+        name = f"{r.node_id} ({r.method})"
+        for m in (r.before, r.after):
+            if m is None:
+                continue
+            rows.append(f"{name:<16}{m.label:>9}{m.metrics.overshoot_pct:>13.3f}"
+                        f"{m.metrics.settling_time * 1e3:>13.2f}"
+                        f"{m.metrics.residual_vibration:>13.3g}"
+                        f"{m.predicted_metrics.overshoot_pct:>19.3f}")
+            name = ""
+        rows.append(f"{'':<16}{'status':>9}  {r.status}: {r.reason}")
+        if r.before is not None and r.after is not None and r.after.y_last is not None:
+            rv = r.before.metrics.residual_vibration / max(
+                r.after.metrics.residual_vibration, 1e-300)
+            rows.append(f"{'':<16}{'':>9}  residual vibration of the arm angle {rv:.1f}x "
+                        "smaller")
+    return "\n".join(rows)
+
+
 def run(args: argparse.Namespace) -> int:
+    import sys
+
     result, curves = compute(args.arm)
     files = write_report(args.report, result, curves)
+    out: dict[str, Any] = dict(result)
+    if not args.design_only:
+        from tuner.report.commission_report import summary_md
+        from tuner.report.commission_report import write_report as write_commission
+
+        def progress(step: str, msg: str) -> None:
+            if not args.json:
+                print(f"  {step}: {msg}", file=sys.stderr, flush=True)
+
+        results = commissioning(args.port, progress)
+        cfiles = write_commission(args.report, results)
+        files += [p.name for p in cfiles if p.name != "summary.md"]
+        md = summary_md(results) + "\n" + (args.report / "summary.md").read_text()
+        md += "\n## Commissioning plots\n" + "\n".join(
+            f"![{p.name}]({p.name})" for p in cfiles if p.suffix == ".png") + "\n"
+        (args.report / "summary.md").write_text(md)
+        out["commissioning"] = [r.to_dict() for r in results]
     if args.json:
-        print(json.dumps(jsonable(result)))
+        print(json.dumps(jsonable(out)))
     else:
         print(summary(result).replace("# ", "").replace("#", ""))
+        if not args.design_only:
+            print("\n== commissioning over CAN (one drive-emulator process, lockstep) ==")
+            print(side_by_side(results))
         print(f"\nreport: {args.report}/ ({', '.join(files)})")
-    return 0
+    if args.design_only:
+        return 0
+    return 0 if all(r.accepted for r in results) else 1

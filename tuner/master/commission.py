@@ -100,7 +100,7 @@ class CommissionOptions:
     store: bool = True
     move: MoveSpec | None = None
     baseline: bool = True
-    ident_samples: int = 16384
+    ident_samples: int = 8192
     ident_amplitude: float | None = None
     ident_order: int | None = None
     ident_seed: int = 1
