@@ -1,0 +1,274 @@
+"""Commissioning on the ``virtual`` bus, drives in-process (drive_emulator.node in a
+thread): LPP/PZC and PID/PZC accepted with the predicted improvement, identification
+under measurement noise, rollback, refused sets, 5 % frame loss, reboot detection,
+re-commissioning of a tuned drive, and the master's building blocks."""
+from __future__ import annotations
+
+import itertools
+
+import can
+import numpy as np
+import pytest
+
+from drive_emulator.cli import NodeSpec, build_node
+from drive_emulator.node.device import DriveNode, NodeConfig
+from drive_emulator.node.drive_port import servo_drive_factory
+from drive_emulator.node.runner import NodeRunner
+from drive_emulator.node.store import MemoryStore
+from drive_emulator.sim.drive import DriveConfig
+from protocol import codecs
+from protocol.bus import BusConfig
+from protocol.catalog import get_model
+from protocol.errors import ConfigError, ProtocolError, ServotwinTimeoutError
+from protocol.schemas import VerifyThresholds
+from tuner.master.bus import LossyBus, close_network, open_network
+from tuner.master.client import DriveAbortError, DriveClient, decode_state
+from tuner.master.commission import CommissionOptions, commission
+from tuner.master.design_step import (MoveSpec, design_lpp_pzc, design_pid_pzc,
+                                      onemass_reduction)
+from tuner.master.scan import scan
+
+_chan = itertools.count()
+LENS_BEFORE = design_lpp_pzc(get_model("lens"), tau=0.006, pzc=False).params
+ARM_BEFORE = design_pid_pzc(get_model("arm"), -200.0, pzc=False).params
+
+
+class Bench:
+    """Drives on a fresh virtual channel + a tuner network (optionally lossy)."""
+
+    def __init__(self, nodes: list[DriveNode], loss: float = 0.0, seed: int = 0) -> None:
+        self.channel = f"master-test-{next(_chan)}"
+        self.bus = can.Bus(interface="virtual", channel=self.channel)
+        self.runner = NodeRunner(self.bus, nodes).start_thread()
+        wrap = (lambda b: LossyBus(b, loss, seed)) if loss else None
+        self.net = open_network(BusConfig("virtual", self.channel), wrap)
+        self.nodes = {n.node_id: n for n in nodes}
+
+    def close(self) -> None:
+        close_network(self.net)
+        self.runner.stop()
+        self.bus.shutdown()
+
+
+def lens_node(nid: int = 5, store=None, cycle: float = 1e-2, **drive_kw) -> DriveNode:
+    if drive_kw:
+        cfg = DriveConfig(plant="lens", structure="lpp", params=LENS_BEFORE,
+                          cycle_ratio=int(round(cycle / 1e-4)), **drive_kw)
+        return DriveNode(NodeConfig(nid, increments_per_unit=100.0),
+                         servo_drive_factory(cfg), store or MemoryStore())
+    node = build_node(NodeSpec(nid, "lens", params=LENS_BEFORE), cycle, False)
+    if store is not None:
+        node.store = store
+    return node
+
+
+def arm_node(nid: int = 6, cycle: float = 1e-2) -> DriveNode:
+    return build_node(NodeSpec(nid, "arm", structure="pid", params=ARM_BEFORE), cycle, False)
+
+
+@pytest.fixture
+def bench_factory():
+    made = []
+
+    def make(*a, **kw):
+        b = Bench(*a, **kw)
+        made.append(b)
+        return b
+    yield make
+    for b in made:
+        b.close()
+
+
+# ------------------------------------------------------------------ workflow
+def test_lens_declared_lpp_pzc_accepted_and_stored(bench_factory):
+    b = bench_factory([lens_node()])
+    res = commission(b.net, 5, CommissionOptions(model="declared"))
+    assert res.status == "accepted", res.reason
+    assert res.stored
+    # the factory set overshoots about 8 % (Fig. 9 without FF); LPP + PZC well below 0.5 %
+    assert 7.0 < res.before.metrics.overshoot_pct < 9.5
+    assert res.after.metrics.overshoot_pct < 0.5
+    assert res.predicted_after.overshoot_pct < 0.5
+    assert res.after.prediction_error < 1e-3
+    # tau chosen automatically: determined poles inside 0.9, just above the 1.0 bound
+    info = res.design.info
+    assert info["max_determined_radius"] == pytest.approx(0.9, abs=1e-6)
+    assert 2.2314e-3 < info["tau"] < 2.4e-3
+    # the active set is the committed one (id and CRC read back) and it was stored
+    vals = res.design.values(res.loop.param_names)
+    assert res.active.crc32 == codecs.param_set_crc32(vals) == res.committed.crc32
+    stored = b.nodes[5].store.load()
+    assert stored["controller"]["values"] == list(vals)
+    d = res.to_dict()
+    assert d["status"] == "accepted" and d["active"]["set_id"] == res.committed.set_id
+
+
+def test_arm_declared_pid_pzc_vibration_ratio(bench_factory):
+    b = bench_factory([arm_node()])
+    res = commission(b.net, 6, CommissionOptions(
+        model="declared", verify=VerifyThresholds(max_overshoot_pct=10.0,
+                                                  min_vibration_ratio=5.0)))
+    assert res.status == "accepted", res.reason
+    ratio = res.before.metrics.residual_vibration / res.after.metrics.residual_vibration
+    assert ratio >= 5.0
+    pred = res.predicted_before.residual_vibration / res.predicted_after.residual_vibration
+    assert pred > 10.0                      # what the design predicts
+    assert any(c.name == "vibration_ratio" and c.passed for c in res.checks)
+    Gp, T0 = res.design.info["Gp"], res.design.info["T0"]
+    assert Gp == pytest.approx(71.07, rel=1e-3) and T0 == pytest.approx(0.2067, rel=1e-3)
+
+
+def test_lens_identify_finds_60hz_under_noise(bench_factory):
+    node = lens_node(noise_std=0.005, encoder_resolution=0.01, seed=5)
+    b = bench_factory([node])
+    # 10 um in about 1 ms: the noise (0.005 um, 0.01 um encoder) stays far below 1 %
+    move = MoveSpec(10.0, 2.1e4, 4.2e7, duration=0.03)
+    res = commission(b.net, 5, CommissionOptions(model="identify", store=False, move=move))
+    assert res.status == "accepted", res.reason
+    f = res.fit.resonances[0].f_hz
+    assert abs(f - 60.0) / 60.0 < 0.02
+    assert res.after.metrics.overshoot_pct < 0.5
+    assert not res.stored
+
+
+def test_verification_failure_rolls_back(bench_factory):
+    b = bench_factory([lens_node()])
+    cl = DriveClient(b.net, 5)
+    old = cl.active_set()
+    res = commission(b.net, 5, CommissionOptions(
+        verify=VerifyThresholds(max_settling_s=1e-4)))
+    assert res.status == "rejected"
+    assert "verification failed" in res.reason and "settling" in res.reason
+    assert "previous set restored" in res.reason
+    assert res.active.crc32 == old.crc32 and res.active.values == old.values
+    assert not res.stored and b.nodes[5].store.load() is None
+
+
+def test_forced_unstable_set_is_refused_and_old_set_stays(bench_factory):
+    b = bench_factory([lens_node()])
+    old = DriveClient(b.net, 5).active_set()
+    bad = dict(LENS_BEFORE, Kpz=LENS_BEFORE["Kpz"] * 400.0)
+    res = commission(b.net, 5, CommissionOptions(params=bad))
+    assert res.status == "rejected"
+    assert "0x08000020" in res.reason
+    assert res.active.crc32 == old.crc32
+
+
+def test_recommission_tuned_drive_without_restart(bench_factory):
+    b = bench_factory([lens_node()])
+    r1 = commission(b.net, 5, CommissionOptions())
+    r2 = commission(b.net, 5, CommissionOptions(radius=0.95))
+    assert r1.accepted and r2.accepted, (r1.reason, r2.reason)
+    assert r2.previous.crc32 == r1.active.crc32
+    assert r2.active.set_id == r1.active.set_id + 1
+    assert r2.before.metrics.overshoot_pct < 0.5       # already tuned
+
+
+def test_reboot_mid_commissioning_stops_and_stored_set_returns(bench_factory):
+    b = bench_factory([lens_node()])
+    first = commission(b.net, 5, CommissionOptions())
+    assert first.accepted
+    node = b.nodes[5]
+
+    def progress(step: str, msg: str) -> None:
+        if step == "verify" and msg == "start":
+            b.net.send_message(0x000, bytes([0x81, 5]))   # NMT reset node
+
+    res = commission(b.net, 5, CommissionOptions(radius=0.95), progress)
+    assert res.status == "failed"
+    assert "rebooted" in res.reason
+    assert res.active.crc32 == first.active.crc32        # back with its stored set
+    assert node.values[(0x2103, 2)] == first.active.crc32
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_five_percent_frame_loss(bench_factory, seed):
+    b = bench_factory([lens_node()], loss=0.05, seed=seed)
+    node = b.nodes[5]
+    old_crc = node.values[(0x2103, 2)]
+    res = commission(b.net, 5, CommissionOptions(sdo_timeout=0.05, sync_timeout=0.05,
+                                                 retries=8))
+    active = node.values[(0x2103, 2)]
+    if res.accepted:
+        assert active == codecs.param_set_crc32(res.design.values(res.loop.param_names))
+        assert res.after.metrics.overshoot_pct < 0.5
+    else:                                   # failed cleanly: the old set, never a mix
+        assert active == old_crc, res.reason
+        assert res.reason
+    assert res.stats["sdo_transfer_retries"] + res.stats["syncs_resent"] + \
+        res.stats["tpdos_lost"] > 0
+    lossy = b.net.bus
+    assert lossy.dropped_sent + lossy.dropped_received > 0
+
+
+def test_commission_bad_options():
+    with pytest.raises(ConfigError, match="radius"):
+        CommissionOptions(radius=1.5)
+    with pytest.raises(ConfigError, match="model"):
+        CommissionOptions(model="guess")
+    with pytest.raises(ConfigError, match="method"):
+        CommissionOptions(method="magic")
+
+
+def test_pfc_sac_is_reported_unavailable(bench_factory):
+    b = bench_factory([lens_node()])
+    res = commission(b.net, 5, CommissionOptions(method="pfc-sac"))
+    assert res.status == "failed" and "pfc-sac" in res.reason
+
+
+# ------------------------------------------------------------------ building blocks
+def test_client_typed_access_scan_and_aborts(bench_factory):
+    b = bench_factory([lens_node(5), arm_node(6)])
+    found = scan(b.net, listen_s=0.2)
+    assert [e.node_id for e in found] == [5, 6]
+    assert [e.plant for e in found] == ["lens", "arm"]
+    assert all(e.servo_drive for e in found)
+    cl = DriveClient(b.net, 5)
+    ident = cl.identity()
+    assert ident.serial == 5 and ident.device_type == 0x00020192
+    loop = cl.loop_config()
+    assert loop.param_names == ("Kpz", "az", "bz", "cz", "dz", "ez")
+    assert cl.declared_model().name == "lens"
+    with pytest.raises(DriveAbortError, match="0x06010002"):
+        cl.write(0x1000, 0, 1)                               # read-only
+    with pytest.raises(DriveAbortError, match="0x06090030"):   # NaN staged -> commit refused
+        cl.apply_set(9, [float("nan")] + list(cl.active_set().values[1:]))
+    assert cl.active_set().set_id == 0
+    with pytest.raises(ServotwinTimeoutError):
+        DriveClient(b.net, 42, sdo_timeout=0.02, retries=1).identity()
+
+
+def test_staged_write_failure_never_activates(bench_factory):
+    b = bench_factory([lens_node()])
+    cl = DriveClient(b.net, 5)
+    old = cl.active_set()
+    with pytest.raises(DriveAbortError, match="0x0607"):
+        cl.write_raw(0x2106, 0, codecs.pack_params(old.values[:3]))   # wrong length
+    assert cl.active_set() == old
+    assert codecs.unpack_params(cl.read_raw(0x2106, 0)) == old.values
+
+
+def test_decode_state_and_onemass_reduction():
+    assert decode_state(0x0237).name == "OPERATION_ENABLED"
+    assert decode_state(0x0250).name == "SWITCH_ON_DISABLED"
+    with pytest.raises(ProtocolError):
+        decode_state(0x0001 | 0x0004 | 0x0040 | 0x0020)
+    Gp, T0 = onemass_reduction(get_model("arm-onemass"))
+    assert (Gp, T0) == pytest.approx((71.07, 0.2067))
+
+
+def test_lossy_bus_drops_the_given_fraction():
+    inner = can.Bus(interface="virtual", channel="lossy-frac")
+    peer = can.Bus(interface="virtual", channel="lossy-frac")
+    lossy = LossyBus(inner, 0.2, seed=3, drop_recv=False)
+    for i in range(2000):
+        lossy.send(can.Message(arbitration_id=0x100, data=bytes([i & 0xFF])))
+    got = 0
+    while peer.recv(0.0) is not None:
+        got += 1
+    lossy.shutdown()
+    peer.shutdown()
+    assert got == 2000 - lossy.dropped_sent
+    assert 0.16 < lossy.dropped_sent / 2000 < 0.24
+    with pytest.raises(ConfigError):
+        LossyBus(can.Bus(interface="virtual", channel="x"), 0.9)
