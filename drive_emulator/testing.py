@@ -156,8 +156,8 @@ def start_virtual_drives(*specs: str, channel: str | None = None,
 def servotwin_virtual_drives() -> Iterator[Callable[..., VirtualDrives]]:
     made: list[VirtualDrives] = []
 
-    def make(*specs: str, cycle: float = 1e-3) -> VirtualDrives:
-        v = start_virtual_drives(*specs, cycle=cycle)
+    def make(*specs: str, cycle: float = 1e-3, channel: str | None = None) -> VirtualDrives:
+        v = start_virtual_drives(*specs, cycle=cycle, channel=channel)
         made.append(v)
         return v
 
@@ -345,8 +345,12 @@ class Stack:
 @pytest.fixture
 def servotwin_stack(servotwin_router: Router, servotwin_virtual_drives: Any,
                     servotwin_service: Any, servotwin_zenoh: Any) -> Iterator[Stack]:
-    drives = servotwin_virtual_drives("5:lens")
-    svc = servotwin_service(drives.bus_config)
+    from protocol.bus import BusConfig
+
+    # the service first, so that it sees the drive's boot-up (no wait for a heartbeat)
+    channel = f"servotwin-{os.getpid()}-{free_port()}"
+    svc = servotwin_service(BusConfig("virtual", channel))
+    drives = servotwin_virtual_drives("5:lens", channel=channel)
     st = Stack(servotwin_router, drives, svc, servotwin_zenoh())
     st.wait_alive("virtual-5")
     yield st

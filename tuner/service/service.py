@@ -463,14 +463,14 @@ class TunerService:
                 pass
         finally:
             self.jobs.end(drive, job_id)
+            self._workers.submit(self._discover, node)     # active set id/CRC -> state
             try:
                 query.drop()
             except Exception:  # noqa: BLE001
                 pass
 
     def _after_job(self, drive: str, node: int, job_id: str, result: Any) -> None:
-        """Publish the events the job reports (commit, rollback, store); re-read the
-        active set for the ``state`` topic."""
+        """Publish the events the job reports (commit, rollback, store)."""
         if isinstance(result, dict):
             for ev in result.get("events") or ():
                 if isinstance(ev, dict) and ev.get("kind") in ("commit", "rollback",
@@ -478,7 +478,6 @@ class TunerService:
                     self.publish_event(drive, ev["kind"],
                                        f"job {job_id}: {ev.get('message', '')}",
                                        {"job": job_id, **dict(ev.get("detail") or {})})
-        self._workers.submit(self._discover, node)
 
     def _default_backend(self) -> TuneBackend:
         from tuner.service.backend import master_backend

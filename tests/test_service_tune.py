@@ -1,0 +1,147 @@
+"""The ``tune`` and ``params`` queryables: a remote tune of the lens drive from a separate
+Zenoh client process, refusals with clear replies, and a service that keeps running."""
+import json
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+
+from drive_emulator.testing import wait_until
+from protocol.schemas import TuneRequest, VerifyThresholds
+from tuner.service.backend import options_from_request, result_record
+
+CLIENT = r"""
+import json, sys, zenoh
+from tuner.service.zconfig import ZenohSettings
+ep, k, body = sys.argv[1], sys.argv[2], sys.argv[3]
+s = zenoh.open(ZenohSettings(mode="client", connect=(ep,), listen=()).to_config())
+out = []
+for r in s.get(k, payload=body.encode(), timeout=120):
+    if r.ok is not None:
+        out.append({"ok": True, "body": json.loads(r.ok.payload.to_bytes())})
+    else:
+        out.append({"ok": False, "body": json.loads(r.err.payload.to_bytes())})
+print(json.dumps(out))
+s.close()
+"""
+
+
+def remote_get(endpoint, key_expr, body):
+    p = subprocess.run([sys.executable, "-c", CLIENT, endpoint, key_expr, json.dumps(body)],
+                       capture_output=True, text=True, timeout=150)
+    assert p.returncode == 0, p.stderr
+    return json.loads(p.stdout)
+
+
+REQ = {"schema": "servotwin.tune-request/1", "method": "lpp-pzc", "model": "declared"}
+
+
+@pytest.mark.timeout(120)
+def test_remote_tune_of_the_lens_returns_a_verified_result(servotwin_stack):
+    st = servotwin_stack
+    progress = []
+    st.zenoh.declare_subscriber("servo/@v1/virtual-5/jobs/*",
+                                lambda s: progress.append(json.loads(s.payload.to_bytes())))
+    events = []
+    st.zenoh.declare_subscriber("servo/@v1/virtual-5/events",
+                                lambda s: events.append(json.loads(s.payload.to_bytes())))
+    before = st.get_json("virtual-5", "params")
+    assert before["ok"] and before["active_set"]["id"] == 0
+
+    (reply,) = remote_get(st.router.endpoint, "servo/@v1/virtual-5/tune", REQ)
+    assert reply["ok"], reply
+    body = reply["body"]
+    assert body["schema"] == "servotwin.tune-result/1" and body["drive"] == "virtual-5"
+    res = body["result"]
+    assert res["verified"] is True and res["status"] == "accepted", res["reason"]
+    assert res["stored"] is True and res["method"] == "lpp-pzc"
+    assert all(c["passed"] for c in res["checks"])
+    # progress went out under jobs/<id>, from accepted to done
+    job = body["job"]
+    assert wait_until(lambda: progress and progress[-1]["state"] == "done", 5)
+    states = [p["state"] for p in progress if p["job"] == job]
+    assert states[0] == "accepted" and states[-1] == "done"
+    assert {p["step"] for p in progress} >= {"discover", "design", "write", "verify"}
+    assert wait_until(lambda: {"commit", "store"} <= {e["kind"] for e in events}, 5)
+    # the drive now runs the committed set: params and state say so
+    after = st.get_json("virtual-5", "params")
+    committed = res["committed"]
+    assert after["active_set"]["id"] == committed["set_id"] >= 1
+    assert after["active_set"]["crc_ok"]
+    assert f"0x{after['active_set']['crc32']:08X}" == committed["crc32"]
+    assert list(after["active_set"]["params"].values()) == pytest.approx(committed["values"])
+    assert wait_until(lambda: st.service.monitor.state(5).active_set_id == committed["set_id"],
+                      5)
+
+
+@pytest.mark.parametrize("body, field", [
+    ("not json", "<payload>"),
+    ({"method": "lpp-pzc"}, "schema"),
+    ({**REQ, "method": "magic"}, "method"),
+    ({**REQ, "radius": 2}, "radius"),
+    ({**REQ, "tau": -1}, "tau"),
+    ({**REQ, "speed": 3}, "speed"),
+    ({**REQ, "verify": {"max_overshoot_pct": "x"}}, "max_overshoot_pct"),
+    ({**REQ, "model": {"schema": "servotwin.plant/1", "name": "x"}}, "model"),
+])
+def test_malformed_requests_get_an_error_naming_the_field(servotwin_stack, body, field):
+    st = servotwin_stack
+    payload = body.encode() if isinstance(body, str) else json.dumps(body).encode()
+    (r,) = list(st.zenoh.get("servo/@v1/virtual-5/tune", payload=payload, timeout=10))
+    assert r.ok is None
+    err = json.loads(r.err.payload.to_bytes())
+    assert err["schema"] == "servotwin.error/1"
+    assert err["field"] == field and field in err["error"]
+    assert st.service.jobs.running("virtual-5") is None
+
+
+def test_second_request_for_a_drive_being_tuned_is_refused(servotwin_stack):
+    st = servotwin_stack
+    accepted = threading.Event()
+    st.zenoh.declare_subscriber(
+        "servo/@v1/virtual-5/jobs/*",
+        lambda s: accepted.set() if b'"accepted"' in s.payload.to_bytes() else None)
+    first = {}
+    t = threading.Thread(target=lambda: first.update(st.tune("virtual-5", {
+        "method": "lpp-pzc", "model": "declared", "store": False})))
+    t.start()
+    assert accepted.wait(10)
+    second = st.tune("virtual-5", {"method": "lpp-pzc"}, timeout=10)
+    t.join(120)
+    assert second["ok"] is False and second["field"] is None
+    assert "is being tuned by job" in second["error"]
+    assert first["ok"] and first["result"]["verified"]
+    # the drive is free again: params answer, telemetry flows (the service kept running)
+    assert st.get_json("virtual-5", "params")["ok"]
+    assert st.next_telemetry("virtual-5").drive == "virtual-5"
+
+
+def test_remote_tuning_is_off_unless_enabled(servotwin_virtual_drives, servotwin_service,
+                                            servotwin_zenoh):
+    drives = servotwin_virtual_drives("5:lens")
+    svc = servotwin_service(drives.bus_config, remote_tuning=False)
+    client = servotwin_zenoh()
+    assert wait_until(lambda: "virtual-5" in {
+        str(r.ok.key_expr).split("/")[2]
+        for r in client.liveliness().get("servo/@v1/*/alive", timeout=1) if r.ok}, 10)
+    (r,) = list(client.get("servo/@v1/virtual-5/tune", payload=json.dumps(REQ).encode(),
+                           timeout=10))
+    err = json.loads(r.err.payload.to_bytes())
+    assert "remote tuning is disabled" in err["error"]
+    assert "--enable-remote-tuning" in err["error"]
+    assert svc.monitor.state(5).active_set_id == 0          # nothing was written
+
+
+def test_request_maps_onto_the_commissioning_options():
+    req = TuneRequest.from_dict({**REQ, "tau": 0.006, "radius": 0.8, "store": False,
+                                 "verify": {"max_overshoot_pct": 2.0}})
+    o = options_from_request(req)
+    assert (o.method, o.model, o.tau, o.radius, o.store) == ("lpp-pzc", "declared", 0.006,
+                                                             0.8, False)
+    assert o.verify == VerifyThresholds(max_overshoot_pct=2.0)
+    from protocol.catalog import get_model
+
+    inline = TuneRequest.from_dict({**REQ, "model": get_model("lens").to_dict()})
+    assert options_from_request(inline).model == get_model("lens")
