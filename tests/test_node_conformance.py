@@ -111,6 +111,13 @@ def test_staged_set_commit_crc_and_refusals(rig):
     with pytest.raises(canopen.SdoAbortedError) as ei:
         drive.sdo[0x2106].raw = b"\0" * 8
     assert ei.value.code == SdoAbort.LENGTH_TOO_LOW
+    # the same set by SDO block download (canopen's BlockDownloadStream), then commit
+    blob = codecs.pack_params([p[n] for n in names])
+    with drive.sdo.open(0x2106, 0, "wb", size=len(blob), block_transfer=True) as f:
+        f.write(blob)
+    drive.sdo[0x2102].raw = 9
+    assert drive.sdo[0x2103][1].raw == 9
+    assert drive.sdo[0x2103][2].raw == codecs.param_set_crc32(vals)
 
 
 def test_enable_needs_a_controller_set(rig):

@@ -199,6 +199,66 @@ def test_block_upload_bad_block_size_and_sequence(srv):
     # protocol switch threshold: small objects come back as a normal upload
     (r,) = s.handle(struct.pack("<BHBBB", 0xA4, 0x2000, 0, 4, 8) + b"\0\0", 0.0)
     assert r[0] == 0x43
-    # block download is not offered
-    assert aborted(s.handle(struct.pack("<BHB", 0xC6, 0x2001, 0) + b"\0" * 4, 0.0),
-                   SdoAbort.COMMAND_SPECIFIER)
+    # a block download end without a transfer
+    assert aborted(s.handle(bytes([0xC1]) + b"\0" * 7, 0.0), SdoAbort.COMMAND_SPECIFIER)
+
+
+def _block_download(s: SdoServer, index: int, blob: bytes, crc: bool = True,
+                    drop: int | None = None, bad_crc: bool = False) -> list[bytes]:
+    cmd = 0xC2 | (0x04 if crc else 0)
+    (r,) = s.handle(struct.pack("<BHBI", cmd, index, 0, len(blob)), 0.0)
+    if r[0] == 0x80:
+        return [r]
+    assert r[0] & 0xE3 == 0xA0 and bool(r[0] & 0x04) == crc
+    blksize = r[4]
+    segs = [blob[i:i + 7] for i in range(0, len(blob), 7)]
+    pos = 0
+    dropped = False
+    while pos < len(segs):
+        block = segs[pos:pos + blksize]
+        ack = None
+        for j, chunk in enumerate(block, 1):
+            last = pos + j == len(segs)
+            if drop is not None and not dropped and pos + j == drop:
+                dropped = True
+                continue
+            out = s.handle(bytes([j | (0x80 if last else 0)]) + chunk.ljust(7, b"\0"), 0.0)
+            if out:
+                ack = out
+        if ack is None:          # the block's last frame was lost: nothing to answer yet
+            raise AssertionError("server did not acknowledge the block")
+        (a,) = ack
+        if a[0] == 0x80:
+            return [a]
+        assert a[0] == 0xA2
+        pos += a[1]
+        blksize = a[2]
+    n = (7 - len(blob) % 7) % 7
+    c = binascii.crc_hqx(blob, 0) ^ (1 if bad_crc else 0)
+    return s.handle(bytes([0xC1 | (n << 2)]) + struct.pack("<H", c) + b"\0" * 5, 0.0)
+
+
+@pytest.mark.parametrize("size", [1, 7, 8, 300, 2000])
+def test_block_download(srv, size):
+    s, acc = srv
+    blob = bytes((i * 7 + 3) % 256 for i in range(size))
+    (r,) = _block_download(s, 0x2001, blob)
+    assert r == bytes([0xA1]) + b"\0" * 7
+    assert acc.data[(0x2001, 0)] == blob and not s.busy
+
+
+def test_block_download_lost_segment_crc_and_refusals(srv):
+    s, acc = srv
+    blob = bytes(range(250)) * 4
+    (r,) = _block_download(s, 0x2001, blob, drop=30)       # re-sent after the ack
+    assert r[0] == 0xA1 and acc.data[(0x2001, 0)] == blob
+    old = acc.data[(0x2001, 0)]
+    assert aborted(_block_download(s, 0x2001, b"x" * 50, bad_crc=True), SdoAbort.CRC_ERROR)
+    assert acc.data[(0x2001, 0)] == old
+    assert aborted(_block_download(s, 0x2002, b"x" * 50), SdoAbort.READ_ONLY)
+    assert aborted(_block_download(s, 0x2000, b"x" * 50), SdoAbort.LENGTH_TOO_HIGH)
+    s.handle(struct.pack("<BHBI", 0xC6, 0x2001, 0, 14), 0.0)
+    assert s.handle(bytes([0x05]) + b"\0" * 7, 0.0) == []           # out of order: wait
+    (a,) = s.handle(bytes([0xFF]) + b"\0" * 7, 0.0)                # end of block, 0 good
+    assert a[:3] == bytes([0xA2, 0, 127])
+    assert aborted(s.handle(bytes([0x00]) + b"\1" * 7, 0.0), SdoAbort.INVALID_SEQUENCE)

@@ -6,9 +6,9 @@ unknown object until the last segment, does not check the announced size against
 type, sends 0x08000000 for any other problem, and sends through a network object (no
 frame-in/frames-out seam). This one:
 
-* expedited and segmented upload and download, block upload (with CRC-16 when the
-  client asks for it; protocol switch threshold honoured);
-* block download is refused with 0x05040001 (the drive does not offer it);
+* expedited and segmented upload and download, block upload and block download (with
+  CRC-16 when the client asks for it; protocol switch threshold honoured; lost
+  segments re-requested through the block acknowledge);
 * every malformed or impossible request gets an abort with the CiA 301 code: toggle
   0x05030000, timeout 0x05040000 (via :meth:`SdoServer.poll`), command specifier
   0x05040001, block size 0x05040002, sequence number 0x05040003, length 0x06070010 /
@@ -68,6 +68,11 @@ class _St(enum.Enum):
     BLOCK_UP_INIT = 3
     BLOCK_UP_ACK = 4
     BLOCK_UP_END = 5
+    BLOCK_DOWN = 6
+    BLOCK_DOWN_END = 7
+
+
+BLOCK_SIZE = 127   # segments per block the server asks for in a block download
 
 
 def abort_frame(index: int, subindex: int, code: int) -> bytes:
@@ -110,6 +115,9 @@ class SdoServer:
         self._pos = 0          # first byte of the current block
         self._sent = 0         # segments sent in the current block
         self._crc = False
+        # block download
+        self._expect = 1       # next sequence number expected in the current block
+        self._ackseq = 0       # last in-order sequence number of the current block
 
     @property
     def busy(self) -> bool:
@@ -147,6 +155,8 @@ class SdoServer:
         cmd = data[0]
         ccs = cmd >> 5
         try:
+            if self._state is _St.BLOCK_DOWN:  # a segment has no command specifier
+                return self._block_segment(data)
             if ccs == 4:                       # abort from the client
                 self._reset()
                 return []
@@ -160,6 +170,8 @@ class SdoServer:
                 return self._segment_upload(data)
             if ccs == 5:
                 return self._block_upload(data)
+            if ccs == 6:
+                return self._block_download(data)
             idx, sub = _HDR.unpack_from(data)[1:]
             return self._abort(SdoAbort.COMMAND_SPECIFIER, idx, sub)
         except SdoAbortError as err:
@@ -306,6 +318,62 @@ class SdoServer:
             self._reset()
             return []
         return self._abort(SdoAbort.COMMAND_SPECIFIER)
+
+    # ---------------------------------------------------------- block download
+    def _block_download(self, data: bytes) -> list[bytes]:
+        cmd = data[0]
+        cs = cmd & 0x01
+        if cs == 0:                                          # initiate
+            _, index, sub = _HDR.unpack_from(data)
+            self._reset()
+            self._index, self._sub = index, sub
+            size = _U32.unpack_from(data, 4)[0] if cmd & 0x02 else None
+            self.access.sdo_check_write(index, sub, size)
+            self._size = size
+            self._crc = bool(cmd & 0x04)
+            self._state = _St.BLOCK_DOWN
+            self._expect, self._ackseq = 1, 0
+            sc = 0x04 if self._crc else 0
+            return [_HDR.pack(0xA0 | sc, index, sub) + bytes([BLOCK_SIZE, 0, 0, 0])]
+        if self._state is not _St.BLOCK_DOWN_END:            # end without a transfer
+            return self._abort(SdoAbort.COMMAND_SPECIFIER)
+        n = (cmd >> 2) & 0x7
+        if n and len(self._buf) >= n:
+            del self._buf[len(self._buf) - n:]
+        buf = bytes(self._buf)
+        if self._size is not None and len(buf) != self._size:
+            return self._abort(SdoAbort.LENGTH_TOO_LOW if len(buf) < self._size
+                               else SdoAbort.LENGTH_TOO_HIGH)
+        if self._crc and struct.unpack_from("<H", data, 1)[0] != binascii.crc_hqx(buf, 0):
+            return self._abort(SdoAbort.CRC_ERROR)
+        index, sub = self._index, self._sub
+        self.access.sdo_write(index, sub, buf)
+        self._reset()
+        return [bytes([0xA1]) + b"\0" * 7]
+
+    def _block_segment(self, data: bytes) -> list[bytes]:
+        seq, last = data[0] & 0x7F, bool(data[0] & 0x80)
+        if seq == 0:
+            if data[0] == 0x80:                              # the client aborted
+                self._reset()
+                return []
+            return self._abort(SdoAbort.INVALID_SEQUENCE)
+        if seq > BLOCK_SIZE:
+            return self._abort(SdoAbort.INVALID_SEQUENCE)
+        in_order = seq == self._expect
+        if in_order:
+            self._buf.extend(data[1:8])
+            self._ackseq = seq
+            self._expect += 1
+            if len(self._buf) > 1 << 20:
+                return self._abort(SdoAbort.OUT_OF_MEMORY)
+        if seq < BLOCK_SIZE and not last:
+            return []                                        # block not over yet
+        ack = bytes([0xA2, self._ackseq, BLOCK_SIZE]) + b"\0" * 5
+        if last and in_order:
+            self._state = _St.BLOCK_DOWN_END
+        self._expect, self._ackseq = 1, 0                    # the next block restarts at 1
+        return [ack]
 
     def _send_block(self) -> list[bytes]:
         frames = []
