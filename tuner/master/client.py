@@ -264,9 +264,15 @@ class DriveClient:
         def up() -> bytes:
             if not block:
                 return bytes(self.sdo.upload(index, sub))
-            with self.sdo.open(index, sub, "rb", buffering=0, block_transfer=True,
-                               request_crc_support=True) as fp:
-                return bytes(fp.read())
+            try:
+                with self.sdo.open(index, sub, "rb", buffering=0, block_transfer=True,
+                                   request_crc_support=True) as fp:
+                    return bytes(fp.read())
+            except AttributeError as err:
+                # canopen 2.4 BlockUploadStream._end_upload calls a missing self.abort()
+                # when the end frame is lost: treat as a lost response
+                self.sdo.abort(SdoAbort.TIMEOUT)
+                raise SdoCommunicationError(f"block upload end lost ({err})") from err
         return self._transfer("read", index, sub, up)
 
     def write_raw(self, index: int, sub: int, data: bytes) -> None:
@@ -300,7 +306,7 @@ class DriveClient:
 
     def declared_model(self) -> PlantModel:
         """The nominal plant model the drive declares (0x2002)."""
-        blob = self.read_raw(0x2002, 0)
+        blob = self.read_raw(0x2002, 0, block=True)
         try:
             return codecs.decode_plant_model(blob)
         except ConfigError as err:

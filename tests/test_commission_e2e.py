@@ -1,0 +1,78 @@
+"""End to end, in processes, on ``udp_multicast`` (own group and port): one
+``drive-emulator`` process with a lens and an arm drive in lockstep; the tuner
+commissions the lens by identification + LPP/PZC and the arm from its declared model
+with PID/PZC, through the ``tuner`` CLI; both are verified and stored, with the
+improvement the design predicts; ``tuner scan`` lists both."""
+from __future__ import annotations
+
+import json
+import os
+
+import pytest
+
+from protocol.catalog import get_model
+from tuner.cli import main
+from tuner.master.design_step import design_lpp_pzc, design_pid_pzc
+from tuner.master.emulator import EmulatorProcess
+
+GROUP = f"239.74.{100 + os.getpid() % 100}.{1 + os.getpid() % 250}"
+PORT = 41000 + os.getpid() % 4000
+
+
+@pytest.fixture(scope="module")
+def emulator(tmp_path_factory):
+    lens = design_lpp_pzc(get_model("lens"), tau=0.006, pzc=False).params
+    arm = design_pid_pzc(get_model("arm"), -200.0, pzc=False).params
+    cfg = {"interface": "udp_multicast", "channel": GROUP, "port": PORT,
+           "mode": "lockstep", "cycle": "10ms",
+           "nodes": [{"id": 5, "plant": "lens", "structure": "lpp", "store": "lens.json",
+                      "params": lens},
+                     {"id": 6, "plant": "arm", "structure": "pid", "store": "arm.json",
+                      "params": arm}]}
+    tmp = tmp_path_factory.mktemp("e2e")
+    with EmulatorProcess(cfg, tmp) as emu:
+        yield emu, tmp
+    assert emu.proc is None                      # stopped, nothing left behind
+
+
+def _bus_args() -> list[str]:
+    return ["--interface", "udp_multicast", "--channel", GROUP, "--port", str(PORT)]
+
+
+def test_scan_lists_both(emulator, capsys):
+    assert main(["scan", "--json", "--listen", "0.3"] + _bus_args()) == 0
+    r = json.loads(capsys.readouterr().out)
+    assert [(n["node_id"], n["plant"], n["structure"]) for n in r["nodes"]] == \
+        [(5, "lens", "lpp"), (6, "arm", "pid")]
+
+
+def test_lens_identify_lpp_pzc(emulator, capsys, tmp_path):
+    emu, wd = emulator
+    rc = main(["commission", "--node", "5", "--model", "identify", "--json",
+               "--report", str(tmp_path / "rep")] + _bus_args())
+    d = json.loads(capsys.readouterr().out)
+    assert rc == 0, d["reason"]
+    assert d["status"] == "accepted" and d["stored"]
+    f = d["identification"]["resonances_hz"][0]
+    assert abs(f - 60.0) / 60.0 < 0.02
+    before, after = d["before"]["metrics"], d["after"]["metrics"]
+    assert 7.0 < before["overshoot_pct"] < 9.5           # about 8 % (no feedforward)
+    assert after["overshoot_pct"] < 0.5
+    assert d["predicted_after"]["overshoot_pct"] < 0.5
+    assert d["after"]["prediction_error"] < 0.01
+    stored = json.loads((wd / "lens.json").read_text())
+    assert stored["body"]["controller"]["crc32"] == int(d["active"]["crc32"], 16)
+    for name in ("node5_frf.png", "node5_poles.png", "node5_response.png", "summary.md"):
+        assert (tmp_path / "rep" / name).stat().st_size > 0
+
+
+def test_arm_declared_pid_pzc(emulator, capsys):
+    rc = main(["commission", "--node", "6", "--model", "declared", "--json",
+               "--min-vibration-ratio", "5", "--max-overshoot", "10"] + _bus_args())
+    d = json.loads(capsys.readouterr().out)
+    assert rc == 0, d["reason"]
+    rv_b = d["before"]["metrics"]["residual_vibration"]
+    rv_a = d["after"]["metrics"]["residual_vibration"]
+    assert rv_b / rv_a >= 5.0
+    assert d["predicted_before"]["residual_vibration"] / \
+        d["predicted_after"]["residual_vibration"] > 5.0
