@@ -1,0 +1,72 @@
+# servotwin deployment: a Zenoh router with access control, emulated drives, the tuner.
+#
+#   docker compose up --build
+#   # then, from anywhere that reaches port 7447, as the operator:
+#   #   get servo/@v1/udp-5/tune  with a TuneRequest JSON payload
+#
+# CAN runs over udp_multicast between the "drives" and "tuner" containers (same bridge
+# network; the multicast group and port below are the project's defaults). To use a
+# real or virtual SocketCAN bus instead, put both services on the host network and
+# switch the interface (needs `ip link add dev vcan0 type vcan && ip link set up vcan0`
+# on the host):
+#
+#   drives:
+#     network_mode: host
+#     command: [drive-emulator, --node, "5:lens", --node, "6:arm", --node, "7:paddle",
+#               --interface, socketcan, --channel, vcan0, --mode, lockstep]
+#   tuner:
+#     network_mode: host
+#     command: [tuner, serve, --interface, socketcan, --channel, vcan0, --lockstep,
+#               --connect, "tcp/127.0.0.1:7447", ...]      # the router's port on the host
+#
+# Passwords are in deploy/zenoh/users.txt: change them for a real site.
+# tests/test_compose.py runs the commands below as local processes (no Docker engine).
+name: servotwin
+
+services:
+  zenoh:
+    image: eclipse/zenoh:1.10.2
+    restart: unless-stopped
+    # router.json5: usrpwd auth (users.txt) and ACL (only "operator" may query tune)
+    command: ["-c", "/etc/zenoh/router.json5"]
+    working_dir: /etc/zenoh
+    volumes:
+      - ./deploy/zenoh:/etc/zenoh:ro
+    ports:
+      - "7447:7447/tcp"
+    networks: [servo]
+
+  drives:
+    build: .
+    image: servotwin:latest
+    restart: unless-stopped
+    # lens (node 5), robot arm (6) and paddle (7) in one process, lockstep on SYNC;
+    # their 0x1010 stores persist in the volume
+    command: [drive-emulator,
+              --node, "5:lens", --node, "6:arm", --node, "7:paddle",
+              --interface, udp_multicast, --channel, "239.74.163.12", --port, "43114",
+              --mode, lockstep, --store, "/home/servo/data/drive-{node}.json"]
+    volumes:
+      - drive-store:/home/servo/data
+    networks: [servo]
+
+  tuner:
+    image: servotwin:latest
+    restart: unless-stopped
+    depends_on: [zenoh, drives]
+    # the CANopen master of the bus and the Zenoh face of its drives; a client of the
+    # router as user "tuner"; remote tuning enabled (the ACL limits it to "operator")
+    command: [tuner, serve,
+              --interface, udp_multicast, --channel, "239.74.163.12", --port, "43114",
+              --lockstep, --speed, "1",
+              --connect, "tcp/zenoh:7447", --zenoh-user, tuner,
+              --zenoh-password, tuner-secret,
+              --enable-remote-tuning]
+    networks: [servo]
+
+volumes:
+  drive-store: {}
+
+networks:
+  servo:
+    driver: bridge

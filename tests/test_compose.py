@@ -1,0 +1,130 @@
+"""docker-compose.yml without a Docker engine: each service's command runs as a local
+process (the router replaced by an embedded one with the same router.json5, on a free
+port), and an authenticated operator's remote ``tune`` commissions the lens drive."""
+import json
+import queue
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+import pytest
+import yaml
+import zenoh
+
+from drive_emulator.node.store import decode_store
+from drive_emulator.testing import free_port, free_udp_bus, wait_until
+from tuner.service.zconfig import ZenohSettings
+
+ROOT = Path(__file__).resolve().parents[1]
+COMPOSE = yaml.safe_load((ROOT / "docker-compose.yml").read_text())
+SERVICES = COMPOSE["services"]
+USERS = dict(line.split(":", 1) for line in (ROOT / "deploy/zenoh/users.txt").read_text().split())
+BIN = Path(sys.executable).parent
+
+
+def localize(command, **values):
+    """The compose command with the executable from this venv and ``--flag value``
+    pairs replaced (flag names with '_' for '-')."""
+    cmd = [str(BIN / command[0])] + [str(c) for c in command[1:]]
+    for flag, value in values.items():
+        opt = "--" + flag.replace("_", "-")
+        assert opt in cmd, f"{opt} not in the compose command {command}"
+        cmd[cmd.index(opt) + 1] = str(value)
+    return cmd
+
+
+def test_compose_file_describes_the_deployment():
+    assert set(SERVICES) == {"zenoh", "drives", "tuner"}
+    z = SERVICES["zenoh"]
+    assert z["image"].startswith("eclipse/zenoh")
+    assert "./deploy/zenoh:/etc/zenoh:ro" in z["volumes"]
+    assert z["command"] == ["-c", "/etc/zenoh/router.json5"]
+    d = SERVICES["drives"]["command"]
+    nodes = [d[i + 1] for i, c in enumerate(d) if c == "--node"]
+    assert [n.split(":")[1] for n in nodes] == ["lens", "arm", "paddle"]
+    t = SERVICES["tuner"]["command"]
+    for cmd in (d, t):
+        assert cmd[cmd.index("--interface") + 1] == "udp_multicast"
+    assert d[d.index("--channel") + 1] == t[t.index("--channel") + 1]
+    assert d[d.index("--port") + 1] == t[t.index("--port") + 1]
+    assert t[t.index("--connect") + 1] == "tcp/zenoh:7447"
+    assert t[t.index("--zenoh-user") + 1] == "tuner"
+    assert t[t.index("--zenoh-password") + 1] == USERS["tuner"]
+    assert "--enable-remote-tuning" in t
+    assert SERVICES["tuner"]["image"] == SERVICES["drives"]["image"]
+    docker = (ROOT / "Dockerfile").read_text()
+    for pkg in ("protocol", "drive_emulator", "tuner"):
+        assert f"COPY {pkg} " in docker and (ROOT / pkg).is_dir()
+
+
+def start(cmd):
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    lines: queue.Queue = queue.Queue()
+    threading.Thread(target=lambda: lines.put(p.stdout.readline()), daemon=True).start()
+    try:
+        line = lines.get(timeout=30)
+    except queue.Empty:
+        p.kill()
+        raise AssertionError(f"{cmd[0]} not ready: {p.stderr.read()}")
+    assert line, p.stderr.read()
+    assert json.loads(line)["event"] == "ready"
+    return p
+
+
+def stop(p):
+    if p.poll() is None:
+        p.terminate()
+        try:
+            p.wait(10)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait(5)
+    p.stdout.close()
+    p.stderr.close()
+
+
+@pytest.mark.timeout(120)
+def test_compose_services_run_locally_and_an_operator_tunes_the_lens(tmp_path):
+    port = free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    cfg = zenoh.Config.from_file(str(ROOT / "deploy/zenoh/router.json5"))
+    cfg.insert_json5("listen/endpoints", json.dumps([ep]))
+    cfg.insert_json5("transport/auth/usrpwd/dictionary_file",
+                     json.dumps(str(ROOT / "deploy/zenoh/users.txt")))
+    router = zenoh.open(cfg)
+    group, udp_port = free_udp_bus()
+    procs = []
+    operator = None
+    try:
+        procs.append(start(localize(SERVICES["drives"]["command"], channel=group,
+                                    port=udp_port,
+                                    store=tmp_path / "drive-{node}.json")))
+        procs.append(start(localize(SERVICES["tuner"]["command"], channel=group,
+                                    port=udp_port, connect=ep)))
+        operator = zenoh.open(ZenohSettings(mode="client", connect=(ep,), listen=(),
+                                            user="operator",
+                                            password=USERS["operator"]).to_config())
+        alive = lambda: {str(r.ok.key_expr) for r in operator.liveliness().get(  # noqa: E731
+            "servo/@v1/*/alive", timeout=1.0) if r.ok is not None}
+        assert wait_until(lambda: alive() >= {f"servo/@v1/udp-{n}/alive" for n in (5, 6, 7)},
+                          20, 0.2), alive()
+        req = {"schema": "servotwin.tune-request/1", "method": "lpp-pzc",
+               "model": "declared"}
+        replies = list(operator.get("servo/@v1/udp-5/tune", payload=json.dumps(req).encode(),
+                                    timeout=90))
+        assert len(replies) == 1 and replies[0].ok is not None, \
+            replies and replies[0].err.payload.to_bytes()
+        res = json.loads(replies[0].ok.payload.to_bytes())["result"]
+        assert res["verified"] is True and res["status"] == "accepted", res["reason"]
+        assert res["stored"] is True
+        # 0x1010 'save' wrote the lens drive's store file (the compose volume)
+        stored = decode_store((tmp_path / "drive-5.json").read_bytes())
+        assert stored["controller"]["set_id"] == res["committed"]["set_id"]
+    finally:
+        if operator is not None:
+            operator.close()
+        for p in reversed(procs):
+            stop(p)
+        router.close()
+    assert procs[1].returncode == 0 and procs[0].returncode == 0
