@@ -299,6 +299,7 @@ def test_declared_model_and_recorder_block_upload(rig):
         model = codecs.decode_plant_model(f.read())
     assert model.name == "lens" and model.Ts == 1e-4
     assert drive.sdo[0x2000][1].raw == "lens"
+    assert drive.sdo[0x2000][2].raw == ""                # empty string: segmented, size 0
     assert drive.sdo[0x2000][3].raw.split(",") == list(model.params)
     commit(drive, lens_params(), 3)
     drive.sdo[0x2200][1].raw = "reference,position,command"

@@ -103,7 +103,7 @@ def test_random_uploads(node, index, sub, block, blksize):
     elif not e.access.readable:
         assert code == SdoAbort.WRITE_ONLY
     elif code is not None:
-        assert code in (SdoAbort.NO_DATA,), hex(code)   # e.g. an empty recorder
+        assert code == SdoAbort.NO_DATA and index == 0x2201, hex(code)   # empty recorder
 
 
 @given(st.lists(st.tuples(st.integers(0, 0x7FF), st.binary(max_size=8)), max_size=30))
@@ -191,3 +191,56 @@ def test_crash_between_write_and_rename_keeps_the_old_store(tmp_path, monkeypatc
         store.save({"entries": {"6065:00": 2}})
     assert store.load() == {"entries": {"6065:00": 1}}
     assert [p.name for p in tmp_path.iterdir()] == ["s.json"]
+
+
+def test_every_entry_reads_back_through_the_sdo_server():
+    node = _fresh()
+    for e in OD.entries():
+        _reset_sdo(node)
+        req = struct.pack("<BHB", 0x40, e.index, e.subindex) + b"\0" * 4
+        out = node.handle(Frame(0x600 + NODE, req), 0.0)
+        c = _abort_code(out)
+        if not e.access.readable:
+            assert c == SdoAbort.WRITE_ONLY
+        elif c is not None:
+            assert c == SdoAbort.NO_DATA and e.index == 0x2201, hex(e.index)   # empty recorder
+        else:
+            size = type_size(e.data_type)
+            d = out[-1].data
+            if size is not None:
+                assert d[0] == 0x43 | ((4 - size) << 2) if size <= 4 else d[0] == 0x41
+
+
+def test_writing_back_the_current_value_is_accepted_or_refused_by_rule():
+    node = _fresh()
+    refused = {}
+    for e in OD.entries():
+        if not e.access.writable or type_size(e.data_type) is None:
+            continue
+        from protocol.od import encode_value
+
+        blob = encode_value(e.data_type, node.read_entry(e))
+        _reset_sdo(node)
+        if len(blob) <= 4:
+            cmd = 0x23 | ((4 - len(blob)) << 2)
+            out = node.handle(Frame(0x605, struct.pack("<BHB", cmd, e.index, e.subindex)
+                                    + blob.ljust(4, b"\0")), 0.0)
+        else:
+            node.handle(Frame(0x605, struct.pack("<BHBI", 0x21, e.index, e.subindex,
+                                                 len(blob))), 0.0)
+            out = node.handle(Frame(0x605, bytes([0x01 | ((7 - len(blob[:7])) << 1)])
+                                    + blob[:7].ljust(7, b"\0")), 0.0) if len(blob) <= 7 else \
+                (node.handle(Frame(0x605, bytes([0x00]) + blob[:7]), 0.0) and
+                 node.handle(Frame(0x605, bytes([0x10 | (6 << 1) | 1]) + blob[7:8]
+                                   + b"\0" * 6), 0.0))
+        c = _abort_code(out)
+        if c is not None:
+            refused[(e.index, e.subindex)] = c
+    # the only refusals: signatures (0x1010/0x1011 read 1), commit id 0 (no set yet),
+    # staged/plant entries beyond the ones in use, mapping entries of valid PDOs
+    for (i, s), c in refused.items():
+        assert (i in (0x1010, 0x1011) and c == SdoAbort.CANNOT_STORE) or \
+            (i == 0x2102 and c == SdoAbort.VALUE_TOO_LOW) or \
+            (i in (0x2100, 0x2001) and c == SdoAbort.NO_SUBINDEX) or \
+            ((0x1600 <= i < 0x1800 or 0x1A00 <= i < 0x1C00) and c == SdoAbort.DEVICE_STATE), \
+            (hex(i), s, hex(c))

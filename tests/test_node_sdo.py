@@ -183,6 +183,16 @@ def test_block_upload(srv, blksize):
     assert not s.busy
 
 
+def test_empty_value_uploads_segmented_and_by_block(srv):
+    s, acc = srv
+    acc.data[(0x2001, 0)] = b""
+    (r,) = s.handle(req(0x40, 0x2001), 0.0)
+    assert r[0] == 0x41 and struct.unpack_from("<I", r, 4)[0] == 0
+    (r,) = s.handle(bytes([0x60]) + b"\0" * 7, 0.0)
+    assert r[0] == 0x0F and not s.busy                 # n = 7, last
+    assert _block_upload(s, 0x2001, 5) == b""
+
+
 def test_block_upload_retransmits_after_a_lost_segment(srv):
     s, acc = srv
     acc.data[(0x2001, 0)] = bytes(range(200))

@@ -830,7 +830,7 @@ class DriveNode:
                                        range(1, len(self._param_names) + 1)])
         if key == (0x1010, 1) or key == (0x1011, 1):
             return 1
-        if e.index == 0x2400:
+        if e.index == 0x2400 and e.subindex:
             return self._stats[e.subindex] & 0xFFFFFFFF
         return self.values[key]
 

@@ -240,9 +240,9 @@ class SdoServer:
         return self._upload_response(index, sub, value)
 
     def _upload_response(self, index: int, sub: int, value: bytes) -> list[bytes]:
-        if not value:
-            return self._abort(SdoAbort.NO_DATA)
-        if len(value) <= 4:
+        # an empty value (an empty string) goes as a segmented upload of size 0; the
+        # object access raises 0x08000024 itself where "no data" is an error
+        if 0 < len(value) <= 4:
             cmd = 0x43 | ((4 - len(value)) << 2)
             self._reset()
             return [_HDR.pack(cmd, index, sub) + value.ljust(4, b"\0")]
@@ -280,8 +280,6 @@ class SdoServer:
             if not 1 <= blksize <= 127:
                 return self._abort(SdoAbort.INVALID_BLOCK_SIZE)
             value = self.access.sdo_read(index, sub)
-            if not value:
-                return self._abort(SdoAbort.NO_DATA)
             if pst and len(value) <= pst:                    # protocol switch
                 return self._upload_response(index, sub, value)
             self._crc = bool(cmd & 0x04)
@@ -307,7 +305,7 @@ class SdoServer:
             self._blksize = blksize
             if self._pos >= len(self._buf):                 # everything confirmed
                 rest = len(self._buf) % 7
-                n = 0 if rest == 0 else 7 - rest
+                n = 7 - rest if rest else (0 if self._buf else 7)   # empty: one void segment
                 crc = binascii.crc_hqx(bytes(self._buf), 0) if self._crc else 0
                 self._state = _St.BLOCK_UP_END
                 return [bytes([0xC1 | (n << 2)]) + struct.pack("<H", crc) + b"\0" * 5]
@@ -376,6 +374,10 @@ class SdoServer:
         return [ack]
 
     def _send_block(self) -> list[bytes]:
+        if not self._buf:                                    # an empty value
+            self._sent = 1
+            self._state = _St.BLOCK_UP_ACK
+            return [bytes([0x81]) + b"\0" * 7]
         frames = []
         pos = self._pos
         seq = 0
