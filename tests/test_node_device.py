@@ -151,8 +151,13 @@ def test_pdo_mapping_rules(node):
     assert code(w32(node, 0x1600, 1, (0x1000 << 16) | 32)) == SdoAbort.NOT_MAPPABLE
     assert code(w32(node, 0x1600, 1, (0x7000 << 16) | 32)) == SdoAbort.NO_OBJECT
     assert code(w32(node, 0x1600, 1, (0x6040 << 16) | 8)) == SdoAbort.INCOMPATIBLE
-    assert code(w32(node, 0x1400, 1, 0x206)) is None or True   # id change while invalid ok
+    assert code(w32(node, 0x1400, 1, 0x80000206)) is None        # id change while invalid
+    assert code(w32(node, 0x1400, 1, 0x80000000 | (1 << 20))) == SdoAbort.INVALID_VALUE
     assert code(w8(node, 0x1400, 2, 250)) == SdoAbort.INVALID_VALUE
+    assert code(w32(node, 0x1005, 0, 0x40000080)) == SdoAbort.INVALID_VALUE  # no producer
+    assert code(w32(node, 0x1005, 0, 0x81)) is None             # another SYNC id
+    assert sync(node, 0.5) == [] and node.statistic(4) == 0      # 0x80 no longer SYNC
+    assert node.handle(Frame(0x81, b""), 0.5) == [] and node.statistic(4) == 1
 
 
 def test_plant_parameters_and_declared_model(node):

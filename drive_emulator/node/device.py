@@ -14,8 +14,9 @@ What it does
   value-range checks of every write from the table; rejected writes change nothing.
 * SYNC consumer (0x1005, optional counter 0x1019). Lockstep mode: each SYNC applies the
   synchronous RPDOs, runs one communication cycle (k servo samples), then sends the
-  synchronous TPDOs. Real-time mode: the runner's pacer calls :meth:`run_cycle`; SYNC
-  only samples and sends the TPDOs.
+  synchronous TPDOs. The loop runs on SYNC in PRE-OPERATIONAL too (only the PDOs need
+  OPERATIONAL). Real-time mode: the runner's pacer calls :meth:`run_cycle`; SYNC only
+  samples and sends the TPDOs.
 * PDOs: 4 RPDOs and 4 TPDOs, transmission types 0-240 and 254/255 (inhibit time and
   event timer), re-mapping by SDO per the CiA 301 procedure, live.
 * EMCY producer with 0x1001 and the 0x1003 history.
@@ -915,6 +916,9 @@ class DriveNode:
         if 0x1400 <= idx < 0x1C00:
             self._pdo_write(e, int(value))
             return []
+        if idx == 0x1005 and value & 0xFFFFF800:
+            raise _abort(SdoAbort.INVALID_VALUE, "this node consumes SYNC only (bit 30 "
+                                                 "generate, 29-bit ids not supported)")
         if idx == 0x1017:
             self.values[(idx, sub)] = value
             return []
