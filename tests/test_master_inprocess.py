@@ -182,23 +182,45 @@ def test_reboot_mid_commissioning_stops_and_stored_set_returns(bench_factory):
 
 
 @pytest.mark.parametrize("seed", [1, 2])
-def test_five_percent_frame_loss(bench_factory, seed):
+def test_five_percent_frame_loss_still_verifies(bench_factory, seed):
+    """5 % of the tuner's frames (sent and received) dropped: SDO retries, SYNC resends
+    and the loss-tolerant block upload still end with the verified set active."""
     b = bench_factory([lens_node()], loss=0.05, seed=seed)
     node = b.nodes[5]
-    old_crc = node.values[(0x2103, 2)]
     res = commission(b.net, 5, CommissionOptions(sdo_timeout=0.05, sync_timeout=0.05,
                                                  retries=8))
-    active = node.values[(0x2103, 2)]
-    if res.accepted:
-        assert active == codecs.param_set_crc32(res.design.values(res.loop.param_names))
-        assert res.after.metrics.overshoot_pct < 0.5
-    else:                                   # failed cleanly: the old set, never a mix
-        assert active == old_crc, res.reason
-        assert res.reason
+    assert res.status == "accepted", res.reason
+    vals = res.design.values(res.loop.param_names)
+    assert node.values[(0x2103, 2)] == codecs.param_set_crc32(vals)
+    assert res.after.metrics.overshoot_pct < 0.5
     assert res.stats["sdo_transfer_retries"] + res.stats["syncs_resent"] + \
         res.stats["tpdos_lost"] > 0
     lossy = b.net.bus
-    assert lossy.dropped_sent + lossy.dropped_received > 0
+    assert lossy.dropped_sent + lossy.dropped_received > 50
+
+
+def test_link_outage_after_commit_rolls_back(bench_factory):
+    """The bus goes silent for 0.8 s right after the new set is committed: the
+    verification fails with a clear error and the previous set is committed back
+    (never a mixed set: the active CRC is the old one)."""
+    import threading
+
+    b = bench_factory([lens_node()], loss=0.01, seed=3)
+    node = b.nodes[5]
+    old_crc = node.values[(0x2103, 2)]
+    lossy = b.net.bus
+
+    def progress(step: str, msg: str) -> None:
+        if step == "verify" and msg == "start":
+            lossy.drop_rate = 1.0
+            threading.Timer(0.8, lambda: setattr(lossy, "drop_rate", 0.0)).start()
+
+    res = commission(b.net, 5, CommissionOptions(sdo_timeout=0.05, sync_timeout=0.05,
+                                                 retries=3), progress)
+    assert res.status == "failed"
+    assert "previous set restored" in res.reason, res.reason
+    assert node.values[(0x2103, 2)] == old_crc
+    assert node.store.load() is None
 
 
 def test_commission_bad_options():

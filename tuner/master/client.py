@@ -17,7 +17,10 @@ drive as rebooted; :meth:`DriveClient.check_alive` then raises
 """
 from __future__ import annotations
 
+import binascii
 import math
+import queue
+import struct
 import threading
 import time
 from dataclasses import dataclass, field
@@ -264,16 +267,98 @@ class DriveClient:
         def up() -> bytes:
             if not block:
                 return bytes(self.sdo.upload(index, sub))
-            try:
-                with self.sdo.open(index, sub, "rb", buffering=0, block_transfer=True,
-                                   request_crc_support=True) as fp:
-                    return bytes(fp.read())
-            except AttributeError as err:
-                # canopen 2.4 BlockUploadStream._end_upload calls a missing self.abort()
-                # when the end frame is lost: treat as a lost response
-                self.sdo.abort(SdoAbort.TIMEOUT)
-                raise SdoCommunicationError(f"block upload end lost ({err})") from err
+            return self._block_upload(index, sub)
         return self._transfer("read", index, sub, up)
+
+    def _block_upload(self, index: int, sub: int) -> bytes:
+        """One SDO block upload (CiA 301), tolerant to lost frames.
+
+        canopen's ``BlockUploadStream`` gives up when a retransmission request or its
+        first answer is lost; here a gap in the sequence is acknowledged with the last
+        segment received in order once the block has stopped arriving, a silent server
+        gets the last acknowledge (or the start) again, and a lost end frame is
+        recovered (the size is known from the initiate). The data length must equal
+        the announced size and the CRC-16 must match, else the transfer fails (and
+        :meth:`_transfer` starts it again).
+        """
+        sdo = self.sdo
+        T = float(sdo.RESPONSE_TIMEOUT)
+        idle = min(0.02, T)
+        blksize = 127
+        init = struct.pack("<BHBBB", 0xA4, index, sub, blksize, 0).ljust(8, b"\0")
+        resp = sdo.request_response(init)
+        cmd, ridx, rsub = struct.unpack_from("<BHB", resp)
+        if cmd & 0xE0 != 0xC0 or (ridx, rsub) != (index, sub):
+            raise SdoCommunicationError(f"unexpected block upload response 0x{cmd:02X}")
+        size = struct.unpack_from("<I", resp, 4)[0] if cmd & 0x02 else None
+        use_crc = bool(cmd & 0x04)
+        data = bytearray()
+        last_msg = bytes([0xA3]) + b"\0" * 7                  # start upload
+        sdo.send_request(last_msg)
+        silent = 0
+
+        def get(timeout: float) -> bytes | None:
+            try:
+                r = sdo.responses.get(timeout=timeout)
+            except queue.Empty:
+                return None
+            if r[0] == 0x80:
+                raise SdoAbortedError(struct.unpack_from("<I", r, 4)[0])
+            return bytes(r)
+
+        final = False
+        while not final:
+            got, segs, gap, r = 0, [], False, None
+            while True:
+                r = get(idle if gap else T)
+                if r is None:
+                    break
+                seq = r[0] & 0x7F
+                if seq == got + 1:
+                    segs.append(r[1:8])
+                    got += 1
+                    if r[0] & 0x80:
+                        final = True
+                        break
+                    if got == blksize:
+                        break
+                else:
+                    gap = True
+            if r is None and got == 0 and not gap:           # nothing came back
+                silent += 1
+                if silent > 2 * self.retries + 2:
+                    raise SdoCommunicationError("block upload: no segment received")
+                sdo.send_request(last_msg)
+                continue
+            silent = 0
+            data.extend(b"".join(segs))
+            last_msg = bytes([0xA2, got, blksize]) + b"\0" * 5   # block acknowledge
+            sdo.send_request(last_msg)
+        for _ in range(2 * self.retries + 2):
+            try:
+                r = get(T)
+            except SdoAbortedError as err:
+                if err.code == SdoAbort.COMMAND_SPECIFIER and size is not None \
+                        and len(data) >= size:                 # end frame was lost
+                    return bytes(data[:size])
+                raise
+            if r is None:
+                sdo.send_request(last_msg)
+                continue
+            if r[0] & 0xE3 != 0xC1:
+                continue                                         # a late segment
+            n = (r[0] >> 2) & 0x7
+            crc = struct.unpack_from("<H", r, 1)[0]
+            if n:
+                del data[-n:]
+            sdo.send_request(bytes([0xA1]) + b"\0" * 7)       # end response
+            if size is not None and len(data) != size:
+                raise SdoCommunicationError(f"block upload: {len(data)} bytes, "
+                                            f"announced {size}")
+            if use_crc and binascii.crc_hqx(bytes(data), 0) != crc:
+                raise SdoCommunicationError("block upload: CRC-16 mismatch")
+            return bytes(data)
+        raise SdoCommunicationError("block upload: no end frame")
 
     def write_raw(self, index: int, sub: int, data: bytes) -> None:
         """Download bytes (expedited up to 4 bytes, else segmented)."""

@@ -30,7 +30,7 @@ import canopen
 import numpy as np
 
 from protocol.errors import (ConfigError, DesignError, ProtocolError, ServotwinError,
-                             UnknownNameError)
+                             ServotwinTimeoutError, UnknownNameError)
 from protocol.od import (DEVICE_TYPE, ExcitationKind, InjectionPoint, ModeOfOperation,
                          RecorderState, RecorderTrigger, State402)
 from protocol.plant import PlantModel
@@ -584,7 +584,13 @@ class _Session:
             return "no previous set to restore: the new set stays active, not stored, " \
                    "drive disabled"
         rid = prev.set_id if prev.set_id >= 1 else self.new_id + 1
-        p = self.client.apply_set(rid, prev.values)
+        for attempt in range(3):            # the link may be coming back
+            try:
+                p = self.client.apply_set(rid, prev.values)
+                break
+            except ServotwinTimeoutError:
+                if attempt == 2:
+                    raise
         if p.crc32 != prev.crc32:
             raise ProtocolError(f"rollback CRC 0x{p.crc32:08X} != previous 0x{prev.crc32:08X}")
         return f"previous set restored (id {p.set_id}, CRC 0x{p.crc32:08X})"
