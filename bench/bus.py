@@ -32,7 +32,7 @@ import canopen
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-from drive_emulator.node.runner import enlarge_receive_buffer  # noqa: E402
+from drive_emulator.node.runner import tune_udp_socket  # noqa: E402
 
 EDS = str(ROOT / "protocol" / "servotwin.eds")
 EXE = Path(sys.executable).with_name("drive-emulator")
@@ -110,7 +110,7 @@ class Emu:
                                      text=True)
         json.loads(_wait_line(self.proc))
         bus = can.Bus(interface="udp_multicast", channel=self.group, port=self.port, fd=False)
-        enlarge_receive_buffer(bus)
+        tune_udp_socket(bus)
         self.net = canopen.Network(bus)
         self.net.connect()
         self.nodes = []

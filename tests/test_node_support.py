@@ -12,7 +12,7 @@ import pytest
 
 from drive_emulator.node.device import DriveNode, NodeConfig
 from drive_emulator.node.drive_port import servo_drive_factory
-from drive_emulator.node.runner import NodeRunner
+from drive_emulator.node.runner import NodeRunner, tune_udp_socket
 from drive_emulator.sim.drive import DriveConfig
 from protocol.catalog import get_model
 
@@ -24,6 +24,8 @@ def open_bus(**kw: object) -> can.BusABC:
     """A python-can bus registered with the leak check."""
     bus = can.Bus(**kw)
     _OPEN.append(bus)
+    if kw.get("interface") == "udp_multicast":
+        tune_udp_socket(bus)
     return bus
 
 
@@ -80,3 +82,18 @@ def test_leak_check_sees_an_open_bus():
 
 def test_unique_groups_differ():
     assert unique_group() != unique_group()
+
+
+def test_sockets_hear_only_their_own_group(no_leaks):
+    """Two groups on one port: with IP_MULTICAST_ALL off each bus hears its own only."""
+    (g1, port), (g2, _) = unique_group(), unique_group()
+    a = open_bus(interface="udp_multicast", channel=g1, port=port, fd=False)
+    b = open_bus(interface="udp_multicast", channel=g2, port=port, fd=False)
+    try:
+        a.send(can.Message(arbitration_id=0x123, data=b"a", is_extended_id=False))
+        got_a = a.recv(1.0)                      # its own echo
+        assert got_a is not None and bytes(got_a.data) == b"a"
+        assert b.recv(0.3) is None               # the other group stays quiet
+    finally:
+        a.shutdown()
+        b.shutdown()

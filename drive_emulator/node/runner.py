@@ -67,17 +67,19 @@ class BusConfig:
         if self.interface == "udp_multicast":
             bus = can.Bus(interface="udp_multicast", channel=self.channel, port=self.port,
                           fd=False)
-            enlarge_receive_buffer(bus)
+            tune_udp_socket(bus)
             return bus
         if self.interface == "virtual":
             return can.Bus(interface="virtual", channel=self.channel)
         return can.Bus(interface="socketcan", channel=self.channel)
 
 
-def enlarge_receive_buffer(bus: can.BusABC, nbytes: int = 1 << 22) -> bool:
-    """Best effort: a larger socket receive buffer for a ``udp_multicast`` bus, so that
-    a burst (a block of 127 SDO segments, a SYNC train) is not dropped by the kernel.
-    Returns False when the bus has no such socket."""
+def tune_udp_socket(bus: can.BusABC, nbytes: int = 1 << 22) -> bool:
+    """Best effort, for a ``udp_multicast`` bus: a larger receive buffer (a block of 127
+    SDO segments or a SYNC train is not dropped by the kernel) and, on Linux,
+    ``IP_MULTICAST_ALL = 0`` so that the socket only receives the group it joined, not
+    every group another socket of the host joined on the same port. Returns False when
+    the bus has no such socket."""
     import socket
 
     sock = getattr(getattr(bus, "_multicast", None), "_socket", None)
@@ -86,7 +88,12 @@ def enlarge_receive_buffer(bus: can.BusABC, nbytes: int = 1 << 22) -> bool:
     try:
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, nbytes)
     except OSError:
-        return False
+        pass
+    if sock.family == socket.AF_INET:
+        try:
+            sock.setsockopt(socket.IPPROTO_IP, getattr(socket, "IP_MULTICAST_ALL", 49), 0)
+        except OSError:
+            pass
     return True
 
 
