@@ -1,0 +1,268 @@
+"""Benchmark: telemetry through the tuner service against raw Zenoh put/subscribe.
+
+1. Throughput: TPDO1-3 frames of ``--drives`` drives are pushed as fast as python-can's
+   ``virtual`` bus takes them into a running :class:`TunerService` (SYNC off, batches of
+   50, CBOR); a second Zenoh session (client of the same embedded router) counts the
+   samples. Baseline in the same run: raw ``put`` of the same CBOR batches on one
+   publisher, counted by the same kind of subscriber.
+2. Latency TPDO -> Zenoh sample, real-time mode: a ``drive-emulator`` subprocess
+   (lens, real-time pacer) on udp_multicast, the service producing SYNC at 1 kHz with
+   batches of 1 sample; latency = arrival of the sample at the subscriber - kernel
+   receive time of the cycle's last TPDO at the service. Baseline in the same run: raw
+   put -> subscriber latency of a payload of the same size through the same router.
+3. Context: lockstep cycles/s of the real emulated lens (in-process virtual bus).
+
+    .venv/bin/python bench/zenoh.py [--seconds 3] [--drives 4] [--json]
+"""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+# this file is named like the zenoh package: keep bench/ off the import path
+_HERE = Path(__file__).resolve().parent
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE]
+sys.path.insert(0, str(_HERE.parent))
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import logging  # noqa: E402
+import statistics  # noqa: E402
+import struct  # noqa: E402
+import threading  # noqa: E402
+import time  # noqa: E402
+
+import can  # noqa: E402
+import zenoh  # noqa: E402
+
+from drive_emulator.testing import (  # noqa: E402
+    emulator_command, free_udp_bus, open_router, start_virtual_drives, wait_until,
+)
+from protocol.bus import BusConfig  # noqa: E402
+from tuner.service.link import SyncSettings  # noqa: E402
+from tuner.service.service import ServiceConfig, TunerService, decode_telemetry  # noqa: E402
+from tuner.service.telemetry import GapDetector, Sample, TelemetryBatcher  # noqa: E402
+
+
+def pct(xs: list[float], q: float) -> float:
+    xs = sorted(xs)
+    return xs[min(len(xs) - 1, int(q * len(xs)))]
+
+
+def throughput_service(router, drives: int, seconds: float) -> dict:
+    ch = f"bench-{time.monotonic_ns()}"
+    cfg = ServiceConfig(bus=BusConfig("virtual", ch), sync=SyncSettings("off"),
+                        zenoh=router.client_settings(), batch_size=50, queue_size=4096)
+    client = router.client()
+    count = [0]
+    lock = threading.Lock()
+
+    def on(s):
+        b = decode_telemetry(s)
+        with lock:
+            count[0] += len(b)
+
+    sub = client.declare_subscriber("servo/@v1/*/telemetry", on)
+    feeder = can.Bus(interface="virtual", channel=ch)
+    with TunerService(cfg) as svc:
+        nodes = range(1, drives + 1)
+        for n in nodes:                                   # operational drives
+            feeder.send(can.Message(arbitration_id=0x700 + n, data=b"\x05",
+                                    is_extended_id=False))
+        time.sleep(0.3)
+        f1 = [can.Message(arbitration_id=0x180 + n, data=struct.pack("<HiH", 0x637, 0, 0),
+                          is_extended_id=False) for n in nodes]
+        f2 = [can.Message(arbitration_id=0x280 + n, data=struct.pack("<ii", 0, 0),
+                          is_extended_id=False) for n in nodes]
+        f3 = [can.Message(arbitration_id=0x380 + n, data=struct.pack("<bi", 1, 0),
+                          is_extended_id=False) for n in nodes]
+        sent = 0
+        t0 = time.perf_counter()
+        while time.perf_counter() - t0 < seconds:
+            for i in range(drives):
+                feeder.send(f1[i])
+                feeder.send(f2[i])
+                feeder.send(f3[i])
+            sent += drives
+            if sent % 2000 < drives:           # let the service's thread keep up
+                time.sleep(0)
+        t_feed = time.perf_counter() - t0
+        wait_until(lambda: count[0] >= (sent // 50) * 50 - 50 * drives, 30, 0.05)
+        t_all = time.perf_counter() - t0
+        dropped = svc.dropped_batches
+    sub.undeclare()
+    client.close()
+    feeder.shutdown()
+    return {"samples_sent": sent, "samples_received": count[0], "feed_s": t_feed,
+            "wall_s": t_all, "samples_per_s": count[0] / t_all, "dropped_batches": dropped}
+
+
+def throughput_raw(router, seconds: float) -> dict:
+    pub_s = router.client()
+    sub_s = router.client()
+    count = [0]
+    lock = threading.Lock()
+
+    def on(s):
+        b = decode_telemetry(s)
+        with lock:
+            count[0] += len(b)
+
+    sub = sub_s.declare_subscriber("bench/raw/telemetry", on)
+    pub = pub_s.declare_publisher("bench/raw/telemetry",
+                                  encoding=zenoh.Encoding.APPLICATION_CBOR,
+                                  congestion_control=zenoh.CongestionControl.BLOCK)
+    time.sleep(0.3)
+    b = TelemetryBatcher("udp-1", 50)
+    payload = None
+    for i in range(50):
+        payload = b.add(Sample(i * 1e-3, 0.0, 0.0, float("nan"), 0x637))
+    assert payload is not None
+    n = 0
+    t0 = time.perf_counter()
+    while time.perf_counter() - t0 < seconds:
+        pub.put(payload.to_cbor())                 # encode each time, as the service does
+        n += 50
+    wait_until(lambda: count[0] >= n, 30, 0.05)
+    t_all = time.perf_counter() - t0
+    sub.undeclare()
+    pub.undeclare()
+    pub_s.close()
+    sub_s.close()
+    return {"samples_sent": n, "samples_received": count[0], "wall_s": t_all,
+            "samples_per_s": count[0] / t_all}
+
+
+def latency_service(router, seconds: float) -> dict:
+    import subprocess
+
+    group, port = free_udp_bus()
+    emu = subprocess.Popen(emulator_command() + ["--node", "5:lens", "--interface",
+                                                 "udp_multicast", "--channel", group,
+                                                 "--port", str(port), "--mode", "realtime"],
+                           stdout=subprocess.PIPE, text=True)
+    emu.stdout.readline()
+    cfg = ServiceConfig(bus=BusConfig("udp_multicast", group, port),
+                        sync=SyncSettings("realtime", cycle=1e-3),
+                        zenoh=router.client_settings(), batch_size=1)
+    tpdo_t: dict[int, float] = {}
+    lat: list[float] = []
+    client = router.client()
+    try:
+        with TunerService(cfg) as svc:
+            def tap(cid, data, t):
+                if cid in (0x185, 0x285, 0x385):
+                    idx = svc.monitor.sync_index
+                    tpdo_t[idx] = max(tpdo_t.get(idx, 0.0), t)
+
+            svc.loop.tap(tap)
+            gap = GapDetector()
+
+            def on(s):
+                now = time.time()
+                b = decode_telemetry(s)
+                gap.feed(b)
+                idx = round(b.t0 / 1e-3)
+                if idx in tpdo_t:
+                    lat.append(now - tpdo_t[idx])
+
+            client.declare_subscriber("servo/@v1/udp-5/telemetry", on)
+            wait_until(lambda: len(lat) > 100, 20)
+            lat.clear()
+            time.sleep(seconds)
+            late = svc.loop.late_cycles
+    finally:
+        client.close()
+        emu.terminate()
+        emu.wait(10)
+    return {"samples": len(lat), "median_us": statistics.median(lat) * 1e6,
+            "p99_us": pct(lat, 0.99) * 1e6, "late_sync_cycles": late,
+            "lost_samples": gap.lost_samples}
+
+
+def latency_raw(router, n: int) -> dict:
+    pub_s, sub_s = router.client(), router.client()
+    lat: list[float] = []
+    done = threading.Event()
+
+    def on(s):
+        (t,) = struct.unpack_from("<d", s.payload.to_bytes())
+        lat.append(time.time() - t)
+        if len(lat) >= n:
+            done.set()
+
+    sub_s.declare_subscriber("bench/raw/latency", on)
+    pub = pub_s.declare_publisher("bench/raw/latency")
+    time.sleep(0.3)
+    pad = b"\0" * 140                              # ~ the size of a 1-sample CBOR batch
+    for _ in range(n):
+        pub.put(struct.pack("<d", time.time()) + pad)
+        time.sleep(1e-3)                           # at the telemetry rate
+    done.wait(10)
+    pub_s.close()
+    sub_s.close()
+    return {"samples": len(lat), "median_us": statistics.median(lat) * 1e6,
+            "p99_us": pct(lat, 0.99) * 1e6}
+
+
+def lockstep_cycles(router, cycles: int) -> dict:
+    drives = start_virtual_drives("5:lens")
+    cfg = ServiceConfig(bus=drives.bus_config, sync=SyncSettings("lockstep", speed=None,
+                                                                 max_cycles=cycles),
+                        zenoh=router.client_settings())
+    try:
+        with TunerService(cfg) as svc:
+            wait_until(lambda: svc.loop.sync_sent >= 1, 10, 0.01)
+            t0 = time.perf_counter()
+            wait_until(lambda: svc.loop.sync_sent >= cycles, 120, 0.01)
+            dt = time.perf_counter() - t0
+    finally:
+        drives.close()
+    return {"cycles": cycles, "cycles_per_s": cycles / dt}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--seconds", type=float, default=3.0)
+    ap.add_argument("--drives", type=int, default=4)
+    ap.add_argument("--json", action="store_true")
+    a = ap.parse_args(argv)
+    # the fake drives of the throughput run have no SDO server: discovery fails, quietly
+    logging.basicConfig(level=logging.ERROR)
+    logging.getLogger("canopen").setLevel(logging.CRITICAL)
+    logging.getLogger("tuner.service").setLevel(logging.ERROR)
+    router = open_router()
+    try:
+        out = {
+            "throughput_service": throughput_service(router, a.drives, a.seconds),
+            "throughput_raw": throughput_raw(router, a.seconds),
+            "latency_service_realtime": latency_service(router, a.seconds),
+            "latency_raw": latency_raw(router, int(a.seconds * 1000)),
+            "lockstep_lens": lockstep_cycles(router, 5000),
+        }
+    finally:
+        router.session.close()
+    ts, tr = out["throughput_service"], out["throughput_raw"]
+    ls, lr = out["latency_service_realtime"], out["latency_raw"]
+    out["ratios"] = {"throughput_service_over_raw": ts["samples_per_s"] / tr["samples_per_s"],
+                     "latency_median_service_over_raw": ls["median_us"] / lr["median_us"],
+                     "latency_p99_service_over_raw": ls["p99_us"] / lr["p99_us"]}
+    if a.json:
+        print(json.dumps(out, indent=1))
+        return 0
+    print(f"telemetry throughput: service {ts['samples_per_s']:,.0f} samples/s "
+          f"({a.drives} drives, batches of 50, {ts['dropped_batches']} batches dropped) vs "
+          f"raw put/subscribe {tr['samples_per_s']:,.0f} samples/s -> ratio "
+          f"{out['ratios']['throughput_service_over_raw']:.3f}")
+    print(f"TPDO -> Zenoh latency, real-time 1 kHz: median {ls['median_us']:.0f} us, "
+          f"p99 {ls['p99_us']:.0f} us ({ls['samples']} samples, {ls['lost_samples']} lost)"
+          f" vs raw put -> sample median {lr['median_us']:.0f} us, p99 {lr['p99_us']:.0f} us"
+          f" -> ratios {out['ratios']['latency_median_service_over_raw']:.2f} / "
+          f"{out['ratios']['latency_p99_service_over_raw']:.2f}")
+    print(f"lockstep with the emulated lens (virtual bus, in-process): "
+          f"{out['lockstep_lens']['cycles_per_s']:,.0f} cycles/s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
