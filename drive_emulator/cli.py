@@ -27,7 +27,7 @@ import math
 import re
 import signal
 import sys
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
@@ -77,7 +77,6 @@ class EmulatorConfig:
     nodes: tuple[NodeSpec, ...]
     realtime: bool = False
     cycle: float | None = None     # None: 1 ms, or one servo sample when Ts is longer
-    extra: Mapping[str, Any] = field(default_factory=dict)
 
 
 def _node_arg(text: str, default_plant: str, default_variant: str | None) -> NodeSpec:
@@ -115,7 +114,6 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--params", default=None, help="JSON file: initial controller set")
     p.add_argument("--increments-per-unit", type=float, default=None)
     p.add_argument("--config", default=None, help="JSON config file (see module doc)")
-    p.add_argument("--json", action="store_true", help="(the ready line is always JSON)")
     return p
 
 

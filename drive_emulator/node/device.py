@@ -125,7 +125,7 @@ class DriveNode:
         self.od = od
         self._factory = drive_factory
         self.store: ParameterStore = store if store is not None else MemoryStore()
-        self.sdo = SdoServer(self, timeout=config.sdo_timeout, on_abort=self._count_abort)
+        self.sdo: SdoServer
         self.nmt_state = NmtState.INITIALISING
         self.values: dict[Key, Any] = {}
         self._plant_overrides: dict[str, float] = {}
@@ -139,8 +139,10 @@ class DriveNode:
     def power_on(self, now: float) -> list[Frame]:
         """Power-on: load defaults and the store, build the drive, boot-up frame."""
         stored = self._load_store()
-        self._plant_overrides = dict(stored.get("plant", {})) if stored else {}
-        self._reset_application(stored)
+        overrides = dict(stored.get("plant", {})) if stored else {}
+        fresh = overrides == self._plant_overrides      # the drive built in __init__ fits
+        self._plant_overrides = overrides
+        self._reset_application(stored, rebuild=not fresh)
         self._reset_communication(stored)
         self.started = True
         return self._boot(now)
@@ -175,21 +177,24 @@ class DriveNode:
             if e.check_range(value) is None:
                 self.values[(idx, sub)] = value
 
-    def _reset_application(self, stored: Mapping[str, Any] | None) -> None:
+    def _reset_application(self, stored: Mapping[str, Any] | None, rebuild: bool = True
+                           ) -> None:
         self._defaults(0x2000, 0x10000)
-        self._build_drive()
+        if rebuild:
+            self.drive = self._factory(dict(self._plant_overrides))
+        self._publish_drive()
         self._overlay(stored, 0x2000, 0x10000)
         self._init_402()
         self._restore_controller(stored)
         self._stage_from_active()
 
     def _reset_communication(self, stored: Mapping[str, Any] | None) -> None:
+        self.sdo = SdoServer(self, timeout=self.config.sdo_timeout, on_abort=self._count_abort)
         self._defaults(0x1000, 0x2000)
         self._overlay(stored, 0x1000, 0x2000)
-        self._sync_count = 0
         self._map_cache: dict[int, list[Entry]] = {}
         self._rpdo_pending: dict[int, bytes] = {}
-        self._tpdo_state = {n: {"last": None, "t_last": -math.inf, "t_event": 0.0,
+        self._tpdo_state = {n: {"last": None, "t_last": -math.inf,
                                 "syncs": 0, "armed": False, "dirty": True}
                             for n in range(1, 5)}
         self._hb_next = 0.0
@@ -201,6 +206,10 @@ class DriveNode:
 
     def _build_drive(self) -> None:
         self.drive = self._factory(dict(self._plant_overrides))
+        self._publish_drive()
+
+    def _publish_drive(self) -> None:
+        """The drive's plant, loop and controller set into the object dictionary."""
         d = self.drive
         v = self.values
         v[(0x2000, 1)] = d.plant_name
@@ -309,13 +318,9 @@ class DriveNode:
             self._plant_overrides = dict(stored.get("plant", {})) if stored else {}
             self._reset_application(stored)
             self._reset_communication(stored)
-            self.sdo = SdoServer(self, timeout=self.config.sdo_timeout,
-                                 on_abort=self._count_abort)
             return self._boot(now)
         elif cs is NmtCommand.RESET_COMMUNICATION:
             self._reset_communication(self._load_store())
-            self.sdo = SdoServer(self, timeout=self.config.sdo_timeout,
-                                 on_abort=self._count_abort)
             return self._boot(now)
         return []
 
