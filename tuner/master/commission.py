@@ -382,6 +382,7 @@ class _Session:
             out["resonances_hz"] = [m.f_hz for m in fit.resonances]
             out["antiresonances_hz"] = [m.f_hz for m in fit.antiresonances]
             out["fit_error"] = fit.fit_error
+            out.update(getattr(self, "ident_times", {}))
         return out
 
     def _bootstrap_set(self) -> None:
@@ -429,10 +430,14 @@ class _Session:
         c.enable(ModeOfOperation.PROFILE_POSITION)
         self.sync.advance(2, "identification")
         c.excitation_start()
+        t0 = time.perf_counter()
+        s0 = self.sync.simulated_time
         self.run_until_recorded(n, "identification")
         c.excitation_stop()
         c.disable()
+        t1 = time.perf_counter()
         rec = c.recorder_upload()
+        t2 = time.perf_counter()
         if rec.data.shape[0] != n:
             raise ProtocolError(f"recorder returned {rec.data.shape[0]} samples, "
                                 f"expected {n}")
@@ -447,6 +452,11 @@ class _Session:
                               input_unit=declared.input_unit if declared else "",
                               output_unit=declared.output_units[0] if declared else "")
         self.r.update(plan=plan, frf=frf, fit=fit)
+        self.ident_times = {"excite_record_wall_s": t1 - t0,
+                            "excite_record_sim_s": self.sync.simulated_time - s0,
+                            "upload_wall_s": t2 - t1,
+                            "upload_bytes": int(rec.data.size * 8),
+                            "estimate_fit_wall_s": time.perf_counter() - t2}
         return fit.model
 
     def design_step(self) -> Mapping[str, Any]:
