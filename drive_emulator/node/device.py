@@ -924,9 +924,6 @@ class DriveNode:
         if idx == 0x1005 and value & 0xFFFFF800:
             raise _abort(SdoAbort.INVALID_VALUE, "this node consumes SYNC only (bit 30 "
                                                  "generate, 29-bit ids not supported)")
-        if idx == 0x1017:
-            self.values[(idx, sub)] = value
-            return []
         if idx == 0x2102:
             self.commit(int(value))
             return []
