@@ -200,7 +200,12 @@ def test_sigkill_during_save_leaves_old_or_new(emulators, tmp_path):
             os.kill(emu.proc.pid, signal.SIGKILL)
             emu.kill()
         leftovers = [p.name for p in tmp_path.iterdir() if p.name != store.name]
-        assert all(name.endswith(".tmp") for name in leftovers)
+        assert all(name.endswith(".tmp") for name in leftovers)   # only killed saves
+        emu = Emulator(*args)                                     # the restart cleans up
+        emulators.append(emu)
+        sid = decode_store(store.read_bytes())["controller"]["set_id"]
+        assert n.sdo[0x2103][1].raw == sid and sid in saved
+        assert [p.name for p in tmp_path.iterdir()] == [store.name]
     finally:
         net.disconnect()
 

@@ -80,8 +80,18 @@ class FileStore:
         self.path = Path(path)
         self.fsync = fsync
 
+    def _stale_temps(self) -> list[Path]:
+        own = f".{self.path.name}.{os.getpid()}.tmp"
+        return [p for p in self.path.parent.glob(f".{self.path.name}.*.tmp") if p.name != own]
+
     def load(self) -> dict[str, Any] | None:
-        """The saved body, None when no store exists. Raises ConfigError if corrupt."""
+        """The saved body, None when no store exists. Raises ConfigError if corrupt.
+
+        Temporary files left by a save that was killed before its rename are removed
+        (they never were the store).
+        """
+        for p in self._stale_temps():
+            p.unlink(missing_ok=True)
         try:
             blob = self.path.read_bytes()
         except FileNotFoundError:
