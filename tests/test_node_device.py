@@ -337,3 +337,21 @@ def test_quick_stop_option_6_stays_and_resumes(node):
     assert node.values[(0x6041, 0)] & 0x6F == 0x07
     w16(node, 0x6040, 0, 0x0F)                                    # transition 16
     assert node.state402 is State402.OPERATION_ENABLED
+
+
+@pytest.mark.parametrize("plant,variant,structure", [
+    ("lens", None, "lpp"), ("arm-onemass", None, "pid"), ("sec23", None, "pid"),
+    ("arm", None, "pid"), ("arm", "exact", "pid"), ("paddle", "P2", "sac")])
+def test_every_catalog_plant_powers_on_and_declares_its_model(plant, variant, structure):
+    from drive_emulator.cli import NodeSpec, build_node
+
+    node = build_node(NodeSpec(N, plant, variant, structure), None, False)
+    node.power_on(0.0)
+    model = codecs.decode_plant_model(node.read_entry(node.od.entry(0x2002, 0)))
+    assert model.name == node.values[(0x2000, 1)]
+    assert node.values[(0x2010, 1)] == model.Ts
+    assert node.values[(0x2010, 5)] == pytest.approx(max(1e-3, model.Ts))
+    assert node.values[(0x2101, 0)].split(",") == list(node.drive.param_names())
+    for k in range(3):
+        sync(node, 0.001 * k)
+    assert node.statistic(1) == 3

@@ -215,6 +215,9 @@ class DriveNode:
         v[(0x2000, 1)] = d.plant_name
         v[(0x2000, 2)] = d.plant_variant
         names, vals = d.plant_param_names, d.plant_param_values
+        if len(names) > MAX_PLANT_PARAMS:
+            raise ConfigError(f"plant {d.plant_name!r} has {len(names)} physical parameters, "
+                              f"0x2001 holds at most {MAX_PLANT_PARAMS}")
         v[(0x2000, 3)] = ",".join(names)
         v[(0x2001, 0)] = len(names)
         for i in range(1, MAX_PLANT_PARAMS + 1):
