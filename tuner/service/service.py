@@ -158,6 +158,7 @@ class TunerService:
         self._workers = ThreadPoolExecutor(max_workers=4, thread_name_prefix="tuner-query")
         self._lock = threading.RLock()
         self._sdo_locks: dict[int, threading.Lock] = {}
+        self._clients: dict[int, Any] = {}
         self.dropped_batches = 0
         self.published_batches = 0
         self.published_samples = 0
@@ -339,10 +340,16 @@ class TunerService:
             return self._sdo_locks.setdefault(node, threading.Lock())
 
     def drive_client(self, node: int) -> Any:
-        """A DriveClient of the master on this service's network."""
+        """The master's DriveClient of ``node`` on this service's network, cached (each
+        client parses the EDS); a new one when another client of the same node (e.g. a
+        commissioning job's) replaced it in ``network.nodes`` (canopen detaches the old)."""
         from tuner.master.client import DriveClient
 
-        return DriveClient(self.loop.network, node)
+        with self._lock:
+            c = self._clients.get(node)
+            if c is None or self.loop.network.nodes.get(node) is not c.node:
+                c = self._clients[node] = DriveClient(self.loop.network, node)
+            return c
 
     def _upload(self, node: int) -> Any:
         client = self.drive_client(node)
