@@ -307,10 +307,11 @@ class DriveClient:
             return bytes(r)
 
         final = False
+        cur = blksize                  # block size the server uses for this block
         while not final:
             got, segs, gap, r = 0, [], False, None
             while True:
-                r = get(idle if gap else T)
+                r = get(idle if gap or got else T)
                 if r is None:
                     break
                 seq = r[0] & 0x7F
@@ -320,10 +321,13 @@ class DriveClient:
                     if r[0] & 0x80:
                         final = True
                         break
-                    if got == blksize:
+                    if got == cur:
                         break
                 else:
                     gap = True
+                    # frames arrive in order: the block's last frame ends it
+                    if seq == cur or r[0] & 0x80:
+                        break
             if r is None and got == 0 and not gap:           # nothing came back
                 silent += 1
                 if silent > 2 * self.retries + 2:
@@ -332,8 +336,12 @@ class DriveClient:
                 continue
             silent = 0
             data.extend(b"".join(segs))
-            last_msg = bytes([0xA2, got, blksize]) + b"\0" * 5   # block acknowledge
+            # smaller blocks while frames get lost, back to 127 when they do not
+            nxt = max(32, cur // 2) if gap or (r is None and not final) else \
+                min(blksize, cur * 2)
+            last_msg = bytes([0xA2, got, nxt]) + b"\0" * 5      # block acknowledge
             sdo.send_request(last_msg)
+            cur = nxt
         for _ in range(2 * self.retries + 2):
             try:
                 r = get(T)
