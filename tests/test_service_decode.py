@@ -222,3 +222,10 @@ def test_garbage_frames_are_counted_not_fatal():
     assert m.notify(0x705, b"", 0.0) == []          # empty heartbeat
     assert m.notify(0x085, b"\x01", 0.0) == []      # EMCY too short
     assert m.bad_frames == 3
+
+
+def test_tpdo_outside_the_layout_is_counted_apart():
+    m = BusMonitor("can0")
+    m.notify(0x705, b"\x05", 0.0)
+    assert m.notify(0x485, b"\x01\x00\x00\x00", 0.0) == []   # TPDO4 is not mapped
+    assert m.unmapped_tpdos == 1 and m.bad_frames == 0

@@ -379,6 +379,7 @@ class BusMonitor:
         self.sync_index = 0            # the last SYNC sent (its TPDOs are arriving)
         self.unknown_frames = 0
         self.bad_frames = 0
+        self.unmapped_tpdos = 0
 
     # ------------------------------------------------------------ helpers
     def drive_name(self, node: int) -> str:
@@ -418,6 +419,9 @@ class BusMonitor:
             return self._on_heartbeat(node, data, t)
         if kind.startswith("tpdo"):
             d = self._drive(node)
+            if can_id not in d.layout.pdos:     # e.g. a commissioning's handshake TPDO
+                self.unmapped_tpdos += 1
+                return []
             try:
                 values = d.layout.decode(can_id, data)
             except ConfigError:

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 from typing import Any, Mapping, Protocol
 
 from protocol import codecs
-from protocol.errors import ProtocolError, ServotwinTimeoutError
+from protocol.errors import ProtocolError, ServotwinError
 from protocol.od import ControllerStructure, SdoAbort
 
 PARAMS_SCHEMA = "servotwin.params/1"
@@ -84,13 +84,11 @@ def read_params(sdo: SdoUpload, drive: str) -> dict[str, Any]:
         ratio = _u(_U16, sdo.upload(0x2010, 4), "0x2010:4")
         inc = _R64.unpack(sdo.upload(0x2010, 7)[:8])[0]
         hb = _u(_U16, sdo.upload(0x1017, 0), "0x1017")
-    except (ProtocolError, ServotwinTimeoutError):
+    except ServotwinError:          # the DriveClient's typed aborts and timeouts
         raise
-    except Exception as err:  # canopen raises SdoAbortedError / SdoCommunicationError
-        if "timeout" in type(err).__name__.lower() or "No SDO response" in str(err):
-            raise ServotwinTimeoutError(f"{drive}: SDO timeout reading params: {err}") \
-                from err
-        raise ProtocolError(f"{drive}: SDO transfer failed: {err}") from err
+    except Exception as err:  # noqa: BLE001 - another SDO client's exceptions
+        raise ProtocolError(f"{drive}: SDO transfer failed reading params: "
+                            f"{type(err).__name__}: {err}") from err
     return params_record(drive, active, model_blob, plant=plant, variant=variant, Ts=Ts,
                          structure=structure, cycle_ratio=ratio, increments_per_unit=inc,
                          heartbeat_ms=hb)

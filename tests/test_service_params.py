@@ -1,0 +1,51 @@
+"""``params`` record from a real drive node's object dictionary (its SDO read path,
+without the transport), and the CRC check of the active set."""
+import pytest
+
+from drive_emulator.node.sdo import SdoAbortError
+from protocol import codecs
+from protocol.errors import ProtocolError
+from tuner.service.params import ActiveSet, read_active_set, read_params
+
+from test_service_decode import lens_node, lens_params
+
+
+class NodeUpload:
+    """SDO upload served by the drive node's own SDO read (aborts as the drive sends)."""
+
+    def __init__(self, node):
+        self.node = node
+
+    def upload(self, index, sub):
+        try:
+            return self.node.sdo_read(index, sub)
+        except SdoAbortError as err:
+            raise ProtocolError(f"abort 0x{err.code:08X}") from err
+
+
+def test_params_of_a_drive_with_a_controller_set():
+    p = lens_params()
+    node = lens_node(params=p)
+    node.power_on(0.0)
+    rec = read_params(NodeUpload(node), "can0-5")
+    assert rec["schema"] == "servotwin.params/1" and rec["drive"] == "can0-5"
+    assert rec["active_set"]["params"] == pytest.approx(p)
+    assert rec["active_set"]["crc_ok"] is True
+    assert rec["active_set"]["crc32"] == codecs.param_set_crc32(list(p.values()))
+    assert rec["declared_model"]["name"] == "lens"
+    assert rec["loop"]["plant"] == "lens" and rec["loop"]["variant"] == ""
+    assert rec["loop"]["structure_name"] == "lpp" and rec["loop"]["cycle_ratio"] == 10
+    assert rec["loop"]["heartbeat_ms"] == 1000
+
+
+def test_active_set_crc_mismatch_is_visible():
+    a = ActiveSet(1, 0x12345678, ("Kpz",), (1.0,))
+    assert a.crc_ok is False
+    assert ActiveSet(1, codecs.param_set_crc32([1.0]), ("Kpz",), (1.0,)).crc_ok
+
+
+def test_a_drive_without_a_set_reads_empty():
+    node = lens_node()
+    node.power_on(0.0)
+    a = read_active_set(NodeUpload(node))
+    assert (a.set_id, a.values) == (0, ())
