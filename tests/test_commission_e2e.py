@@ -76,3 +76,48 @@ def test_arm_declared_pid_pzc(emulator, capsys):
     assert rv_b / rv_a >= 5.0
     assert d["predicted_before"]["residual_vibration"] / \
         d["predicted_after"]["residual_vibration"] > 5.0
+
+
+def test_recommission_tuned_lens_with_frame_loss(emulator):
+    """The lens, already tuned and stored, is commissioned again (no restart) through a
+    bus that drops 5 % of the tuner's frames."""
+    from protocol.bus import BusConfig
+    from tuner.master.bus import LossyBus, close_network, open_network
+    from tuner.master.commission import CommissionOptions, commission
+
+    net = open_network(BusConfig("udp_multicast", GROUP, PORT),
+                       lambda b: LossyBus(b, 0.05, seed=11))
+    try:
+        res = commission(net, 5, CommissionOptions(radius=0.95, sdo_timeout=0.1,
+                                                   sync_timeout=0.1, retries=8))
+        dropped = net.bus.dropped_sent + net.bus.dropped_received
+    finally:
+        close_network(net)
+    assert res.status == "accepted", res.reason
+    assert res.before.metrics.overshoot_pct < 0.5          # it was tuned already
+    assert res.active.set_id == res.previous.set_id + 1
+    assert dropped > 20
+
+
+def test_reboot_mid_commissioning_in_processes(emulator):
+    """NMT reset node while the tuner verifies: it stops with a clear message and the
+    drive is back with its stored set."""
+    from protocol.bus import BusConfig
+    from tuner.master.bus import close_network, open_network
+    from tuner.master.client import DriveClient
+    from tuner.master.commission import CommissionOptions, commission
+
+    net = open_network(BusConfig("udp_multicast", GROUP, PORT))
+    try:
+        stored = DriveClient(net, 5).active_set()
+
+        def progress(step: str, msg: str) -> None:
+            if step == "verify" and msg == "start":
+                net.send_message(0x000, bytes([0x81, 5]))
+
+        res = commission(net, 5, CommissionOptions(radius=0.97), progress)
+    finally:
+        close_network(net)
+    assert res.status == "failed"
+    assert "rebooted" in res.reason
+    assert res.active.crc32 == stored.crc32

@@ -7,7 +7,6 @@ from __future__ import annotations
 import itertools
 
 import can
-import numpy as np
 import pytest
 
 from drive_emulator.cli import NodeSpec, build_node

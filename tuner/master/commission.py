@@ -34,7 +34,7 @@ from protocol.errors import (ConfigError, DesignError, ProtocolError, ServotwinE
 from protocol.od import (DEVICE_TYPE, ExcitationKind, InjectionPoint, ModeOfOperation,
                          RecorderState, RecorderTrigger, State402)
 from protocol.plant import PlantModel
-from protocol.schemas import VerifyThresholds
+from protocol.schemas import TuneRequest, VerifyThresholds
 from tuner.design.excitation_plan import ExcitationPlan, plan_excitation
 from tuner.design.ident import (FrfEstimate, ModelFit, antiresonances, estimate_frf,
                                 fit_plant_model, resonances)
@@ -125,6 +125,16 @@ class CommissionOptions:
         if not 256 <= int(self.ident_samples) <= 200000:
             raise ConfigError(f"ident_samples (={self.ident_samples!r}) must be in "
                               "[256, 200000] (the recorder's 0x2200:2 range)")
+
+
+def options_from_request(req: TuneRequest) -> CommissionOptions:
+    """The options of a Zenoh ``tune`` request (:class:`protocol.schemas.TuneRequest`):
+    method, model (``declared`` / ``identify`` / an inline plant model), tau, radius,
+    verification thresholds and store."""
+    model: str | PlantModel = req.model if isinstance(req.model, str) else \
+        PlantModel.from_dict(req.model)
+    return CommissionOptions(method=req.method, model=model, tau=req.tau,
+                             radius=req.radius, verify=req.verify, store=req.store)
 
 
 def default_thresholds(method: str) -> VerifyThresholds:
@@ -355,11 +365,15 @@ class _Session:
         self.move = self.opts.move or default_move(method, loop.Ts)
         rest, self.hold_s = _default_settle(method)
         self.settle_s = self.opts.settle_s if self.opts.settle_s is not None else rest
+        hb_ms = int(c.read(0x1017))
+        if hb_ms:                                    # 3 missed heartbeats = lost
+            c.heartbeat_timeout = 3.0 * hb_ms / 1000.0 + 0.5
         c.watch()
         self.sync = SyncProducer(self.net, [c], loop.cycle, timeout=self.opts.sync_timeout,
                                  realtime=loop.realtime)
         self.sync.setup()
         return {"device_type": f"0x{ident.device_type:08X}", "plant": c.plant_name(),
+                "nmt_state": c.nmt_state, "heartbeat_ms": hb_ms,
                 "structure": loop.structure, "Ts": loop.Ts, "cycle_ratio": loop.cycle_ratio,
                 "previous_set_id": prev.set_id, "previous_crc32": f"0x{prev.crc32:08X}"}
 
