@@ -145,3 +145,24 @@ def test_request_maps_onto_the_commissioning_options():
 
     inline = TuneRequest.from_dict({**REQ, "model": get_model("lens").to_dict()})
     assert options_from_request(inline).model == get_model("lens")
+
+
+def test_failed_verification_rolls_back_and_says_so(servotwin_stack):
+    st = servotwin_stack
+    events = []
+    st.zenoh.declare_subscriber("servo/@v1/virtual-5/events",
+                                lambda s: events.append(json.loads(s.payload.to_bytes())))
+    first = st.tune("virtual-5", {"method": "lpp-pzc", "model": "declared"})
+    assert first["ok"] and first["result"]["verified"]
+    set1 = first["result"]["committed"]
+    # a second design at another tau, judged against limits no move can meet
+    second = st.tune("virtual-5", {"method": "lpp-pzc", "model": "declared", "tau": 0.008,
+                                   "verify": {"max_overshoot_pct": 0.0,
+                                              "max_prediction_error": 0.0}})
+    res = second["result"]
+    assert second["ok"] and res["verified"] is False and res["status"] == "rejected"
+    assert "verification failed" in res["reason"]
+    assert res["active"]["crc32"] == set1["crc32"] != res["committed"]["crc32"]
+    assert wait_until(lambda: "rollback" in {e["kind"] for e in events}, 5)
+    params = st.get_json("virtual-5", "params")
+    assert f"0x{params['active_set']['crc32']:08X}" == set1["crc32"]

@@ -53,9 +53,12 @@ def result_record(result: "CommissionResult") -> dict[str, Any]:
     if committed is not None:
         events.append({"kind": "commit", "message": f"set {committed['set_id']} committed",
                        "detail": committed})
-    if result.status == "rejected" and committed is not None:
+    active = d.get("active")
+    if result.status in ("rejected", "failed") and committed is not None \
+            and active is not None and active["crc32"] != committed["crc32"]:
+        # the new set was active and the previous one is back
         events.append({"kind": "rollback", "message": result.reason,
-                       "detail": {"active": d.get("active")}})
+                       "detail": {"active": active, "rolled_back": committed}})
     if result.stored:
         events.append({"kind": "store", "message": "stored (0x1010 save)",
                        "detail": {"active": d.get("active")}})
