@@ -5,6 +5,7 @@ re-commissioning of a tuned drive, and the master's building blocks."""
 from __future__ import annotations
 
 import itertools
+import json
 
 import can
 import pytest
@@ -293,3 +294,37 @@ def test_lossy_bus_drops_the_given_fraction():
     assert 0.16 < lossy.dropped_sent / 2000 < 0.24
     with pytest.raises(ConfigError):
         LossyBus(can.Bus(interface="virtual", channel="x"), 0.9)
+
+
+def test_commission_cli_human_and_errors(bench_factory, capsys, tmp_path):
+    from tuner.cli import main
+
+    b = bench_factory([lens_node()])
+    bus = ["--interface", "virtual", "--channel", b.channel]
+    assert main(["commission", "--node", "5", "--no-store"] + bus) == 0
+    out = capsys.readouterr().out
+    assert "ACCEPTED" in out and "after :" in out and "tau =" in out
+    assert main(["commission", "--node", "5", "--max-settling", "0.00001"] + bus) == 1
+    assert "REJECTED" in capsys.readouterr().out
+    assert main(["commission", "--node", "5", "--model", str(tmp_path / "no.json")]
+                + bus) == 2
+    assert "not 'declared', 'identify'" in capsys.readouterr().err
+    model_file = tmp_path / "lens.json"
+    model_file.write_text(get_model("lens", f0=61.0).to_json())
+    assert main(["commission", "--node", "5", "--json", "--model", str(model_file),
+                 "--no-baseline"] + bus) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert d["model_source"] == "file" and d["status"] == "accepted"
+    assert d["before"] is None
+
+
+def test_options_from_tune_request():
+    from protocol.schemas import TuneRequest
+    from tuner.master.commission import options_from_request
+
+    req = TuneRequest.from_dict({"schema": "servotwin.tune-request/1", "method": "pid-pzc",
+                                 "model": "identify", "radius": 0.8,
+                                 "verify": {"max_overshoot_pct": 5.0}, "store": False})
+    o = options_from_request(req)
+    assert (o.method, o.model, o.radius, o.store) == ("pid-pzc", "identify", 0.8, False)
+    assert o.verify.max_overshoot_pct == 5.0
