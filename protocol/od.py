@@ -124,11 +124,15 @@ class NmtCommand(enum.IntEnum):
 
 
 class FunctionCode(enum.IntEnum):
-    """Pre-defined connection set: COB-ID = function code + node id."""
+    """Pre-defined connection set: COB-ID = function code + node id.
+
+    SYNC and EMCY share function code 0x080 (SYNC is 0x080 itself, EMCY 0x080 + node
+    id), so ``EMCY`` is an alias of ``SYNC`` in this enum; compare by value.
+    """
 
     NMT = 0x000
     SYNC = 0x080
-    EMCY = 0x080
+    EMCY = 0x080  # alias of SYNC (same function code)
     TPDO1 = 0x180
     RPDO1 = 0x200
     TPDO2 = 0x280
