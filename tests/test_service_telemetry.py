@@ -94,3 +94,14 @@ def test_full_queue_drops_the_oldest_batch_and_the_gap_shows():
     for seq in left:
         g.feed(TelemetryBatch("udp-5", seq, seq, seq * 1e-3, 1e-3, (0.0,), (0.0,), (0.0,), (0,)))
     assert g.lost_batches == 2
+
+
+def test_a_partial_batch_goes_out_when_sync_stops(servotwin_virtual_drives,
+                                                  servotwin_service, servotwin_zenoh):
+    drives = servotwin_virtual_drives("5:lens")
+    client = servotwin_zenoh()
+    sub, gap, batches = collect(client, "servo/@v1/virtual-5/telemetry")
+    servotwin_service(drives.bus_config, max_cycles=120, batch_size=50,
+                      max_batch_age=0.1)
+    assert wait_until(lambda: gap.received_samples == 120, 10)
+    assert [len(b) for _, b in batches] == [50, 50, 20] and gap.lost_samples == 0

@@ -134,6 +134,8 @@ class BusLoop:
         self.late_cycles = 0
         self.frames_in = 0
         self._taps: list[Callable[[int, bytes, float], None]] = []
+        #: called every 50 ms in the loop thread with the wall time (partial batches)
+        self.on_tick: Callable[[float], None] | None = None
         self._calls: "queue.SimpleQueue[Callable[[], Sequence[Output] | None]]" = \
             queue.SimpleQueue()
 
@@ -247,6 +249,8 @@ class BusLoop:
                         out = self.monitor.check(self.wall())
                         if out:
                             self._emit(out)
+                        if self.on_tick is not None:
+                            self.on_tick(self.wall())
                     next_check = now + 0.05
                 if self._sync_due():
                     if s.mode == "lockstep":

@@ -59,6 +59,8 @@ class ServiceConfig:
     queue_size : int
         Bound of the telemetry queue [batches]; when full the oldest batch is dropped
         (the subscriber sees the gap in the sequence numbers).
+    max_batch_age : float
+        A partial batch is published when its first sample is this old [s wall].
     enable_remote_tuning : bool
         Answer ``tune`` requests (moves motors); off by default.
     heartbeat_default : float
@@ -76,6 +78,7 @@ class ServiceConfig:
     encoding: str = "cbor"
     queue_size: int = 256
     enable_remote_tuning: bool = False
+    max_batch_age: float = 0.25
     heartbeat_default: float = 1.0
     heartbeat_factor: float = 2.0
     bus_name: str | None = None
@@ -88,6 +91,9 @@ class ServiceConfig:
             raise ConfigError(f"batch size (={self.batch_size!r}) must be in [1, 10000]")
         if not isinstance(self.queue_size, int) or not 1 <= self.queue_size <= 100_000:
             raise ConfigError(f"queue size (={self.queue_size!r}) must be in [1, 100000]")
+        if not (isinstance(self.max_batch_age, (int, float)) and 0 < self.max_batch_age
+                <= 60):
+            raise ConfigError(f"max batch age (={self.max_batch_age!r}) must be in (0, 60] s")
         HeartbeatConsumer(self.heartbeat_default, self.heartbeat_factor)   # validates
 
     @property
@@ -153,6 +159,7 @@ class TunerService:
         self.jobs = JobBook()
         self._faces: dict[str, _DriveFace] = {}
         self._batchers: dict[str, TelemetryBatcher] = {}
+        self._batch_t0: dict[str, float] = {}      # wall time of a batch's first sample
         self._q: queue.Queue[TelemetryBatch | None] = queue.Queue(config.queue_size)
         self._pub_thread: threading.Thread | None = None
         self._workers = ThreadPoolExecutor(max_workers=4, thread_name_prefix="tuner-query")
@@ -177,6 +184,7 @@ class TunerService:
         else:
             self.loop = BusLoop.open(self.config.bus, self.monitor, self._sink,
                                      self.config.sync)
+        self.loop.on_tick = self._tick
         self._pub_thread = threading.Thread(target=self._publish_loop,
                                             name="tuner-telemetry", daemon=True)
         self._pub_thread.start()
@@ -231,8 +239,11 @@ class TunerService:
                 if b is None:
                     self._face(o.drive, o.node)
                     b = self._batchers[o.drive]
+                if o.drive not in self._batch_t0:
+                    self._batch_t0[o.drive] = self.wall()
                 batch = b.add(o.sample)
                 if batch is not None:
+                    del self._batch_t0[o.drive]
                     self._enqueue(batch)
             elif isinstance(o, DriveState):
                 self._publish_state(o)
@@ -240,6 +251,16 @@ class TunerService:
                 self._publish_event(o)
             elif isinstance(o, Liveliness):
                 self._liveliness(o)
+
+    def _tick(self, wall: float) -> None:
+        """Bus loop, every 50 ms: a partial batch older than ``max_batch_age`` goes out
+        (a slow or stopped SYNC does not hold samples back)."""
+        for drive, t0 in list(self._batch_t0.items()):
+            if wall - t0 >= self.config.max_batch_age:
+                del self._batch_t0[drive]
+                batch = self._batchers[drive].flush()
+                if batch is not None:
+                    self._enqueue(batch)
 
     def _enqueue(self, batch: TelemetryBatch) -> None:
         while True:
