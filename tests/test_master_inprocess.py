@@ -62,7 +62,12 @@ def lens_node(nid: int = 5, store=None, cycle: float = 1e-2, **drive_kw) -> Driv
     return node
 
 
-def arm_node(nid: int = 6, cycle: float = 1e-2) -> DriveNode:
+def arm_node(nid: int = 6, cycle: float = 1e-2, **drive_kw) -> DriveNode:
+    if drive_kw:
+        cfg = DriveConfig(plant="arm", structure="pid", params=ARM_BEFORE,
+                          cycle_ratio=int(round(cycle / 5e-4)), **drive_kw)
+        return DriveNode(NodeConfig(nid, increments_per_unit=1e5),
+                         servo_drive_factory(cfg), MemoryStore())
     return build_node(NodeSpec(nid, "arm", structure="pid", params=ARM_BEFORE), cycle, False)
 
 
@@ -129,6 +134,21 @@ def test_lens_identify_finds_60hz_under_noise(bench_factory):
     assert abs(f - 60.0) / 60.0 < 0.02
     assert res.after.metrics.overshoot_pct < 0.5
     assert not res.stored
+
+
+def test_arm_identify_finds_both_modes_under_noise(bench_factory):
+    from protocol.catalog import ARM_VARIANTS
+
+    node = arm_node(encoder_counts_per_rev=2**16, noise_std=2e-5, seed=3)
+    b = bench_factory([node])
+    res = commission(b.net, 6, CommissionOptions(model="identify", store=False))
+    assert res.status == "accepted", res.reason
+    p = ARM_VARIANTS["default"]
+    assert abs(res.fit.resonances[0].f_hz - p.resonance_hz) / p.resonance_hz < 0.03
+    assert abs(res.fit.antiresonances[0].f_hz - p.antiresonance_hz) / \
+        p.antiresonance_hz < 0.03
+    ratio = res.before.metrics.residual_vibration / res.after.metrics.residual_vibration
+    assert ratio > 3.0
 
 
 def test_verification_failure_rolls_back(bench_factory):

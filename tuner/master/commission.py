@@ -563,7 +563,10 @@ class _Session:
         mv_used = replace(mv, distance=float(r[-1] - r[0])) if r[-1] != r[0] else mv
         yp = predict(model, STRUCTURE_OF[self.method], params, r)
         m = move_metrics(t, r, y, mv_used, y_last)
-        pm = move_metrics(t, r, yp[0], mv_used, yp[-1] if y_last is not None else None)
+        # an identified model has the feedback only: its residual vibration is then
+        # that of the feedback, not of the arm angle
+        pm = move_metrics(t, r, yp[0], mv_used,
+                          yp[-1] if y_last is not None and yp.shape[0] > 1 else None)
         err = prediction_error(y, yp[0], mv_used.distance)
         if y_last is not None and yp.shape[0] > 1:
             err = max(err, prediction_error(y_last, yp[-1], mv_used.distance))
