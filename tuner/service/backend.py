@@ -1,7 +1,7 @@
 """The ``tune`` queryable's backend: the master's commissioning workflow on the service's bus.
 
 :func:`options_from_request` maps a :class:`~protocol.schemas.TuneRequest` onto
-:class:`tuner.master.commission.CommissionOptions` (pure); :func:`result_record` turns a
+:class:`tuner.master.commission.CommissionOptions` (the master's mapping); :func:`result_record` turns a
 :class:`~tuner.master.commission.CommissionResult` into the reply body with ``verified``
 and the ``events`` (commit, rollback, store) the service publishes; :func:`master_backend`
 runs :func:`tuner.master.commission.commission` on the service's ``canopen.Network``,
@@ -12,8 +12,6 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING, Any, Callable, Mapping
 
-from protocol.errors import ConfigError
-from protocol.plant import PlantModel
 from protocol.schemas import TuneRequest
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -23,26 +21,11 @@ if TYPE_CHECKING:  # pragma: no cover
 
 
 def options_from_request(request: TuneRequest) -> "CommissionOptions":
-    """The commissioning options of a remote request (pure).
+    """The commissioning options of a remote request: the master's own mapping
+    (:func:`tuner.master.commission.options_from_request`)."""
+    from tuner.master.commission import options_from_request as _master_options
 
-    Raises
-    ------
-    ConfigError
-        When the request cannot be run by the workflow (e.g. a bad inline model).
-    """
-    from tuner.master.commission import CommissionOptions
-
-    model: str | PlantModel
-    if isinstance(request.model, str):
-        model = request.model
-    else:
-        try:
-            model = PlantModel.from_dict(request.model)
-        except ConfigError as err:
-            raise ConfigError(f"model: {err}") from err
-    return CommissionOptions(method=request.method, model=model, tau=request.tau,
-                             radius=request.radius, verify=request.verify,
-                             store=request.store)
+    return _master_options(request)
 
 
 def result_record(result: "CommissionResult") -> dict[str, Any]:
