@@ -24,7 +24,7 @@ import enum
 import struct
 from typing import Callable, Protocol
 
-from protocol.errors import ProtocolError
+from protocol.errors import ProtocolError, ServotwinError
 from protocol.od import SdoAbort
 
 _HDR = struct.Struct("<BHB")
@@ -176,6 +176,9 @@ class SdoServer:
             return self._abort(SdoAbort.COMMAND_SPECIFIER, idx, sub)
         except SdoAbortError as err:
             return self._abort(err.code)
+        except ServotwinError:
+            # a typed error the object access did not translate: the general abort code
+            return self._abort(SdoAbort.GENERAL)
 
     # --------------------------------------------------------------- download
     def _init_download(self, data: bytes) -> list[bytes]:
