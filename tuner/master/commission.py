@@ -122,7 +122,8 @@ class CommissionOptions:
             raise ConfigError(f"radius (={self.radius!r}) must be in (0, 1]")
         if self.tau is not None and not (math.isfinite(self.tau) and 0 < self.tau <= 10):
             raise ConfigError(f"tau (={self.tau!r}) must be in (0, 10] s")
-        if not 256 <= int(self.ident_samples) <= 200000:
+        if isinstance(self.ident_samples, bool) or not isinstance(self.ident_samples, int) \
+                or not 256 <= self.ident_samples <= 200000:
             raise ConfigError(f"ident_samples (={self.ident_samples!r}) must be in "
                               "[256, 200000] (the recorder's 0x2200:2 range)")
 
