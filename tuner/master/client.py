@@ -177,6 +177,15 @@ class DriveClient:
         self._cw = 0
         network.subscribe(0x700 + node_id, self._on_heartbeat)
 
+    def close(self) -> None:
+        """Unsubscribe from the network (the drive is not touched)."""
+        try:
+            self.network.unsubscribe(0x700 + self.node_id, self._on_heartbeat)
+        except (KeyError, ValueError):
+            pass
+        if self.network.get(self.node_id) is self.node:
+            del self.network[self.node_id]
+
     # ------------------------------------------------------------------ NMT
     def _on_heartbeat(self, can_id: int, data: bytearray, timestamp: float) -> None:
         if not data:

@@ -689,6 +689,7 @@ class _Session:
             self.r["active"] = self.client.active_set()
         except ServotwinError:
             self.r["active"] = None
+        self.client.close()
         stats = {"sdo_transfer_retries": self.client.transfer_retries,
                  "syncs_sent": self.sync.cycles_sent if self.sync else 0,
                  "syncs_resent": self.sync.syncs_resent if self.sync else 0,

@@ -66,18 +66,24 @@ def scan(network: canopen.Network, listen_s: float = 0.5, limit: int = 127,
     for nid in sorted(set(network.scanner.nodes)):
         cl = DriveClient(network, nid, sdo_timeout=sdo_timeout, retries=1)
         try:
-            ident = cl.identity()
-        except ServotwinError as err:
-            out.append(ScanEntry(nid, None, False, error=str(err)))
-            continue
-        if ident.device_type != DEVICE_TYPE:
-            out.append(ScanEntry(nid, ident, False))
-            continue
-        try:
-            sid, crc, n = cl.read(0x2103, 1), cl.read(0x2103, 2), cl.read(0x2103, 3)
-            out.append(ScanEntry(nid, ident, True, plant=cl.plant_name(),
-                                 structure=str(cl.read(0x2010, 8)), set_id=sid, crc32=crc,
-                                 n_params=n))
-        except ServotwinError as err:
-            out.append(ScanEntry(nid, ident, True, error=str(err)))
+            out.append(_describe(cl))
+        finally:
+            cl.close()
     return tuple(out)
+
+
+def _describe(cl: DriveClient) -> ScanEntry:
+    nid = cl.node_id
+    try:
+        ident = cl.identity()
+    except ServotwinError as err:
+        return ScanEntry(nid, None, False, error=str(err))
+    if ident.device_type != DEVICE_TYPE:
+        return ScanEntry(nid, ident, False)
+    try:
+        sid, crc, n = cl.read(0x2103, 1), cl.read(0x2103, 2), cl.read(0x2103, 3)
+        return ScanEntry(nid, ident, True, plant=cl.plant_name(),
+                         structure=str(cl.read(0x2010, 8)), set_id=sid, crc32=crc,
+                         n_params=n)
+    except ServotwinError as err:
+        return ScanEntry(nid, ident, True, error=str(err))
