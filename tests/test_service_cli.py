@@ -1,6 +1,5 @@
 """``tuner serve`` configuration: flags over the config file over the defaults; bad
 values are one-line errors naming the value; the process prints ready, stops on SIGTERM."""
-import argparse
 import json
 import signal
 import subprocess

@@ -9,7 +9,6 @@ import json
 import threading
 
 import pytest
-import zenoh
 
 from drive_emulator.testing import wait_until
 from protocol.schemas import TelemetryBatch

@@ -4,13 +4,12 @@ import json
 import subprocess
 import sys
 import threading
-import time
 
 import pytest
 
 from drive_emulator.testing import wait_until
 from protocol.schemas import TuneRequest, VerifyThresholds
-from tuner.service.backend import options_from_request, result_record
+from tuner.service.backend import options_from_request
 
 CLIENT = r"""
 import json, sys, zenoh

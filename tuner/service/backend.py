@@ -1,8 +1,9 @@
 """The ``tune`` queryable's backend: the master's commissioning workflow on the service's bus.
 
 :func:`options_from_request` maps a :class:`~protocol.schemas.TuneRequest` onto
-:class:`tuner.master.commission.CommissionOptions` (the master's mapping); :func:`result_record` turns a
-:class:`~tuner.master.commission.CommissionResult` into the reply body with ``verified``
+:class:`tuner.master.commission.CommissionOptions` (the master's mapping);
+:func:`result_record` turns a :class:`~tuner.master.commission.CommissionResult` into
+the reply body with ``verified``
 and the ``events`` (commit, rollback, store) the service publishes; :func:`master_backend`
 runs :func:`tuner.master.commission.commission` on the service's ``canopen.Network``,
 with the service's own SYNC producer held in lockstep mode (the workflow's lockstep
