@@ -348,3 +348,23 @@ def test_options_from_tune_request():
     o = options_from_request(req)
     assert (o.method, o.model, o.radius, o.store) == ("pid-pzc", "identify", 0.8, False)
     assert o.verify.max_overshoot_pct == 5.0
+
+
+def test_realtime_drive_is_commissioned_without_sync():
+    """A real-time drive (its own pacer, 0x2010:6 = 1): the producer waits for the
+    cycle counter instead of sending SYNCs."""
+    node = build_node(NodeSpec(5, "lens", params=LENS_BEFORE), 1e-2, True)
+    ch = f"master-rt-{next(_chan)}"
+    bus = can.Bus(interface="virtual", channel=ch)
+    runner = NodeRunner(bus, [node], realtime=True).start_thread()
+    net = open_network(BusConfig("virtual", ch))
+    try:
+        res = commission(net, 5, CommissionOptions(store=False))
+    finally:
+        close_network(net)
+        runner.stop()
+        bus.shutdown()
+    assert res.status == "accepted", res.reason
+    assert res.loop.realtime
+    assert res.after.metrics.overshoot_pct < 0.5 and res.after.prediction_error < 1e-6
+    assert node.statistic(4) == 0                       # no SYNC was needed
