@@ -184,8 +184,11 @@ def test_heartbeat_loss_within_three_periods_and_back_on_restart():
         out = w.mon.check(t)
         if any(isinstance(o, Liveliness) for o in out):
             t_lost = t
+            (ev,) = outputs_of(DriveEvent, out)
     # checked exactly at 50 ms steps: loss after 2 periods, well within 3
     assert t_lost is not None and 2.0 < t_lost - last_hb <= 2.0 + 0.05 + 1e-9
+    assert ev.kind == "heartbeat_lost" and ev.detail["timeout_s"] == pytest.approx(2.0)
+    assert ev.detail["last_heartbeat"] == pytest.approx(last_hb)
     # restart: a new node boots; alive again at its boot-up
     w.node = lens_node()
     w.t = t + 1.0

@@ -1,5 +1,6 @@
 """Liveliness: the drive's ``alive`` token goes away within 3 heartbeat periods after the
 drive process is killed, and comes back when it restarts (udp_multicast, subprocess)."""
+import json
 import queue
 import time
 
@@ -43,7 +44,8 @@ def test_alive_token_follows_the_drive_process(servotwin_udp_drives, servotwin_s
     assert t - t_kill < 3 * period
     assert [r for r in client.liveliness().get("servo/@v1/*/alive", timeout=1.0)
             if r.ok is not None] == []
-    assert any(b'"heartbeat_lost"' in e for e in events)
+    (lost,) = [json.loads(e) for e in events if b'"heartbeat_lost"' in e]
+    assert lost["detail"]["timeout_s"] == pytest.approx(2 * period)   # consumer time
 
     emu.start()                                     # the same drives, a new process
     t, k, kind = next_change(10)

@@ -345,6 +345,7 @@ class _Drive:
     last_state: DriveState | None = None
     start_sent: bool = False
     pending: bool = False          # TPDOs of the last SYNC still expected
+    lost: bool = False             # its heartbeat timed out (until it is seen again)
 
 
 class BusMonitor:
@@ -461,18 +462,23 @@ class BusMonitor:
     def check(self, t: float) -> list[Output]:
         """Heartbeat consumer check at time ``t`` [s]."""
         out: list[Output] = []
-        for node in self.heartbeat.check(t):
+        hb = self.heartbeat
+        before = {n: (hb._nodes[n].last, hb._nodes[n].period) for n in hb.alive}
+        for node in hb.check(t):
             d = self.drives.get(node)
             if d is None:
                 continue
+            last, period = before[node]
+            d.lost = True
             d.nmt = NmtState.INITIALISING
             d.start_sent = False
             d.cycle_cobs = set()
             d.pending = False
             out.append(Liveliness(d.name, node, False))
             out.append(DriveEvent(d.name, "heartbeat_lost", t,
-                                  f"no heartbeat for {self.heartbeat.factor:g} periods",
-                                  {"node": node}))
+                                  f"no heartbeat for {hb.factor:g} periods of {period:g} s",
+                                  {"node": node, "last_heartbeat": last, "period_s": period,
+                                   "timeout_s": hb.factor * period}))
             out.extend(self._state(d, t))
         return out
 
@@ -536,8 +542,11 @@ class BusMonitor:
         if self.heartbeat.seen(node, t, bootup):
             out.append(Liveliness(d.name, node, True))
             if not bootup:
-                out.append(DriveEvent(d.name, "heartbeat_back", t, "heartbeat seen",
-                                      {"node": node, "nmt": nmt_name(st)}))
+                out.append(DriveEvent(d.name, "heartbeat_back", t,
+                                      "heartbeat back" if d.lost else "heartbeat seen",
+                                      {"node": node, "nmt": nmt_name(st),
+                                       "after_loss": d.lost}))
+            d.lost = False
         if bootup:
             d.start_sent = False
             d.statusword = None
