@@ -33,7 +33,8 @@ from typing import Any, Mapping, Sequence
 
 from drive_emulator.node.device import DriveNode, NodeConfig
 from drive_emulator.node.drive_port import servo_drive_factory
-from drive_emulator.node.runner import INTERFACES, BusConfig, NodeRunner
+from drive_emulator.node.runner import NodeRunner, open_bus
+from protocol.bus import INTERFACES, BusConfig
 from drive_emulator.node.store import FileStore, MemoryStore
 from drive_emulator.plants.discrete import plant_model
 from drive_emulator.sim.drive import DriveConfig
@@ -222,7 +223,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"drive-emulator: error: {err}", file=sys.stderr)
         return 2
     try:
-        bus = cfg.bus.open()
+        bus = open_bus(cfg.bus)
     except Exception as err:  # python-can raises several types here
         print(f"drive-emulator: error: cannot open {cfg.bus.interface} "
               f"{cfg.bus.channel!r}: {err}", file=sys.stderr)

@@ -17,61 +17,21 @@ from __future__ import annotations
 import collections
 import threading
 import time
-from dataclasses import dataclass
 from typing import Any, Callable, Iterable, Sequence
 
 import can
 
 from drive_emulator.node.device import DriveNode, Frame
+from protocol.bus import INTERFACES, BusConfig
 from protocol.errors import ConfigError
-from protocol.od import DEFAULT_UDP_GROUP, DEFAULT_UDP_PORT
 
-INTERFACES = ("udp_multicast", "virtual", "socketcan")
-
-
-@dataclass(frozen=True)
-class BusConfig:
-    """Which CAN bus to open.
-
-    Parameters
-    ----------
-    interface : str
-        ``udp_multicast`` (default, a loopback multicast group), ``virtual`` (in-process)
-        or ``socketcan`` (vcan0, can0).
-    channel : str
-        Multicast group, virtual channel name, or network interface.
-    port : int
-        UDP port (udp_multicast only).
-    bitrate : int, optional
-        Informational for socketcan (set by ``ip link``), ignored by the others.
-    """
-
-    interface: str = "udp_multicast"
-    channel: str = DEFAULT_UDP_GROUP
-    port: int = DEFAULT_UDP_PORT
-    bitrate: int | None = None
-
-    def __post_init__(self) -> None:
-        if self.interface not in INTERFACES:
-            raise ConfigError(f"interface (={self.interface!r}) must be one of {INTERFACES}")
-        if not 1 <= int(self.port) <= 65535:
-            raise ConfigError(f"port (={self.port!r}) must be in [1, 65535]")
-
-    @property
-    def echoes(self) -> bool:
-        """udp_multicast delivers a process's own frames back to it."""
-        return self.interface == "udp_multicast"
-
-    def open(self) -> can.BusABC:
-        """Open the bus (the caller closes it with ``shutdown()``)."""
-        if self.interface == "udp_multicast":
-            bus = can.Bus(interface="udp_multicast", channel=self.channel, port=self.port,
-                          fd=False)
-            tune_udp_socket(bus)
-            return bus
-        if self.interface == "virtual":
-            return can.Bus(interface="virtual", channel=self.channel)
-        return can.Bus(interface="socketcan", channel=self.channel)
+def open_bus(config: BusConfig) -> can.BusABC:
+    """Open the bus of ``config`` (the caller closes it with ``shutdown()``); a
+    ``udp_multicast`` socket is tuned by :func:`tune_udp_socket`."""
+    bus = can.Bus(**config.can_kwargs())
+    if config.interface == "udp_multicast":
+        tune_udp_socket(bus)
+    return bus
 
 
 def tune_udp_socket(bus: can.BusABC, nbytes: int = 1 << 22) -> bool:
