@@ -171,16 +171,16 @@ def test_emcy_from_the_drive_is_decoded():
 def test_heartbeat_loss_within_three_periods_and_back_on_restart():
     w = Wire(t=0.0)
     w.take(Liveliness)
-    t = 0.0
-    while t < 5.0:                      # heartbeats every 1 s (0x1017 = 1000 ms)
-        t += 0.05
-        w.tick(t)
+    for k in range(1, 101):             # 5 s; heartbeats every 1 s (0x1017 = 1000 ms)
+        w.tick(k * 0.05)
     assert w.take(Liveliness) == []
-    last_hb = 5.0
+    last_hb = w.mon.heartbeat._nodes[5].last
+    assert 4.0 < last_hb <= 5.0 + 1e-9
     t_lost = None
-    t = last_hb
-    while t_lost is None and t < 10:    # the drive is gone: no more ticks of the node
-        t += 0.05
+    k = 0
+    while t_lost is None and k < 200:   # the drive is gone: no more ticks of the node
+        k += 1
+        t = 5.0 + k * 0.05
         out = w.mon.check(t)
         if any(isinstance(o, Liveliness) for o in out):
             t_lost = t
