@@ -98,3 +98,11 @@ def test_bad_flag_value_is_one_line():
                        text=True, timeout=30)
     assert p.returncode == 2
     assert p.stderr.strip() == "tuner: error: zenoh mode 'client' needs --connect ENDPOINT"
+
+
+def test_no_router_to_connect_to_is_one_line():
+    p = subprocess.run([TUNER, "serve", "--interface", "virtual", "--connect",
+                        f"tcp/127.0.0.1:{free_port()}"], capture_output=True, text=True,
+                       timeout=30)
+    assert p.returncode == 2
+    assert p.stderr.startswith("tuner: error: cannot open the Zenoh session (mode client")

@@ -176,14 +176,25 @@ class TunerService:
         import zenoh
 
         if self.session is None:
-            self.session = zenoh.open(self.config.zenoh.to_config())
+            z = self.config.zenoh
+            try:
+                self.session = zenoh.open(z.to_config())
+            except zenoh.ZError as err:
+                raise ConfigError(f"cannot open the Zenoh session (mode {z.mode}, connect "
+                                  f"{list(z.connect)}, listen {list(z.listen)}): {err}") \
+                    from err
         if self._given_loop is not None:
             self.loop = self._given_loop
             self.loop.monitor = self.monitor
             self.loop.sink = self._sink
         else:
-            self.loop = BusLoop.open(self.config.bus, self.monitor, self._sink,
-                                     self.config.sync)
+            try:
+                self.loop = BusLoop.open(self.config.bus, self.monitor, self._sink,
+                                         self.config.sync)
+            except BaseException:
+                if self._own_session:
+                    self.session.close()
+                raise
         self.loop.on_tick = self._tick
         self._pub_thread = threading.Thread(target=self._publish_loop,
                                             name="tuner-telemetry", daemon=True)
