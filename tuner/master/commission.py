@@ -156,12 +156,13 @@ def default_move(method: str, Ts: float) -> MoveSpec:
 
 
 def _default_settle(method: str) -> tuple[float, float]:
-    """(rest disabled before a move, hold enabled after the return move) [s].
+    """(rest disabled before the first enable, hold enabled after each move's return)
+    [s].
 
-    The lens rests in 0.1 s (60 Hz, zeta 0.25) and needs no hold. The arm is held in
-    closed loop for 2 s after returning (its least damped closed-loop pair decays at
-    about 2.4 rad/s; disabled earlier it would coast away from the start), then rests
-    0.3 s disabled (open-loop mode about 9 rad/s)."""
+    The drive stays enabled from the first move to the end: each move returns to its
+    start and holds there, the commit happens at standstill, and the next move starts
+    at rest at the same place, as the prediction assumes. The arm holds 2 s (its least
+    damped closed-loop pair decays at about 2.4 rad/s), the lens 20 ms."""
     return (0.3, 2.0) if method == "pid-pzc" else (0.1, 0.02)
 
 
@@ -449,7 +450,7 @@ class _Session:
         s0 = self.sync.simulated_time
         self.run_until_recorded(n, "identification")
         c.excitation_stop()
-        c.disable()
+        self.sync.advance(self.cycles(self.hold_s), "identification hold")   # enabled
         t1 = time.perf_counter()
         rec = c.recorder_upload()
         t2 = time.perf_counter()
@@ -537,22 +538,26 @@ class _Session:
             if not 1 <= v <= U32_MAX:
                 raise ConfigError(f"move {nm} {v} increments/s^k does not fit UNSIGNED32 "
                                   f"(increments per unit {inc:g})")
-        self.settle(f"{label} move")
+        if c.state402() is not State402.OPERATION_ENABLED:
+            self.settle(f"{label} move")
+            c.enable(ModeOfOperation.PROFILE_POSITION)
         c.recorder_configure(sig, n, 1, int(RecorderTrigger.MOVE))
         c.recorder_arm()
-        c.enable(ModeOfOperation.PROFILE_POSITION)
         self.sync.advance(2, f"{label} move")
         demand = int(c.read(0x6062))
         c.start_move(demand + d_inc, v_inc, a_inc)
         self.run_until_recorded(n, f"{label} move")
         st = c.state402()
         if st is State402.OPERATION_ENABLED:
-            # back to the start under the same set: the next move starts at rest at the
-            # same place (the drive's PID enables with zero signal memory, see notes)
+            # back to the start under the same set and hold there, enabled: the next
+            # move (after a commit at standstill) starts at rest at the same place.
+            # Disabling instead would let the arm coast away on its residual
+            # oscillation, and the drive enables with zero controller memory (a
+            # transient unless the position is 0).
             c.start_move(demand, v_inc, a_inc)
             self.sync.advance(self.cycles(mv.move_time + self.hold_s), f"{label} return")
-        c.disable()
-        if st is not State402.OPERATION_ENABLED:
+        else:
+            c.disable()
             raise ProtocolError(f"drive {c.node_id} left OPERATION ENABLED during the "
                                 f"{label} move (state {st.name})")
         rec = c.recorder_upload()
@@ -653,6 +658,7 @@ class _Session:
                 return self._finish()
 
             def accept() -> Mapping[str, Any]:
+                self.client.disable()
                 if self.sync is not None:
                     self.sync.close()
                 if self.opts.store:
@@ -680,6 +686,12 @@ class _Session:
         return self._finish()
 
     def _finish(self) -> CommissionResult:
+        try:                                    # leave the drive disabled, at rest
+            if self.sync is not None and self.client.state402() in (
+                    State402.OPERATION_ENABLED, State402.QUICK_STOP_ACTIVE):
+                self.client.disable()
+        except ServotwinError:
+            pass
         if self.sync is not None:
             try:
                 self.sync.close()
