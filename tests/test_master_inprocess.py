@@ -117,7 +117,8 @@ def test_arm_declared_pid_pzc_vibration_ratio(bench_factory):
     ratio = res.before.metrics.residual_vibration / res.after.metrics.residual_vibration
     assert ratio >= 5.0
     pred = res.predicted_before.residual_vibration / res.predicted_after.residual_vibration
-    assert pred > 10.0                      # what the design predicts
+    assert pred > 10.0                      # what the design predicts ...
+    assert ratio > 0.8 * pred               # ... is what the drive does
     assert any(c.name == "vibration_ratio" and c.passed for c in res.checks)
     Gp, T0 = res.design.info["Gp"], res.design.info["T0"]
     assert Gp == pytest.approx(71.07, rel=1e-3) and T0 == pytest.approx(0.2067, rel=1e-3)
