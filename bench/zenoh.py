@@ -5,6 +5,8 @@
    50, CBOR); a second Zenoh session (client of the same embedded router) counts the
    samples. Baseline in the same run: raw ``put`` of the same CBOR batches on one
    publisher, counted by the same kind of subscriber.
+   The python-can ``virtual`` bus with the same feeder and a receiver that only counts
+   frames is measured too (the ceiling of the CAN side in one Python process).
 2. Latency TPDO -> Zenoh sample, real-time mode: a ``drive-emulator`` subprocess
    (lens, real-time pacer) on udp_multicast, the service producing SYNC at 1 kHz with
    batches of 1 sample; latency = arrival of the sample at the subscriber - kernel
@@ -97,6 +99,41 @@ def throughput_service(router, drives: int, seconds: float) -> dict:
             "wall_s": t_all, "samples_per_s": count[0] / t_all, "dropped_batches": dropped}
 
 
+def throughput_can(drives: int, seconds: float) -> dict:
+    """The feeder of :func:`throughput_service` into a receiver that only counts frames:
+    the python-can virtual bus ceiling the service's figure sits under."""
+    ch = f"bench-can-{time.monotonic_ns()}"
+    rx = can.Bus(interface="virtual", channel=ch)
+    feeder = can.Bus(interface="virtual", channel=ch)
+    got = [0]
+    stop = threading.Event()
+
+    def loop():
+        while not stop.is_set():
+            if rx.recv(0.01) is not None:
+                got[0] += 1
+
+    th = threading.Thread(target=loop, daemon=True)
+    th.start()
+    msgs = [can.Message(arbitration_id=0x180 + f + n, data=b"\0" * 8, is_extended_id=False)
+            for n in range(1, drives + 1) for f in (0, 0x100, 0x200)]
+    sent = 0
+    t0 = time.perf_counter()
+    while time.perf_counter() - t0 < seconds:
+        for m in msgs:
+            feeder.send(m)
+        sent += drives
+        if sent % 2000 < drives:
+            time.sleep(0)
+    wait_until(lambda: got[0] >= 3 * sent, 30, 0.05)
+    dt = time.perf_counter() - t0
+    stop.set()
+    th.join(1)
+    rx.shutdown()
+    feeder.shutdown()
+    return {"samples_sent": sent, "samples_per_s": got[0] / 3 / dt}
+
+
 def throughput_raw(router, seconds: float) -> dict:
     pub_s = router.client()
     sub_s = router.client()
@@ -146,10 +183,20 @@ def latency_service(router, seconds: float) -> dict:
                         sync=SyncSettings("realtime", cycle=1e-3),
                         zenoh=router.client_settings(), batch_size=1)
     tpdo_t: dict[int, float] = {}
+    enq_t: dict[int, float] = {}
     lat: list[float] = []
+    split: list[float] = []
+
+    class Timed(TunerService):
+        """Notes when each batch leaves the bus loop for the publisher queue."""
+
+        def _enqueue(self, batch):
+            enq_t[round(batch.t0 / 1e-3)] = time.time()
+            super()._enqueue(batch)
+
     client = router.client()
     try:
-        with TunerService(cfg) as svc:
+        with Timed(cfg) as svc:
             def tap(cid, data, t):
                 if cid in (0x185, 0x285, 0x385):
                     idx = svc.monitor.sync_index
@@ -165,10 +212,13 @@ def latency_service(router, seconds: float) -> dict:
                 idx = round(b.t0 / 1e-3)
                 if idx in tpdo_t:
                     lat.append(now - tpdo_t[idx])
+                    if idx in enq_t:
+                        split.append(enq_t[idx] - tpdo_t[idx])
 
             client.declare_subscriber("servo/@v1/udp-5/telemetry", on)
             wait_until(lambda: len(lat) > 100, 20)
             lat.clear()
+            split.clear()
             time.sleep(seconds)
             late = svc.loop.late_cycles
     finally:
@@ -177,7 +227,9 @@ def latency_service(router, seconds: float) -> dict:
         emu.wait(10)
     return {"samples": len(lat), "median_us": statistics.median(lat) * 1e6,
             "p99_us": pct(lat, 0.99) * 1e6, "late_sync_cycles": late,
-            "lost_samples": gap.lost_samples}
+            "lost_samples": gap.lost_samples,
+            "bus_to_queue_median_us": statistics.median(split) * 1e6,
+            "bus_to_queue_p99_us": pct(split, 0.99) * 1e6}
 
 
 def latency_raw(router, n: int) -> dict:
@@ -236,6 +288,7 @@ def main(argv=None) -> int:
         out = {
             "throughput_service": throughput_service(router, a.drives, a.seconds),
             "throughput_raw": throughput_raw(router, a.seconds),
+            "throughput_can_only": throughput_can(a.drives, a.seconds),
             "latency_service_realtime": latency_service(router, a.seconds),
             "latency_raw": latency_raw(router, int(a.seconds * 1000)),
             "lockstep_lens": lockstep_cycles(router, 5000),
@@ -253,12 +306,15 @@ def main(argv=None) -> int:
     print(f"telemetry throughput: service {ts['samples_per_s']:,.0f} samples/s "
           f"({a.drives} drives, batches of 50, {ts['dropped_batches']} batches dropped) vs "
           f"raw put/subscribe {tr['samples_per_s']:,.0f} samples/s -> ratio "
-          f"{out['ratios']['throughput_service_over_raw']:.3f}")
+          f"{out['ratios']['throughput_service_over_raw']:.3f}; the python-can virtual "
+          f"bus alone carries {out['throughput_can_only']['samples_per_s']:,.0f} samples/s "
+          f"(3 frames each) with the same feeder")
     print(f"TPDO -> Zenoh latency, real-time 1 kHz: median {ls['median_us']:.0f} us, "
           f"p99 {ls['p99_us']:.0f} us ({ls['samples']} samples, {ls['lost_samples']} lost)"
           f" vs raw put -> sample median {lr['median_us']:.0f} us, p99 {lr['p99_us']:.0f} us"
           f" -> ratios {out['ratios']['latency_median_service_over_raw']:.2f} / "
-          f"{out['ratios']['latency_p99_service_over_raw']:.2f}")
+          f"{out['ratios']['latency_p99_service_over_raw']:.2f}; of which bus frame to "
+          f"publisher queue median {ls['bus_to_queue_median_us']:.0f} us")
     print(f"lockstep with the emulated lens (virtual bus, in-process): "
           f"{out['lockstep_lens']['cycles_per_s']:,.0f} cycles/s")
     return 0
