@@ -322,6 +322,9 @@ def test_commission_cli_human_and_errors(bench_factory, capsys, tmp_path):
 
     b = bench_factory([lens_node()])
     bus = ["--interface", "virtual", "--channel", b.channel]
+    assert main(["scan", "--listen", "0.2"] + bus) == 0
+    out = capsys.readouterr().out
+    assert "1 node(s)" in out and "plant lens" in out and "structure lpp" in out
     assert main(["commission", "--node", "5", "--no-store"] + bus) == 0
     out = capsys.readouterr().out
     assert "ACCEPTED" in out and "after :" in out and "tau =" in out
