@@ -22,7 +22,8 @@ from protocol.catalog import get_model
 from protocol.errors import ConfigError, ProtocolError, ServotwinTimeoutError
 from protocol.schemas import VerifyThresholds
 from tuner.master.bus import LossyBus, close_network, open_network
-from tuner.master.client import DriveAbortError, DriveClient, decode_state
+from tuner.master.client import (DriveAbortError, DriveClient, DriveRebootedError,
+                                 decode_state)
 from tuner.master.commission import CommissionOptions, commission
 from tuner.master.design_step import (MoveSpec, design_lpp_pzc, design_pid_pzc,
                                       onemass_reduction)
@@ -372,3 +373,33 @@ def test_realtime_drive_is_commissioned_without_sync():
     assert res.loop.realtime
     assert res.after.metrics.overshoot_pct < 0.5 and res.after.prediction_error < 1e-6
     assert node.statistic(4) == 0                       # no SYNC was needed
+
+
+def test_heartbeat_loss_is_noticed(bench_factory):
+    import time
+
+    b = bench_factory([lens_node()])
+    b.nodes[5].values[(0x1017, 0)] = 50                 # 50 ms heartbeat
+    cl = DriveClient(b.net, 5, heartbeat_timeout=0.3)
+    cl.watch()
+    cl.check_alive()
+    b.runner.stop()                                      # the drive goes silent
+    deadline = time.monotonic() + 5.0
+    with pytest.raises(DriveRebootedError, match="no heartbeat"):
+        while time.monotonic() < deadline:
+            cl.check_alive("a test")
+            time.sleep(0.05)
+
+
+def test_report_files(bench_factory, tmp_path):
+    from tuner.report.commission_report import write_report
+
+    b = bench_factory([arm_node()])
+    res = commission(b.net, 6, CommissionOptions(store=False))
+    files = write_report(tmp_path, [res])
+    names = {p.name for p in files}
+    assert {"node6_poles.png", "node6_response.png", "summary.md",
+            "commission.json"} <= names
+    md = (tmp_path / "summary.md").read_text()
+    assert "| 6 | pid-pzc | declared | accepted | after |" in md
+    assert json.loads((tmp_path / "commission.json").read_text())[0]["status"] == "accepted"

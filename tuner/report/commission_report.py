@@ -13,9 +13,10 @@ from typing import Any, Sequence
 import matplotlib
 
 matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from tuner.report.design_plots import plot_pole_zero, plot_two_panels  # noqa: E402
+from tuner.report.design_plots import plot_pole_zero  # noqa: E402
 from tuner.report.ident_plots import plot_ident  # noqa: E402
 
 
@@ -25,6 +26,29 @@ def _fmt(x: Any, spec: str = ".3g") -> str:
     if isinstance(x, float) and not math.isfinite(x):
         return "-"
     return format(x, spec)
+
+
+def _panels(path: Path, t: np.ndarray, top: dict[str, np.ndarray],
+            bottom: dict[str, np.ndarray], top_label: str, bottom_label: str,
+            title: str, time_unit: str) -> Path:
+    """Two stacked panels; measured solid, predicted dashed, reference dotted."""
+    scale = 1e3 if time_unit == "ms" else 1.0
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(7.5, 6.2), sharex=True)
+    for ax, curves, lab in ((a1, top, top_label), (a2, bottom, bottom_label)):
+        for k, y in curves.items():
+            st = ":" if k == "reference" else "--" if "predicted" in k else "-"
+            ax.plot(t * scale, y, st, lw=1.6 if st == "-" else 1.2, label=k,
+                    color="0.5" if k == "reference" else None)
+        ax.set_ylabel(lab)
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=8)
+    a2.set_xlabel(f"time from the move start [{time_unit}]")
+    a1.set_title(title)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
 
 
 def response_figure(res: Any, path: Path) -> Path | None:
@@ -48,9 +72,9 @@ def response_figure(res: Any, path: Path) -> Path | None:
             bottom[f"{m.label}: predicted"] = m.r[:n] - m.predicted[0][:n]
     unit = res.declared.output_units[0] if res.declared is not None else ""
     low = "arm angle" if moves[0].y_last is not None else "tracking error"
-    return plot_two_panels(path, t, top, bottom, f"feedback [{unit}]", f"{low} [{unit}]",
-                           f"Drive {res.node_id}: predicted vs measured move "
-                           f"({res.method})", time_unit="ms" if t[-1] < 0.2 else "s")
+    return _panels(path, t, top, bottom, f"feedback [{unit}]", f"{low} [{unit}]",
+                   f"Drive {res.node_id}: predicted vs measured move ({res.method})",
+                   "ms" if t[-1] < 0.2 else "s")
 
 
 def node_files(res: Any, out: Path) -> list[Path]:
