@@ -39,6 +39,7 @@ def test_sac_drive_matches_the_sac_harness(variant):
                                 t_end=n * 2e-3)
     np.testing.assert_allclose(s["theta_1"], ref.y_p, rtol=0, atol=1e-9)
     np.testing.assert_allclose(s["command"], ref.u, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(s["u_p"], ref.u_p, rtol=0, atol=1e-9)   # recorder signal
     assert np.max(np.abs(s["theta_1"])) > 0.3               # it moved
 
 
@@ -53,3 +54,12 @@ def test_sac_parameter_set_is_validated_whole():
         d.apply_params(dict(params, bogus=1.0))
     assert d.active_params == params and d.staged_params is None
     assert "Gf_b2" in d.param_names()
+
+
+def test_u_p_is_recorded_only_with_a_minor_pd_loop():
+    lens = ServoDrive(DriveConfig(plant="lens"))
+    assert "u_p" not in lens.signal_names
+    d = ServoDrive(DriveConfig(plant="paddle", structure="sac",
+                               params=sac_parameter_set(*low_gain_pfc()), minor_pd=True))
+    assert "u_p" in d.signal_names
+    assert np.all(np.isnan(d.advance(10)["u_p"]))          # disabled: no law output

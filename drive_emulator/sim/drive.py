@@ -65,6 +65,8 @@ Signals (advance() and the recorder)
 ``command``     torque command after saturation, as it enters the delay line
 ``plant_input`` the command that reaches the plant at k (``command`` delayed n samples)
 ``excitation``  the excitation value at k (either point)
+``u_p``         with a minor PD loop only: the outer law's output u_p ahead of the PD loop
+                (recorded for per-sample laws such as ``sac``; NaN for linear laws)
 and each plant output by its PlantModel name (``lens_position``, ``motor_angle``,
 ``arm_angle``, ``theta_1``, ``theta_2``, ...): true values, no noise, no quantisation.
 
@@ -281,7 +283,11 @@ class ServoDrive:
         self._traj_start = 0
         self._last: dict[str, float] = {}
         self.output_names = self.plant.output_names
-        self.signal_names = BASE_SIGNALS + tuple(self.output_names)
+        # u_p: the outer law's output ahead of the minor PD loop (the paddle's "vibratory
+        # input" of Tanemura-Chida); recorded for per-sample laws (sac), NaN otherwise
+        self.signal_names = BASE_SIGNALS + (("u_p",) if self._pd is not None else ()) \
+            + tuple(self.output_names)
+        self._ext_out: list[float] = []
         self.excitation = ExcitationGenerator(Ts, lambda: self.sample_index,
                                               self._on_excitation)
         self.recorder = Recorder(self.signal_names)
@@ -541,6 +547,10 @@ class ServoDrive:
         sig["command"] = Z[:, 1]
         sig["plant_input"] = Z[:, 2]
         sig["excitation"] = exc if exc is not None else np.zeros(n)
+        if self._pd is not None:
+            sig["u_p"] = np.array(self._ext_out, dtype=float) if external and on \
+                else np.full(n, np.nan)
+            self._ext_out = []
         for i, nm in enumerate(self.output_names):
             sig[nm] = Z[:, 3 + i]
         self.recorder.feed(k0, sig)
@@ -617,7 +627,14 @@ class ServoDrive:
                             sat=self._limit is not None, external=external)
         kern = self._kernel(flags)
         lim = self._limit if self._limit is not None else 0.0
-        ext = self._ctrl.step if external else None
+        ext = None
+        if external:
+            law, outs = self._ctrl.step, self._ext_out
+
+            def ext(r: float, y: float) -> float:
+                v = law(r, y)
+                outs.append(v)
+                return v
         out = kern(x.tolist(), ref.tolist(), None if exc is None else exc.tolist(),
                    None if noise is None else noise.tolist(), self._dist, -lim, lim,
                    self._res or 1.0, ext)
