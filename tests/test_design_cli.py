@@ -154,7 +154,7 @@ def test_debug_shows_traceback():
 
 def test_demo_writes_report(capsys, tmp_path):
     out = tmp_path / "demo"
-    assert main(["demo", "--report", str(out), "--json"]) == 0
+    assert main(["demo", "--report", str(out), "--json", "--design-only"]) == 0
     r = json.loads(capsys.readouterr().out)
     assert round(r["lens_lpp"]["tau_bound"] * 1e3, 4) == 2.2314
     assert r["lens_pzc"]["step_with_ff"]["overshoot_pct"] < 0.1
@@ -166,3 +166,26 @@ def test_demo_writes_report(capsys, tmp_path):
         "servotwin.demo.design/1"
     rv = r["arm_pid_digital"]["residual_vibration"]
     assert rv["pzc"] < rv["multiple"] / 3
+
+
+def test_full_demo_commissions_both_drives_over_can(capsys, tmp_path):
+    """`make demo` end to end (drive-emulator subprocess, udp_multicast, lockstep), on a
+    port of its own so that it never hears another test's bus."""
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("", 0))
+        port = s.getsockname()[1]
+    out = tmp_path / "demo"
+    assert main(["demo", "--report", str(out), "--json", "--port", str(port)]) == 0
+    r = json.loads(capsys.readouterr().out)
+    lens, arm = sorted(r["commissioning"], key=lambda c: c["node_id"])
+    assert lens["status"] == arm["status"] == "accepted"
+    assert lens["model_source"] == "identify"
+    assert abs(lens["identification"]["resonances_hz"][0] / 60.0 - 1) < 0.02
+    assert lens["before"]["metrics"]["overshoot_pct"] > 7.0
+    assert lens["after"]["metrics"]["overshoot_pct"] < 0.5
+    vib = [c["metrics"]["residual_vibration"] for c in (arm["before"], arm["after"])]
+    assert vib[0] / vib[1] >= 5.0
+    for name in ("commission.json", "node5_response.png", "node6_response.png"):
+        assert (out / name).stat().st_size > 0
