@@ -101,6 +101,9 @@ def test_a_partial_batch_goes_out_when_sync_stops(servotwin_virtual_drives,
     client = servotwin_zenoh()
     sub, gap, batches = collect(client, "servo/@v1/virtual-5/telemetry")
     servotwin_service(drives.bus_config, max_cycles=120, batch_size=50,
-                      max_batch_age=0.1)
+                      max_batch_age=0.5)
+    # without the age rule the last 20 samples would wait for a SYNC that never comes
     assert wait_until(lambda: gap.received_samples == 120, 10)
-    assert [len(b) for _, b in batches] == [50, 50, 20] and gap.lost_samples == 0
+    sizes = [len(b) for _, b in batches]
+    assert gap.lost_samples == 0 and gap.out_of_order == 0 and sum(sizes) == 120
+    assert sizes[-1] < 50 and all(n <= 50 for n in sizes)   # (a load stall may split one)

@@ -284,8 +284,9 @@ class BusLoop:
                 msg = self.bus.recv(timeout)
                 if msg is not None:
                     self._dispatch(msg)
-                    # drain what is already queued without waiting
-                    while True:
+                    # drain what is already queued without waiting (bounded: SYNC and
+                    # the heartbeat check keep their turn under a stream of frames)
+                    for _ in range(64):
                         msg = self.bus.recv(0.0)
                         if msg is None:
                             break
