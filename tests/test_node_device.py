@@ -10,7 +10,7 @@ import can
 import pytest
 
 from drive_emulator.node.device import DriveNode, Frame
-from drive_emulator.node.runner import EchoFilter, NodeRunner, open_bus
+from drive_emulator.node.runner import EchoFilter, NodeRunner
 from protocol.bus import BusConfig
 from protocol import codecs
 from protocol.errors import ConfigError
@@ -268,7 +268,7 @@ def test_bus_config_rejects_unknown_interfaces():
 @pytest.mark.skipif(not os.path.exists("/sys/class/net/vcan0"),
                     reason="no vcan0 here (modprobe vcan; ip link add vcan0 type vcan)")
 def test_socketcan_vcan0(no_leaks):  # noqa: F811
-    bus = open_bus(BusConfig(interface="socketcan", channel="vcan0"))
+    bus = open_bus(**BusConfig(interface="socketcan", channel="vcan0").can_kwargs())
     master = can.Bus(interface="socketcan", channel="vcan0")
     node = make_node(N)
     runner = NodeRunner(bus, [node]).start_thread()

@@ -26,7 +26,7 @@ from typing import Mapping
 import numpy as np
 
 from protocol.catalog import PaddleParams
-from protocol.errors import ConfigError, UnknownNameError
+from protocol.errors import ConfigError, UnknownNameError, require_finite
 
 __all__ = ["SACParams", "SACLoop", "SACTrace", "square_wave", "simulate_sac_discrete",
            "simulate_sac_continuous"]
@@ -120,12 +120,7 @@ class SACParams:
         groups: dict[str, dict[int, float]] = {}
         scalars: dict[str, float] = {}
         for key, raw in d.items():
-            try:
-                v = float(raw)
-            except (TypeError, ValueError) as err:
-                raise ConfigError(f"SAC parameter {key} (={raw!r}) must be a number") from err
-            if not math.isfinite(v):
-                raise ConfigError(f"SAC parameter {key} (={raw!r}) must be finite")
+            v = require_finite(f"SAC parameter {key}", raw)
             if key in _SCALARS:
                 scalars[key] = v
                 continue

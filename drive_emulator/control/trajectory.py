@@ -10,26 +10,10 @@ from typing import Protocol
 
 import numpy as np
 
-from protocol.errors import ConfigError
+from protocol.errors import ConfigError, require_finite as _finite, \
+    require_positive as _positive
 
 __all__ = ["Trajectory", "Hold", "Trapezoid", "Square", "Ramp", "Stop"]
-
-
-def _finite(name: str, v: float) -> float:
-    try:
-        f = float(v)
-    except (TypeError, ValueError) as err:
-        raise ConfigError(f"{name} (={v!r}) must be a real number") from err
-    if not math.isfinite(f):
-        raise ConfigError(f"{name} (={v!r}) must be finite")
-    return f
-
-
-def _positive(name: str, v: float) -> float:
-    f = _finite(name, v)
-    if f <= 0.0:
-        raise ConfigError(f"{name} (={v!r}) must be finite and > 0")
-    return f
 
 
 class Trajectory(Protocol):

@@ -22,7 +22,7 @@ from typing import Any, Callable, Iterable, Sequence
 import can
 
 from drive_emulator.node.device import DriveNode, Frame
-from protocol.bus import INTERFACES, BusConfig
+from protocol.bus import BusConfig
 from protocol.errors import ConfigError
 
 def open_bus(config: BusConfig) -> can.BusABC:

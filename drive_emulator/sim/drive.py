@@ -102,7 +102,7 @@ from drive_emulator.sim.kernel import (KernelFlags, LiftedLoop, build_kernel, cl
                                        zero_realization)
 from drive_emulator.sim.recorder import Recorder
 from protocol.catalog import PaddleParams
-from protocol.errors import ConfigError
+from protocol.errors import ConfigError, require_finite
 from protocol.plant import PlantModel
 
 __all__ = ["DriveConfig", "ServoDrive", "CycleResult"]
@@ -482,13 +482,7 @@ class ServoDrive:
     def set_disturbance(self, d: float) -> None:
         """Load disturbance [plant input unit], added at the plant input from the next
         sample, held."""
-        try:
-            v = float(d)
-        except (TypeError, ValueError) as err:
-            raise ConfigError(f"disturbance (={d!r}) must be a real number") from err
-        if not math.isfinite(v):
-            raise ConfigError(f"disturbance (={d!r}) must be finite")
-        self._dist = v
+        self._dist = require_finite("disturbance", d)
 
     def arm_recorder(self) -> None:
         """Arm the recorder at the next sample."""

@@ -124,7 +124,7 @@ def loop_matrix(plant: DiscretePlant, ctrl: DiscreteController
     Ux = Dc[1] * c1                                      # u_c dependence on x
     Uc = Cc                                              # on xc
     Ur = Dc[0]
-    ix, iw, ic = slice(0, n), slice(n, n + nd), slice(n + nd, N)
+    ix, ic = slice(0, n), slice(n + nd, N)
     if nd:
         A[ix, n + nd - 1:n + nd] = Bd                    # u_p = oldest in line
         A[n, ix] = Ux                                    # newest <- u_c

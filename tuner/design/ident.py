@@ -514,7 +514,6 @@ def model_frf(model: PlantModel, f: Any, *, output: int = 0, io_delay_samples: i
     fa = np.asarray(f, dtype=float)
     A, B, C, D = model.ss()
     C, D = C[output:output + 1], D[output:output + 1]
-    n = A.shape[0]
     if sampled:
         Ad, Bd, Cd, Dd, _ = signal.cont2discrete((A, B, C, D), model.Ts, method="zoh")
         x = np.exp(2j * np.pi * fa * model.Ts)
