@@ -44,6 +44,8 @@ def test_alive_token_follows_the_drive_process(servotwin_udp_drives, servotwin_s
     assert t - t_kill < 3 * period
     assert [r for r in client.liveliness().get("servo/@v1/*/alive", timeout=1.0)
             if r.ok is not None] == []
+    # the event is a separate sample from the token's DELETE: it may come just after it
+    assert wait_until(lambda: any(b'"heartbeat_lost"' in e for e in events), 5)
     (lost,) = [json.loads(e) for e in events if b'"heartbeat_lost"' in e]
     assert lost["detail"]["timeout_s"] == pytest.approx(2 * period)   # consumer time
 
