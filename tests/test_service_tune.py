@@ -165,3 +165,20 @@ def test_failed_verification_rolls_back_and_says_so(servotwin_stack):
     assert wait_until(lambda: "rollback" in {e["kind"] for e in events}, 5)
     params = st.get_json("virtual-5", "params")
     assert f"0x{params['active_set']['crc32']:08X}" == set1["crc32"]
+
+
+def test_the_client_may_name_the_job(servotwin_stack):
+    st = servotwin_stack
+    progress = []
+    st.zenoh.declare_subscriber("servo/@v1/virtual-5/jobs/calib_1",
+                                lambda s: progress.append(json.loads(s.payload.to_bytes())))
+    req = {**REQ, "store": False}
+    (r,) = list(st.zenoh.get("servo/@v1/virtual-5/tune?job=calib_1",
+                             payload=json.dumps(req).encode(), timeout=60))
+    body = json.loads(r.ok.payload.to_bytes())
+    assert body["job"] == "calib_1" and body["result"]["verified"]
+    assert body["result"]["stored"] is False
+    assert wait_until(lambda: progress and progress[-1]["state"] == "done", 5)
+    (bad,) = list(st.zenoh.get("servo/@v1/virtual-5/tune?job=no/slash",
+                               payload=json.dumps(req).encode(), timeout=10))
+    assert "job id" in json.loads(bad.err.payload.to_bytes())["error"]

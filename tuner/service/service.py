@@ -9,7 +9,10 @@ One Zenoh session per process, opened in :meth:`TunerService.__enter__` and clos
 * the liveliness token ``alive`` while its heartbeat is seen (undeclared on loss);
 * queryables ``params`` (active set + declared model, read by SDO) and ``tune`` (a
   :class:`~protocol.schemas.TuneRequest` as JSON; the reply is the commissioning
-  result; progress under ``jobs/<id>``; one job per drive; off unless enabled).
+  result; progress under ``jobs/<id>``, the id given by the selector parameter
+  ``?job=<id>`` or made up by the service; one job per drive, a second request is
+  refused while one runs; malformed requests get an error reply naming the field;
+  off unless enabled).
 
 The bus side is :class:`~tuner.service.link.BusLoop` (one reader thread, SYNC producer)
 feeding the pure :class:`~tuner.service.decode.BusMonitor`.
