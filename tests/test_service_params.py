@@ -5,7 +5,7 @@ import pytest
 from drive_emulator.node.sdo import SdoAbortError
 from protocol import codecs
 from protocol.errors import ProtocolError
-from tuner.service.params import ActiveSet, read_active_set, read_params
+from tuner.service.params import ActiveSet, read_active_set, read_params, read_tpdo_layout
 
 from test_service_decode import lens_node, lens_params
 
@@ -49,3 +49,32 @@ def test_a_drive_without_a_set_reads_empty():
     node.power_on(0.0)
     a = read_active_set(NodeUpload(node))
     assert (a.set_id, a.values) == (0, ())
+
+
+def test_tpdo_layout_read_back_follows_a_remapped_drive():
+    from drive_emulator.node.device import Frame
+    from tuner.service.decode import BusMonitor, DriveSample, TpdoLayout, outputs_of
+
+    node = lens_node(params=lens_params())
+    node.power_on(0.0)
+    up = NodeUpload(node)
+    assert read_tpdo_layout(up, 5) == TpdoLayout.from_od_defaults(5)
+    # CiA 301 re-mapping: TPDO2 invalid -> only 0x60F4 -> valid; TPDO3 off
+    for (i, s, v) in [(0x1801, 1, 0x80000285), (0x1A01, 0, 0), (0x1A01, 1, 0x60F40020),
+                      (0x1A01, 0, 1), (0x1801, 1, 0x285), (0x1802, 1, 0x80000385)]:
+        node.write_entry(node.od.entry(i, s), v)
+    lay = read_tpdo_layout(up, 5)
+    assert sorted(lay.pdos) == [0x185, 0x285] and lay.per_cycle == {0x185, 0x285}
+    assert [k for k, _ in lay.pdos[0x285]] == [(0x60F4, 0)]
+    # the monitor with that layout closes each cycle on two TPDOs
+    m = BusMonitor("can0", layouts={5: lay})
+    node.handle(Frame(0, bytes([1, 5])), 0.0)
+    m.notify(0x705, b"\x05", 0.0)
+    for k in range(1, 4):
+        m.on_sync(k)
+        frames = node.handle(Frame(0x80, b""), k * 1e-3)
+        assert [f.can_id for f in frames] == [0x185, 0x285]
+        out = [o for f in frames for o in m.notify(f.can_id, f.data, k * 1e-3)]
+        (s,) = outputs_of(DriveSample, out)
+        assert s.sample.following_error == node.values[(0x60F4, 0)]
+        assert m.cycle_complete()

@@ -157,12 +157,20 @@ def decode_emcy(data: bytes) -> Emcy:
 # ------------------------------------------------------------------ TPDO layout
 @dataclass(frozen=True)
 class TpdoLayout:
-    """Mapping of one node's synchronous TPDOs: COB-ID -> mapped objects in order.
+    """Mapping of one node's TPDOs: COB-ID -> mapped objects in order.
 
-    ``pdos`` maps the COB-ID to a tuple of ``((index, subindex), DataType)``.
+    ``pdos`` maps the COB-ID to a tuple of ``((index, subindex), DataType)``;
+    ``cyclic`` holds the COB-IDs sent after every SYNC (transmission type 1), i.e. those
+    a communication cycle waits for (None: all of ``pdos``).
     """
 
     pdos: Mapping[int, tuple[tuple[tuple[int, int], DataType], ...]]
+    cyclic: frozenset[int] | None = None
+
+    @property
+    def per_cycle(self) -> frozenset[int]:
+        """COB-IDs expected after each SYNC."""
+        return frozenset(self.pdos) if self.cyclic is None else self.cyclic
 
     def decode(self, cob_id: int, data: bytes) -> dict[tuple[int, int], int | float]:
         """Values of one TPDO, keyed by (index, subindex).
@@ -199,13 +207,18 @@ class TpdoLayout:
                 w = od.entry(0x1A00 + n - 1, i)
                 assert w is not None
                 words.append(int(w.default))
-            tpdos[n] = (int(cob.default_for(node_id)), words)
+            trans = od.entry(0x1800 + n - 1, 2)
+            assert trans is not None
+            tpdos[n] = (int(cob.default_for(node_id)), words, int(trans.default))
         return cls.from_entries(node_id, tpdos, od)
 
     @classmethod
-    def from_entries(cls, node_id: int, tpdos: Mapping[int, tuple[int, Sequence[int]]],
+    def from_entries(cls, node_id: int,
+                     tpdos: Mapping[int, tuple[int, Sequence[int]] | tuple[int, Sequence[int],
+                                                                           int]],
                      od: ObjectDictionary = OD) -> "TpdoLayout":
-        """Build from raw 0x1800+n:1 COB-IDs and 0x1A00+n mapping words (as read by SDO).
+        """Build from raw 0x1800+n:1 COB-IDs, 0x1A00+n mapping words and (optionally)
+        0x1800+n:2 transmission types, as read by SDO.
 
         Raises
         ------
@@ -213,7 +226,10 @@ class TpdoLayout:
             When a mapping word names an object that is not in the dictionary.
         """
         pdos = {}
-        for n, (cob, words) in tpdos.items():
+        cyclic = set()
+        for n, spec in tpdos.items():
+            cob, words = int(spec[0]), spec[1]
+            trans = int(spec[2]) if len(spec) > 2 else 1    # type: ignore[misc]
             if cob & 0x80000000 or not words:
                 continue
             entries = []
@@ -225,7 +241,9 @@ class TpdoLayout:
                                       f"({bits} bits), not a mappable object of the EDS")
                 entries.append(((idx, sub), e.data_type))
             pdos[cob & 0x7FF] = tuple(entries)
-        return cls(pdos)
+            if trans == 1:
+                cyclic.add(cob & 0x7FF)
+        return cls(pdos, frozenset(cyclic))
 
 
 # ---------------------------------------------------------- heartbeat consumer
@@ -402,7 +420,7 @@ class BusMonitor:
     def cycle_complete(self) -> bool:
         """Every operational drive has delivered all its TPDOs of the current cycle
         (each drive's sample is closed when its last TPDO arrives)."""
-        return not any(d.pending and d.nmt == NmtState.OPERATIONAL and d.layout.pdos
+        return not any(d.pending and d.nmt == NmtState.OPERATIONAL and d.layout.per_cycle
                        for d in self.drives.values())
 
     def operational(self) -> bool:
@@ -433,8 +451,8 @@ class BusMonitor:
             out: list[Output] = []
             if d.nmt != NmtState.OPERATIONAL:   # a PDO proves the node is operational
                 out.extend(self._nmt_change(d, NmtState.OPERATIONAL, t))
-            if len(d.cycle_cobs) >= len(d.layout.pdos):   # the cycle's TPDOs are all in
-                out.extend(self._close(d))
+            if d.layout.per_cycle and d.layout.per_cycle <= d.cycle_cobs:
+                out.extend(self._close(d))              # the cycle's TPDOs are all in
                 d.pending = False
             return out
         if kind == "emcy":

@@ -10,11 +10,14 @@ from __future__ import annotations
 import json
 import struct
 from dataclasses import dataclass
-from typing import Any, Mapping, Protocol
+from typing import TYPE_CHECKING, Any, Mapping, Protocol
 
 from protocol import codecs
 from protocol.errors import ProtocolError, ServotwinError
 from protocol.od import ControllerStructure, SdoAbort
+
+if TYPE_CHECKING:  # pragma: no cover
+    from tuner.service.decode import TpdoLayout
 
 PARAMS_SCHEMA = "servotwin.params/1"
 _U8, _U16, _U32 = struct.Struct("<B"), struct.Struct("<H"), struct.Struct("<I")
@@ -54,6 +57,28 @@ def read_active_set(sdo: SdoUpload) -> ActiveSet:
     n = _u(_U8, sdo.upload(0x2103, 3), "0x2103:3")
     values = tuple(_R64.unpack(sdo.upload(0x2104, i)[:8])[0] for i in range(1, n + 1))
     return ActiveSet(set_id, crc, names[:n], values)
+
+
+def read_tpdo_layout(sdo: SdoUpload, node: int) -> "TpdoLayout":
+    """The drive's TPDO configuration (0x1800-0x1803 :1 COB-ID, :2 transmission type;
+    0x1A00-0x1A03 mapping), so that a re-mapped drive is decoded as it is.
+
+    Raises
+    ------
+    ConfigError
+        When a mapping names an object the EDS does not have.
+    """
+    from tuner.service.decode import TpdoLayout
+
+    tpdos = {}
+    for n in range(1, 5):
+        cob = _u(_U32, sdo.upload(0x1800 + n - 1, 1), f"0x{0x1800 + n - 1:04X}:1")
+        trans = _u(_U8, sdo.upload(0x1800 + n - 1, 2), f"0x{0x1800 + n - 1:04X}:2")
+        count = _u(_U8, sdo.upload(0x1A00 + n - 1, 0), f"0x{0x1A00 + n - 1:04X}:0")
+        words = [_u(_U32, sdo.upload(0x1A00 + n - 1, i), f"0x{0x1A00 + n - 1:04X}:{i}")
+                 for i in range(1, count + 1)] if not cob & 0x80000000 else []
+        tpdos[n] = (cob, words, trans)
+    return TpdoLayout.from_entries(node, tpdos)
 
 
 def _text(sdo: SdoUpload, index: int, sub: int) -> str:

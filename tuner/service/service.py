@@ -396,8 +396,9 @@ class TunerService:
         return _Up()
 
     def _discover(self, node: int) -> None:
-        """After a drive appears: its heartbeat period and active set (by SDO)."""
-        from tuner.service.params import read_active_set
+        """After a drive appears (and after a job): its heartbeat period, TPDO layout and
+        active set, by SDO."""
+        from tuner.service.params import read_active_set, read_tpdo_layout
 
         drive = self.monitor.drive_name(node)
         if self.jobs.running(drive):
@@ -406,15 +407,18 @@ class TunerService:
             with self.sdo_lock(node):
                 up = self._upload(node)
                 hb_ms = int.from_bytes(up.upload(0x1017, 0)[:2], "little")
+                layout = read_tpdo_layout(up, node)
                 active = read_active_set(up)
-        except Exception as err:  # noqa: BLE001 - reported as an event, service keeps on
+        except Exception as err:  # noqa: BLE001 - logged; the EDS defaults stay in use
             log.warning("%s: discovery by SDO failed: %s", drive, err)
             return
-        self.loop.call_soon(lambda: self._apply_discovery(node, hb_ms, active))
+        self.loop.call_soon(lambda: self._apply_discovery(node, hb_ms, layout, active))
 
-    def _apply_discovery(self, node: int, hb_ms: int, active: Any) -> list[Output]:
+    def _apply_discovery(self, node: int, hb_ms: int, layout: Any, active: Any
+                         ) -> list[Output]:
         if hb_ms:
             self.monitor.heartbeat.set_period(node, hb_ms / 1000.0)
+        self.monitor.set_layout(node, layout)
         return self.monitor.set_active_set(node, active.set_id, active.crc32, self.wall())
 
     # ============================================================ queryables
