@@ -121,6 +121,14 @@ def test_compose_services_run_locally_and_an_operator_tunes_the_lens(tmp_path):
         # 0x1010 'save' wrote the lens drive's store file (the compose volume)
         stored = decode_store((tmp_path / "drive-5.json").read_bytes())
         assert stored["controller"]["set_id"] == res["committed"]["set_id"]
+        # the monitoring user watches the lens (telemetry and state, read only)
+        w = subprocess.run([str(BIN / "tuner"), "watch", "udp-5", "--connect", ep,
+                            "--zenoh-user", "monitor", "--zenoh-password", USERS["monitor"],
+                            "--duration", "1.5", "--json"], capture_output=True, text=True,
+                           timeout=60)
+        assert w.returncode == 0, w.stderr
+        seen = json.loads(w.stdout)
+        assert seen["alive"] is True and seen["samples"] > 0 and seen["lost_samples"] == 0
     finally:
         if operator is not None:
             operator.close()
