@@ -25,6 +25,9 @@ def test_watch_process_follows_the_drive(servotwin_stack, tmp_path):
     assert s["drive"] == "virtual-5" and s["alive"] is True
     assert s["samples"] > 100 and s["lost_samples"] == 0 and s["lost_batches"] == 0
     assert s["last"]["cia402"] == "SWITCH ON DISABLED"
+    # joined after the drive's state was published: it came with the params reply
+    assert s["state"]["nmt"] == "OPERATIONAL"
+    assert s["state"]["cia402"] == "SWITCH ON DISABLED"
     assert s["schema_errors"] == []
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 

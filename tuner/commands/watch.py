@@ -99,6 +99,17 @@ def run(args: argparse.Namespace) -> int:
                 key(d, Topic.ALIVE),
                 guarded(lambda s: view.set_alive(s.kind == zenoh.SampleKind.PUT)),
                 history=True)
+            # state is published on change: a late joiner asks params for the current one
+            try:
+                for r in session.get(key(d, Topic.PARAMS), timeout=5.0):
+                    if r.ok is not None:
+                        st = json.loads(r.ok.payload.to_bytes()).get("state")
+                        if st is not None:
+                            with lock:
+                                if view.state is None:
+                                    view.add_state(DriveState.from_dict(st))
+            except (zenoh.ZError, ValueError, SchemaError):
+                pass
             t_end = None if args.duration is None else time.monotonic() + args.duration
             interactive = not args.json and sys.stdout.isatty()
             while not stop.is_set():

@@ -434,6 +434,8 @@ class TunerService:
                 raise Busy(drive, job)
             with self.sdo_lock(node):
                 rec = read_params(self._upload(node), drive)
+            with self.loop._mon_lock:           # the state as the service sees it now,
+                rec["state"] = self.monitor.state(node).to_dict()   # for late joiners
             query.reply(key(drive, Topic.PARAMS), json.dumps(rec).encode(),
                         encoding=_encoding("json"))
         except ServotwinError as err:
