@@ -471,7 +471,9 @@ class TunerService:
             query.reply_err(error_reply(str(err)), encoding=_encoding("json"))
             query.drop()
             return
-        self._workers.submit(self._run_job, query, drive, node, request, job_id)
+        # one thread per job (at most one job per drive): queries keep the worker pool
+        threading.Thread(target=self._run_job, args=(query, drive, node, request, job_id),
+                         name=f"tuner-job-{drive}-{job_id}", daemon=True).start()
 
     def _progress(self, drive: str, job_id: str, state: str, step: str = "",
                   message: str = "", detail: Mapping[str, Any] | None = None) -> None:
@@ -493,9 +495,10 @@ class TunerService:
             body = {"schema": RESULT_SCHEMA, "drive": drive, "job": job_id,
                     "request": request.to_dict(), "result": _jsonable(result)}
             self._after_job(drive, node, job_id, body["result"])
+            r = body["result"] if isinstance(body["result"], dict) else {}
             self._progress(drive, job_id, "done", "report", "commissioning finished",
-                           {"verified": body["result"].get("verified")
-                            if isinstance(body["result"], dict) else None})
+                           {"verified": r.get("verified"), "status": r.get("status"),
+                            "reason": r.get("reason")})
             query.reply(key(drive, Topic.TUNE), json.dumps(body).encode(),
                         encoding=_encoding("json"))
         except Exception as err:  # noqa: BLE001 - the job fails, the service keeps on
