@@ -136,17 +136,28 @@ class VirtualDrives:
         self.bus.shutdown()
 
 
+def node_spec(text: str) -> Any:
+    """``ID[:PLANT[:VARIANT]]`` (as ``drive-emulator --node``) to a NodeSpec."""
+    from drive_emulator.cli import NodeSpec
+
+    parts = text.split(":")
+    if not parts[0].isdigit():
+        raise ValueError(f"drive spec (={text!r}) must be ID[:PLANT[:VARIANT]]")
+    return NodeSpec(int(parts[0]), parts[1] if len(parts) > 1 and parts[1] else "lens",
+                    parts[2] if len(parts) > 2 and parts[2] else None)
+
+
 def start_virtual_drives(*specs: str, channel: str | None = None,
                          cycle: float = 1e-3) -> VirtualDrives:
     """Start ``ID:PLANT[:VARIANT]`` drives (lockstep) on a fresh virtual channel."""
     import can
 
-    from drive_emulator.cli import _node_arg, build_node
+    from drive_emulator.cli import build_node
     from drive_emulator.node.runner import NodeRunner
     from protocol.bus import BusConfig
 
     cfg = BusConfig("virtual", channel or f"servotwin-{os.getpid()}-{free_port()}")
-    nodes = [build_node(_node_arg(s, "lens", None), cycle, False) for s in specs or ("5:lens",)]
+    nodes = [build_node(node_spec(s), cycle, False) for s in specs or ("5:lens",)]
     bus = can.Bus(**cfg.can_kwargs())
     runner = NodeRunner(bus, nodes).start_thread()
     return VirtualDrives(cfg, runner, nodes, bus)
