@@ -139,10 +139,11 @@ class VirtualDrives:
 def node_spec(text: str) -> Any:
     """``ID[:PLANT[:VARIANT]]`` (as ``drive-emulator --node``) to a NodeSpec."""
     from drive_emulator.cli import NodeSpec
+    from protocol.errors import ConfigError
 
     parts = text.split(":")
     if not parts[0].isdigit():
-        raise ValueError(f"drive spec (={text!r}) must be ID[:PLANT[:VARIANT]]")
+        raise ConfigError(f"drive spec (={text!r}) must be ID[:PLANT[:VARIANT]]")
     return NodeSpec(int(parts[0]), parts[1] if len(parts) > 1 and parts[1] else "lens",
                     parts[2] if len(parts) > 2 and parts[2] else None)
 
