@@ -658,7 +658,8 @@ def _build() -> ObjectDictionary:
     objs.extend(_tpdo(1, 0x180, True, (_map(0x6041, 0, 16), _map(0x6064, 0, 32),
                                        _map(0x2105, 0, 16))))
     objs.extend(_tpdo(2, 0x280, True, (_map(0x60F4, 0, 32), _map(0x606C, 0, 32))))
-    objs.extend(_tpdo(3, 0x380, True, (_map(0x6061, 0, 8), _map(0x6062, 0, 32))))
+    objs.extend(_tpdo(3, 0x380, True, (_map(0x6061, 0, 8), _map(0x6062, 0, 32),
+                                       _map(0x6074, 0, 16))))
     objs.extend(_tpdo(4, 0x480, False, (), trans=255))
     objs.sort(key=lambda o: o.index)
     # ---------------------------------------------------- manufacturer
@@ -790,6 +791,11 @@ def _build() -> ObjectDictionary:
              doc="target reached window [inc]"))
     add(_var(0x6068, "Position window time", T.UNSIGNED16, RW, 0, persist=True, doc="[ms]"))
     add(_var(0x606C, "Velocity actual value", T.INTEGER32, RO, 0, pdo=True, doc="[inc/s]"))
+    add(_var(0x6074, "Torque demand", T.INTEGER16, RO, 0, pdo=True,
+             doc="torque command of the servo loop (after saturation) in thousandths of "
+                 "the motor rated torque 0x6076, saturated to INTEGER16"))
+    add(_var(0x6076, "Motor rated torque", T.UNSIGNED32, RW, 1000, low=1, persist=True,
+             doc="[milli plant-input units]: 1000 = 1 A for the lens, 1 cmd for the arm"))
     add(_var(0x607A, "Target position", T.INTEGER32, RW, 0, pdo=True,
              doc="PP: latched on the new set-point edge; CSP: reference each cycle [inc]"))
     add(_var(0x6081, "Profile velocity", T.UNSIGNED32, RW, 100000, low=1, pdo=True,

@@ -104,6 +104,9 @@ class TelemetryBatch:
     seq : batch sequence number (increments by 1 per batch, no gaps when nothing is lost)
     first_sample : sequence number of the first sample (samples are numbered too)
     t0 : drive time of the first sample [s]; dt : sample spacing [s]
+    position, following_error : [increments]; torque : torque demand 0x6074 [per mille of
+    the motor rated torque 0x6076] (NaN when the drive maps no torque object);
+    statusword : 0x6041
     """
 
     drive: str

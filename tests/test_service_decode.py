@@ -145,7 +145,7 @@ def test_samples_match_the_drives_objects_cycle_by_cycle():
         assert s.sample.following_error == w.node.values[(0x60F4, 0)]
         assert s.sample.statusword == w.node.values[(0x6041, 0)]
         assert s.sample.time == pytest.approx(w.sync_index * 1e-3)
-        assert math.isnan(s.sample.torque)          # no torque object in the TPDOs
+        assert s.sample.torque == w.node.values[(0x6074, 0)]   # TPDO3 torque demand
         positions.append(s.sample.position)
     assert positions[-1] > positions[0]
     st_ = w.take(DriveState)

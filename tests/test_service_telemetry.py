@@ -73,8 +73,9 @@ def test_json_telemetry_has_its_schema_version(servotwin_virtual_drives, servotw
     d = json.loads(body)
     assert d["schema"] == "servotwin.telemetry/1" and d["drive"] == "virtual-7"
     assert TelemetryBatch.from_dict(d).seq == 0 and len(d["position"]) == 100
-    # the drive carries no torque object in its TPDOs: NaN, said so, not a made-up 0
-    assert all(x != x for x in TelemetryBatch.from_dict(d).torque)
+    # torque demand 0x6074 rides in TPDO3 (per mille of the rated torque 0x6076)
+    torque = TelemetryBatch.from_dict(d).torque
+    assert len(torque) == 100 and all(x == x for x in torque)     # numbers, not NaN
 
 
 def test_full_queue_drops_the_oldest_batch_and_the_gap_shows():

@@ -382,6 +382,7 @@ class DriveNode:
         v = self.values
         v[(0x6064, 0)] = _sat(pos * inc, *_I32)
         v[(0x6062, 0)] = _sat(ref * inc, *_I32)
+        v[(0x6074, 0)] = _sat(float(res.command) * 1e6 / v[(0x6076, 0)], -32768, 32767)
         v[(0x606C, 0)] = _sat(vel * inc, *_I32)
         v[(0x60F4, 0)] = _sat(fe * inc, *_I32)
         v[(0x2105, 0)] = _sat(fe * inc, -32768, 32767)

@@ -18,9 +18,9 @@ Frames decoded (CiA 301 pre-defined connection set, COB-ID = function code + nod
 
 Telemetry values are bus values: positions and following errors in increments (the
 drive's 0x2010:7 gives increments per plant output unit), statusword as an integer.
-The TPDOs of the servotwin drive carry no torque command object, so ``torque`` is NaN
-unless a torque object (0x6071 target torque, 0x6074 torque demand, 0x6077 torque actual)
-is mapped.
+``torque`` is the first torque object mapped in a TPDO (0x6074 torque demand, in TPDO3
+by default; 0x6077 torque actual; 0x6071 target torque), in per mille of the motor rated
+torque 0x6076; NaN when a drive maps none.
 """
 from __future__ import annotations
 
