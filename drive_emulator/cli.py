@@ -6,6 +6,7 @@
     drive-emulator --node 5:lens --node 6:arm:exact --mode realtime --cycle 1ms
     drive-emulator --node 5 --interface virtual --channel test
     drive-emulator --config drives.json                       # nodes listed in a file
+    drive-emulator --node 5:lens --noise-std 0.005 --encoder-resolution 0.01   # real sensor
 
 Precedence: command-line flags over the config file over the built-in defaults. The
 config file is JSON::
@@ -68,6 +69,10 @@ class NodeSpec:
     params: Mapping[str, float] | None = None
     increments_per_unit: float | None = None
     minor_pd: bool = False
+    noise_std: float = 0.0                  # feedback noise [output unit]
+    encoder_resolution: float | None = None  # feedback quantisation step [output unit]
+    torque_limit: float | None = None       # |command| limit [plant input unit]
+    seed: int = 0                           # noise generator seed
 
 
 @dataclass(frozen=True)
@@ -114,6 +119,13 @@ def build_parser() -> argparse.ArgumentParser:
                         "else .nodeID is added)")
     p.add_argument("--params", default=None, help="JSON file: initial controller set")
     p.add_argument("--increments-per-unit", type=float, default=None)
+    p.add_argument("--noise-std", type=float, default=None,
+                   help="gaussian feedback noise [output unit] (default 0)")
+    p.add_argument("--encoder-resolution", type=float, default=None,
+                   help="feedback quantisation step [output unit] (default none)")
+    p.add_argument("--torque-limit", type=float, default=None,
+                   help="|torque command| limit [plant input unit] (default none)")
+    p.add_argument("--seed", type=int, default=None, help="noise seed (default 0)")
     p.add_argument("--config", default=None, help="JSON config file (see module doc)")
     return p
 
@@ -136,7 +148,8 @@ def config_from_args(args: argparse.Namespace) -> EmulatorConfig:
             raise ConfigError("the config file must hold a JSON object")
         unknown = set(file) - {"interface", "channel", "port", "bitrate", "mode", "cycle",
                                "nodes", "plant", "variant", "structure", "store", "params",
-                               "increments_per_unit", "minor_pd"}
+                               "increments_per_unit", "minor_pd", "noise_std",
+                               "encoder_resolution", "torque_limit", "seed"}
         if unknown:
             raise ConfigError(f"unknown config key(s) {sorted(unknown)}")
 
@@ -158,21 +171,30 @@ def config_from_args(args: argparse.Namespace) -> EmulatorConfig:
     if params is not None and not isinstance(params, dict):
         raise ConfigError("the controller parameters must be a JSON object name -> value")
     minor_pd = bool(pick(args.minor_pd, "minor_pd", False))
+    # measurement and actuator options: flag > file (top level or per node) > default
+    meas = {"noise_std": pick(args.noise_std, "noise_std", 0.0),
+            "encoder_resolution": pick(args.encoder_resolution, "encoder_resolution", None),
+            "torque_limit": pick(args.torque_limit, "torque_limit", None),
+            "seed": pick(args.seed, "seed", 0)}
+    flags = {"noise_std": args.noise_std, "encoder_resolution": args.encoder_resolution,
+             "torque_limit": args.torque_limit, "seed": args.seed}
     specs: list[NodeSpec] = []
     if args.node:
         for text in args.node:
             s = _node_arg(text, plant, variant)
             specs.append(NodeSpec(s.node_id, s.plant, s.variant, structure, None, params,
-                                  args.increments_per_unit, minor_pd))
+                                  args.increments_per_unit, minor_pd, **meas))
     else:
         for i, nd in enumerate(file.get("nodes", [])):
             if not isinstance(nd, dict) or "id" not in nd:
                 raise ConfigError(f"nodes[{i}] must be an object with an 'id'")
+            node_meas = {k: v if flags[k] is not None else nd.get(k, v)
+                         for k, v in meas.items()}
             specs.append(NodeSpec(int(nd["id"]), nd.get("plant", plant),
                                   nd.get("variant", variant), nd.get("structure", structure),
                                   nd.get("store"), nd.get("params", params),
                                   nd.get("increments_per_unit", args.increments_per_unit),
-                                  bool(nd.get("minor_pd", minor_pd))))
+                                  bool(nd.get("minor_pd", minor_pd)), **node_meas))
     if not specs:
         raise ConfigError("no drive: give --node ID (or nodes in --config)")
     store = pick(args.store, "store", None)
@@ -208,7 +230,9 @@ def build_node(spec: NodeSpec, cycle: float | None, realtime: bool) -> DriveNode
     inc = spec.increments_per_unit or _UNIT_SCALE.get(model.output_units[0], 1000.0)
     cfg = DriveConfig(plant=spec.plant, variant=spec.variant, structure=spec.structure,
                       params=dict(spec.params) if spec.params else None,
-                      cycle_ratio=int(round(k)), minor_pd=spec.minor_pd)
+                      cycle_ratio=int(round(k)), minor_pd=spec.minor_pd,
+                      noise_std=spec.noise_std, encoder_resolution=spec.encoder_resolution,
+                      torque_limit=spec.torque_limit, seed=spec.seed)
     store = FileStore(spec.store) if spec.store else MemoryStore()
     return DriveNode(NodeConfig(spec.node_id, increments_per_unit=inc, realtime=realtime),
                      servo_drive_factory(cfg), store)

@@ -14,10 +14,12 @@ import time
 from pathlib import Path
 
 import canopen
+import numpy as np
 import pytest
 
 from drive_emulator.node.store import decode_store
 from protocol import codecs
+from protocol.errors import ConfigError
 from test_node_support import lens_params, no_leaks, open_bus, unique_group  # noqa: F401
 
 EDS = str(Path(__file__).resolve().parents[1] / "protocol" / "servotwin.eds")
@@ -259,3 +261,30 @@ def test_bad_arguments_exit_2():
     r = subprocess.run(_command() + ["--node", "5", "--cycle", "0.15ms"],
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "whole multiple" in r.stderr
+
+
+def test_measurement_options_reach_the_drive(tmp_path):
+    """--noise-std / --encoder-resolution / --torque-limit / --seed (flags over the file,
+    per node in the file) configure the simulated sensor and actuator."""
+    from drive_emulator.cli import build_node, build_parser, config_from_args
+
+    cfg_file = tmp_path / "drives.json"
+    cfg_file.write_text(json.dumps({"nodes": [
+        {"id": 5, "plant": "lens", "noise_std": 0.01, "seed": 3},
+        {"id": 6, "plant": "lens", "torque_limit": 0.5}]}))
+    args = build_parser().parse_args(["--config", str(cfg_file), "--encoder-resolution",
+                                      "0.02", "--interface", "virtual", "--channel", "x"])
+    cfg = config_from_args(args)
+    a, b = cfg.nodes
+    assert (a.noise_std, a.seed, a.encoder_resolution, a.torque_limit) == (0.01, 3, 0.02,
+                                                                           None)
+    assert (b.noise_std, b.encoder_resolution, b.torque_limit) == (0.0, 0.02, 0.5)
+    drive = build_node(a, None, False).drive.core
+    sig = drive.advance(2000)       # disabled, at rest: the feedback is the sensor
+    y = sig["position"]
+    assert np.std(y) > 0.005                           # noisy feedback
+    q = y / 0.02
+    assert np.allclose(q, np.round(q), atol=1e-9)      # on the encoder grid
+    args = build_parser().parse_args(["--node", "5", "--noise-std", "-1"])
+    with pytest.raises(ConfigError):
+        build_node(config_from_args(args).nodes[0], None, False)
