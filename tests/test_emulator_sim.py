@@ -387,3 +387,38 @@ def test_fast_path_equals_per_sample_path(chunks, limit, target, kpz_scale, nois
                                     for c in chunks]))
     scale = max(1.0, float(np.max(np.abs(outs[1]))))
     assert np.max(np.abs(outs[0] - outs[1])) < 1e-9 * scale
+
+
+@pytest.mark.parametrize("structure", ["pid", "lpp"])
+def test_enable_away_from_zero_is_bumpless(structure):
+    """Re-enabling an arm left at 0.5 rad: the first commands are ~0 (no kick), where a
+    zeroed controller memory would give -Kp x0 (alpha + Kd beta / T) for the PID."""
+    from tuner.design.lpp import design_digital_pid
+
+    model = get_model("arm")
+    if structure == "pid":
+        d = design_digital_pid(get_model("arm-onemass"), -200.0)
+        params = {"Kp": d.Kp, "Ki": d.Ki, "Kd": d.Kd, "alpha": d.alpha, "beta": d.beta}
+    else:
+        # a slow LPP set on the one-mass model is stable on the arm too
+        from tuner.design.lpp import design_lens
+        from tuner.design.pzc import digital_pzc
+        lens = design_lens(get_model("arm-onemass"), 0.05)
+        z = digital_pzc(lens)
+        params = {"Kpz": lens.Kpz, "az": lens.az, "bz": lens.bz, "cz": lens.cz,
+                  "dz": z.dz, "ez": z.ez}
+    drive = ServoDrive(DriveConfig(plant="arm", structure=structure, params=params))
+    drive.enable()
+    drive.start_move(0.5, 5.0, 100.0)
+    drive.advance(int(2.0 / model.Ts))
+    x0 = drive.position_actual
+    assert abs(x0 - 0.5) < 1e-3
+    drive.disable()
+    drive.enable()
+    u = drive.advance(20)["command"]
+    # the arm still creeps a little after the move: the loop answers that, nothing more
+    gain = abs(params.get("Kp", params.get("Kpz")))
+    assert np.max(np.abs(u)) < 1e-3 * gain * abs(x0)
+    if structure == "pid":
+        kick = params["Kp"] * x0 * (params["alpha"] + params["Kd"] * params["beta"] / model.Ts)
+        assert kick > 10.0           # what a zeroed memory would have commanded

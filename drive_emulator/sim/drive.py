@@ -408,7 +408,8 @@ class ServoDrive:
             self.disable()
 
     def enable(self) -> None:
-        """Close the loop: controller state reset, reference held at the actual position.
+        """Close the loop bumplessly: reference held at the actual position, controller state
+        that of a loop at rest there (zero command), see :meth:`_bumpless_state`.
 
         Raises
         ------
@@ -420,12 +421,33 @@ class ServoDrive:
         self._swap()
         if self.active_params is None and self._staged is None:
             raise ConfigError("cannot enable: no controller parameter set applied")
-        self._xc = np.zeros(self._real.n_states)
+        self._xc = self._bumpless_state(self._real, self._last["position"])
         if self._ctrl is not None and not isinstance(self._ctrl, LinearRealization) and \
                 hasattr(self._ctrl, "reset"):
             self._ctrl.reset()
         self._enabled = True
         self._set_traj(Hold(self._last["position"]), event=False)
+
+    @staticmethod
+    def _bumpless_state(real: LinearRealization, x0: float) -> np.ndarray:
+        """Controller state of a loop at rest at r = y = x0 with zero output.
+
+        Enabling at a position x0 != 0 with zeroed controller memory kicks the plant
+        (a 2DOF PID gives u = -Kp x0 (alpha + Kd beta / T) in the first sample). A drive
+        enables bumplessly: the state solves (I - Ac) xc = Bc w, Cc xc = -Dc w for
+        w = [x0, x0, 0] (least squares: the integrator makes I - Ac singular). Zero state
+        when that system has no exact solution or x0 = 0.
+        """
+        n = real.n_states
+        if n == 0 or x0 == 0.0 or not math.isfinite(x0):
+            return np.zeros(n)
+        w = np.array([x0, x0, 0.0])
+        M = np.vstack([np.eye(n) - real.Ac, real.Cc[None, :]])
+        b = np.concatenate([real.Bc @ w, [-(real.Dc @ w)]])
+        xc, *_ = np.linalg.lstsq(M, b, rcond=None)
+        if not np.allclose(M @ xc, b, rtol=0.0, atol=1e-9 * abs(x0) * max(1.0, np.abs(M).max())):
+            return np.zeros(n)
+        return xc
 
     def disable(self) -> None:
         """Open the loop: command 0 (pending commands in the delay line dropped)."""
