@@ -216,6 +216,17 @@ STATE_BITS: Mapping[State402, int] = {
 }
 
 
+def state_from_statusword(sw: int) -> State402 | None:
+    """The CiA 402 state a statusword shows (masks 0x4F / 0x6F of the profile), or None
+    for a bit pattern that encodes no state. The one decoder of both sides."""
+    for st, bits in STATE_BITS.items():
+        mask = 0x4F if st in (State402.NOT_READY_TO_SWITCH_ON, State402.SWITCH_ON_DISABLED,
+                              State402.FAULT, State402.FAULT_REACTION_ACTIVE) else 0x6F
+        if sw & mask == bits & mask:
+            return st
+    return None
+
+
 class ModeOfOperation(enum.IntEnum):
     """0x6060 / 0x6061 values this drive supports (and NO_MODE)."""
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from typing import Mapping
 
-from protocol.od import STATE_BITS, Command402, State402, Statusword
+from protocol.od import STATE_BITS, Command402, State402, Statusword, state_from_statusword
 
 S, C = State402, Command402
 
@@ -91,16 +91,6 @@ def step(state: State402, command: Command402 | None, quick_stop_option: int = 2
 def state_bits(state: State402) -> int:
     """Statusword bits 0-6 for ``state`` (with bit 4 voltage enabled where powered)."""
     return STATE_BITS[state]
-
-
-def state_from_statusword(sw: int) -> State402 | None:
-    """Inverse of :func:`state_bits` per the CiA 402 masks (0x4F / 0x6F)."""
-    for st, bits in STATE_BITS.items():
-        mask = 0x4F if st in (S.NOT_READY_TO_SWITCH_ON, S.SWITCH_ON_DISABLED, S.FAULT,
-                              S.FAULT_REACTION_ACTIVE) else 0x6F
-        if sw & mask == bits & mask:
-            return st
-    return None
 
 
 __all__ = ["TRANSITIONS", "ENABLED_STATES", "decode_command", "step", "state_bits",

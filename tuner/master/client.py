@@ -35,7 +35,7 @@ from protocol.codecs import RecorderData
 from protocol.errors import ConfigError, ProtocolError, ServotwinTimeoutError
 from protocol.od import (
     OD, SAVE_SIGNATURE, Controlword, DataType, ModeOfOperation, NmtState, RecorderState,
-    SdoAbort, State402, Statusword, decode_value, encode_value,
+    SdoAbort, State402, Statusword, decode_value, encode_value, state_from_statusword,
 )
 from protocol.plant import PlantModel
 
@@ -585,21 +585,8 @@ class DriveClient:
 
 
 def decode_state(sw: int) -> State402:
-    """CiA 402 state from a statusword (masks 0x4F / 0x6F of the profile)."""
-    if sw & 0x4F == 0x00:
-        return State402.NOT_READY_TO_SWITCH_ON
-    if sw & 0x4F == 0x40:
-        return State402.SWITCH_ON_DISABLED
-    if sw & 0x6F == 0x21:
-        return State402.READY_TO_SWITCH_ON
-    if sw & 0x6F == 0x23:
-        return State402.SWITCHED_ON
-    if sw & 0x6F == 0x27:
-        return State402.OPERATION_ENABLED
-    if sw & 0x6F == 0x07:
-        return State402.QUICK_STOP_ACTIVE
-    if sw & 0x4F == 0x0F:
-        return State402.FAULT_REACTION_ACTIVE
-    if sw & 0x4F == 0x08:
-        return State402.FAULT
-    raise ProtocolError(f"statusword 0x{sw:04X} encodes no CiA 402 state")
+    """CiA 402 state from a statusword; ProtocolError for a pattern that is no state."""
+    st = state_from_statusword(sw)
+    if st is None:
+        raise ProtocolError(f"statusword 0x{sw:04X} encodes no CiA 402 state")
+    return st

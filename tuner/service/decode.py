@@ -33,7 +33,7 @@ from protocol.errors import ConfigError
 from protocol.keys import drive_id
 from protocol.od import (
     OD, DataType, EmcyCode, ErrorRegister, FunctionCode, NmtState, ObjectDictionary,
-    State402, decode_value, type_size,
+    State402, decode_value, state_from_statusword, type_size,
 )
 from protocol.schemas import DriveEvent, DriveState
 from tuner.service.telemetry import Sample
@@ -53,16 +53,6 @@ MODE_DISPLAY = (0x6061, 0)
 TORQUE_OBJECTS = ((0x6074, 0), (0x6077, 0), (0x6071, 0))
 #: statusword (mask, value) -> CiA 402 state (the statusword table of CiA 402;
 #: protocol.od.STATE_BITS are the values this drive sets)
-_STATE_MASKS: tuple[tuple[int, int, State402], ...] = (
-    (0x4F, 0x00, State402.NOT_READY_TO_SWITCH_ON),
-    (0x4F, 0x40, State402.SWITCH_ON_DISABLED),
-    (0x6F, 0x21, State402.READY_TO_SWITCH_ON),
-    (0x6F, 0x23, State402.SWITCHED_ON),
-    (0x6F, 0x27, State402.OPERATION_ENABLED),
-    (0x6F, 0x07, State402.QUICK_STOP_ACTIVE),
-    (0x4F, 0x0F, State402.FAULT_REACTION_ACTIVE),
-    (0x4F, 0x08, State402.FAULT),
-)
 NMT_NAMES: Mapping[int, str] = {NmtState.INITIALISING: "INITIALISING",
                                 NmtState.STOPPED: "STOPPED",
                                 NmtState.OPERATIONAL: "OPERATIONAL",
@@ -101,10 +91,7 @@ def classify(can_id: int) -> tuple[str, int]:
 
 def state402(statusword: int) -> State402:
     """The CiA 402 state a statusword shows."""
-    for mask, value, state in _STATE_MASKS:
-        if statusword & mask == value:
-            return state
-    return State402.NOT_READY_TO_SWITCH_ON
+    return state_from_statusword(statusword) or State402.NOT_READY_TO_SWITCH_ON
 
 
 def state402_name(state: State402) -> str:
