@@ -37,6 +37,7 @@ from protocol.plant import PlantModel
 from tuner.design.cdm import (DEFAULT_GAMMA, check_gamma, check_tau, cdm_unit_poles,
                               sort_poles)
 from tuner.design.discrete import DiscretePlant, zoh
+from tuner.design.poly import as_poly
 
 
 # ----------------------------------------------------------------------------- helpers
@@ -59,19 +60,6 @@ def real_poly(roots: Sequence[complex] | np.ndarray) -> np.ndarray:
         raise DesignError(f"assigned poles (={r!r}) must be real or come in "
                           "complex-conjugate pairs")
     return np.array([v.real for v in c])
-
-
-def _as_poly(name: str, c: Sequence[float] | np.ndarray) -> np.ndarray:
-    try:
-        a = np.atleast_1d(np.asarray(c, dtype=float))
-    except (TypeError, ValueError) as err:
-        raise ConfigError(f"{name} (={c!r}) must be a list of real coefficients") from err
-    if a.ndim != 1 or a.size == 0 or not np.all(np.isfinite(a)):
-        raise ConfigError(f"{name} (={c!r}) must be a non-empty list of finite coefficients")
-    a = np.trim_zeros(a, "f")
-    if a.size == 0:
-        raise ConfigError(f"{name} (={c!r}) must not be the zero polynomial")
-    return a
 
 
 def _check_degree(name: str, v: int) -> int:
@@ -223,8 +211,8 @@ def lpp_structure(fixed_num: Sequence[float] | np.ndarray,
         deg n + deg beta > deg d + deg alpha (the loop would not be causal), or the
         structure has at least as many assigned poles as closed-loop poles.
     """
-    n = _as_poly("fixed_num", fixed_num)
-    d = _as_poly("fixed_den", fixed_den)
+    n = as_poly("fixed_num", fixed_num)
+    d = as_poly("fixed_den", fixed_den)
     na, nb = _check_degree("n_alpha", n_alpha), _check_degree("n_beta", n_beta)
     dn, dd = n.size - 1, d.size - 1
     if dn + nb > dd + na:

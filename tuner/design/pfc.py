@@ -35,6 +35,7 @@ from typing import Sequence
 import numpy as np
 
 from protocol.errors import ConfigError, DesignError, UnknownNameError
+from tuner.design.poly import as_poly
 
 __all__ = [
     "PAPER_FREQS_HZ", "paper_desired_model", "paper_initial_pfc", "InitialPFCError",
@@ -103,23 +104,10 @@ def _polyadd_asc(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return out
 
 
-def _check_poly(name: str, p: Sequence[float]) -> np.ndarray:
-    try:
-        arr = np.atleast_1d(np.asarray(p, dtype=float))
-    except (TypeError, ValueError) as err:
-        raise ConfigError(f"{name} (={p!r}) must be a list of numbers") from err
-    if arr.ndim != 1 or arr.size == 0 or not np.all(np.isfinite(arr)):
-        raise ConfigError(f"{name} (={p!r}) must be a non-empty list of finite numbers")
-    arr = np.trim_zeros(arr, "f")
-    if arr.size == 0:
-        raise ConfigError(f"{name} (={p!r}) must not be the zero polynomial")
-    return arr
-
-
 def _check_tf(name: str, num: Sequence[float], den: Sequence[float]
               ) -> tuple[np.ndarray, np.ndarray]:
-    n = _check_poly(f"{name} num", num)
-    d = _check_poly(f"{name} den", den)
+    n = as_poly(f"{name} num", num)
+    d = as_poly(f"{name} den", den)
     if n.size > d.size:
         raise ConfigError(f"{name}: num degree {n.size - 1} exceeds den degree "
                           f"{d.size - 1}; it must be proper")
@@ -903,7 +891,7 @@ class PFCDesigner:
         if gp[1].size - gp[0].size < 1:
             raise ConfigError(f"Gp relative degree (={gp[1].size - gp[0].size}) must be "
                               ">= 1 for a PFC of relative degree 1 to give Ga relative degree 1")
-        dd = _check_poly("d", gf0[1] if d is None else d)
+        dd = as_poly("d", gf0[1] if d is None else d)
         if dd.size - 1 != n:
             raise ConfigError(f"d degree (={dd.size - 1}) must equal the PFC order n (={n})")
         if not _hurwitz(dd)[0]:
