@@ -66,6 +66,14 @@ def register(subparsers: Any, group: str) -> None:
                    help="verify: relative RMS measured vs predicted (default 0.2)")
     p.add_argument("--ident-samples", type=int, default=8192,
                    help="identification record [samples] (default 8192)")
+    p.add_argument("--sac-amplitude", type=float, default=1.0,
+                   help="pfc-sac: square wave amplitude [plant unit] (default 1)")
+    p.add_argument("--sac-half-period", type=float, default=25.0,
+                   help="pfc-sac: square wave half period [s] (default 25, Sec. 5.4)")
+    p.add_argument("--sac-half-periods", type=int, default=2,
+                   help="pfc-sac: half periods per run (default 2)")
+    p.add_argument("--max-steady-state-error", type=float, default=0.05,
+                   help="pfc-sac verify: |theta_1 - command| / amplitude (default 0.05)")
     p.add_argument("--no-store", action="store_true", help="do not store (0x1010) when "
                    "accepted")
     p.add_argument("--no-baseline", action="store_true",
@@ -109,7 +117,11 @@ def options_from_args(args: argparse.Namespace) -> Any:
     return CommissionOptions(method=args.method, model=model, tau=args.tau,
                              radius=args.radius, pole=args.pole, verify=verify,
                              store=not args.no_store, baseline=not args.no_baseline,
-                             ident_samples=args.ident_samples)
+                             ident_samples=args.ident_samples,
+                             sac_amplitude=args.sac_amplitude,
+                             sac_half_period_s=args.sac_half_period,
+                             sac_half_periods=args.sac_half_periods,
+                             sac_max_steady_state_error=args.max_steady_state_error)
 
 
 def human(d: dict[str, Any]) -> str:
@@ -133,6 +145,17 @@ def human(d: dict[str, Any]) -> str:
                          f"{pm['overshoot_pct']:.3f}), settling {mm['settling_time'] * 1e3:.2f}"
                          f" ms, residual vibration {mm['residual_vibration']:.3g}, "
                          f"prediction error {m['prediction_error']:.2g}")
+    ps = d.get("predicted_square")
+    if ps:
+        lines.append(f"  PFC fitting rate {ps.get('fit_percent', float('nan')):.2f} %, "
+                     f"offset ratio Gp(0)/Ga(0) {ps['offset_ratio']:.4f}, predicted y_p/r "
+                     f"{ps['steady_state_ratio']:.4f}")
+    for key in ("square_before", "square_after"):
+        m = d.get(key)
+        if m:
+            lines.append(f"  {key[7:]:6s}: vibratory u_p rms {m['vibratory_rms']:.4g} (band "
+                         f"{m['w_band']:.3f} rad/s), max steady-state error "
+                         f"{m['max_steady_state_error'] * 100:.2f} %")
     for c in d.get("checks", []):
         lines.append(f"  [{'ok' if c['passed'] else 'FAIL'}] {c['text']}")
     for s in d.get("steps", []):

@@ -7,11 +7,15 @@
    the boot-up/heartbeat monitor is armed; the SYNC producer maps its handshake TPDO;
 2. model -- ``declared``, ``identify`` (the drive's multisine at the torque command,
    recorder, block upload, H1/instrument FRF, rational fit) or a given PlantModel;
-3. design -- LPP + PZC (tau automatic from the radius) or 2DOF PID + PZC;
-4. predict -- the designed (and the previous) loop on the model, same move;
+3. design -- LPP + PZC (tau automatic from the radius), 2DOF PID + PZC, or PFC (descriptor
+   method) + SAC with the steady-state offset compensated (:mod:`tuner.master.sac_step`);
+4. predict -- the designed (and the previous) loop on the model, same move (PFC/SAC: the
+   steady-state ratio y_p/r, fitting rate and offset ratio of the design);
 5. write -- staged set 0x2106, read back, commit 0x2102, id + CRC read back; an abort
    stops with the drive's reason (the active set is unchanged: commit is the switch);
-6. verify -- enable (CiA 402), the same move, record, compare with the prediction;
+6. verify -- enable (CiA 402), the same move, record, compare with the prediction
+   (PFC/SAC: the Sec. 5.4 square wave in CSP, vibratory input u_p and steady-state
+   error of theta_1, against the baseline run with the previous set);
 7. accept -> store 0x1010; reject -> commit the previous set back and say why;
 8. the :class:`CommissionResult` (``to_dict()`` for JSON; arrays for the report).
 
@@ -43,6 +47,9 @@ from tuner.master.client import (DriveAbortError, DriveClient, DriveRebootedErro
 from tuner.master.design_step import (METHODS, STRUCTURE_OF, Check, Design, MoveMetrics,
                                       MoveSpec, design_lpp_pzc, design_pid_pzc,
                                       move_metrics, predict, prediction_error, verdict)
+from tuner.master.sac_step import (SquareMetrics, check_sac_override, design_pfc_sac,
+                                   predict_pfc_sac, sac_verdict, square_metrics,
+                                   square_wave, vibration_band, zero_antiresonance)
 from tuner.master.sync import SyncProducer
 
 Progress = Callable[[str, str], None]
@@ -56,10 +63,11 @@ class CommissionOptions:
     Parameters
     ----------
     method : str, optional
-        ``lpp-pzc``, ``pid-pzc`` (``pfc-sac`` is not available yet); default from the
-        drive's controller structure.
+        ``lpp-pzc``, ``pid-pzc`` or ``pfc-sac``; default from the drive's controller
+        structure.
     model : str or PlantModel
-        ``"declared"``, ``"identify"`` or a model (e.g. read from a file).
+        ``"declared"``, ``"identify"`` or a model (e.g. read from a file); ``pfc-sac``
+        takes ``declared`` or a model only.
     tau : float, optional
         LPP tau [s]; default the smallest tau for ``radius``.
     radius : float
@@ -89,6 +97,24 @@ class CommissionOptions:
     sdo_timeout, retries, sync_timeout : float, int, float
         Transport: SDO response timeout [s], whole-transfer retries, SYNC handshake
         timeout [s].
+    sac_amplitude : float
+        PFC/SAC square wave amplitude (+/-) [plant output unit, rad for the paddle].
+    sac_half_period_s : float
+        Half period of the square wave [s] (Sec. 5.4: 25).
+    sac_half_periods : int
+        Half periods per run (the run then returns to 0 and rests for one more).
+    sac_decimation : int
+        Recorder decimation of u_p / theta_1 [servo samples].
+    sac_max_steady_state_error : float
+        Verify: |theta_1 - command| / amplitude at the end of each half period, (0, 1].
+    pfc_desired, pfc_initial : (num, den), optional
+        Desired model Gr and initial PFC Gf0 of the PFC design (default Eq. 44, Eq. 45).
+    sac_compensate_offset : bool
+        Scale the SAC reference so that y_p settles on the command (PFC.md).
+    sac_band : str
+        Centre of the vibratory-input band: ``"measured"`` (the u_p spectral peak of the
+        baseline run within 0.5-2x the declared anti-resonance; the declared one when no
+        baseline runs) or ``"declared"`` (the declared model's anti-resonance).
     """
 
     method: str | None = None
@@ -109,6 +135,15 @@ class CommissionOptions:
     sdo_timeout: float = 0.3
     retries: int = 4
     sync_timeout: float = 0.25
+    sac_amplitude: float = 1.0
+    sac_half_period_s: float = 25.0
+    sac_half_periods: int = 2
+    sac_decimation: int = 5
+    sac_max_steady_state_error: float = 0.05
+    pfc_desired: tuple[Any, Any] | None = None
+    pfc_initial: tuple[Any, Any] | None = None
+    sac_compensate_offset: bool = True
+    sac_band: str = "measured"
 
     def __post_init__(self) -> None:
         if self.method is not None and self.method not in METHODS:
@@ -126,6 +161,26 @@ class CommissionOptions:
                 or not 256 <= self.ident_samples <= 200000:
             raise ConfigError(f"ident_samples (={self.ident_samples!r}) must be in "
                               "[256, 200000] (the recorder's 0x2200:2 range)")
+        if self.method == "pfc-sac" and self.model == "identify":
+            raise ConfigError("model 'identify' is not supported by method 'pfc-sac' "
+                              "(the PD-closed paddle is not identified): use 'declared' or "
+                              "a plant model file")
+        square_wave(self.sac_amplitude, self.sac_half_periods)      # ConfigError
+        if not (isinstance(self.sac_half_period_s, (int, float))
+                and math.isfinite(self.sac_half_period_s)
+                and 1.0 <= self.sac_half_period_s <= 1000.0):
+            raise ConfigError(f"sac_half_period_s (={self.sac_half_period_s!r}) must be in "
+                              "[1, 1000] s")
+        if isinstance(self.sac_decimation, bool) or not isinstance(self.sac_decimation, int) \
+                or not 1 <= self.sac_decimation <= 1000:
+            raise ConfigError(f"sac_decimation (={self.sac_decimation!r}) must be an "
+                              "integer in [1, 1000]")
+        if self.sac_band not in ("measured", "declared"):
+            raise ConfigError(f"sac_band (={self.sac_band!r}) must be 'measured' or "
+                              "'declared'")
+        e = self.sac_max_steady_state_error
+        if not (isinstance(e, (int, float)) and math.isfinite(e) and 0 < e <= 1):
+            raise ConfigError(f"sac_max_steady_state_error (={e!r}) must be in (0, 1]")
 
 
 def options_from_request(req: TuneRequest) -> CommissionOptions:
@@ -142,6 +197,8 @@ def default_thresholds(method: str) -> VerifyThresholds:
     """Verification limits per method (lens: <= 1 % overshoot; arm: <= 10 %)."""
     if method == "pid-pzc":
         return VerifyThresholds(max_overshoot_pct=10.0, max_prediction_error=0.2)
+    if method == "pfc-sac":          # square wave: vibratory input not worse than before
+        return VerifyThresholds(max_overshoot_pct=100.0, min_vibration_ratio=1.0)
     return VerifyThresholds(max_overshoot_pct=1.0, max_prediction_error=0.2)
 
 
@@ -210,6 +267,35 @@ class MoveRecord:
 
 
 @dataclass(frozen=True, eq=False)
+class SquareRun:
+    """A PFC/SAC square-wave run on the drive (CSP, lockstep SYNC) and its figures.
+
+    Attributes
+    ----------
+    label : str
+        ``before`` (previous set) or ``after`` (new set).
+    t : numpy.ndarray
+        Time from the first command [s] (recorder samples, decimated).
+    r : numpy.ndarray
+        Commanded position [unit] at each sample (what was written to 0x607A).
+    u_p, theta_1 : numpy.ndarray
+        Recorded SAC output (ahead of the minor PD loop) [input unit] and paddle angle
+        [unit].
+    commands : tuple of float
+        The square wave's levels [unit].
+    metrics : SquareMetrics
+    """
+
+    label: str
+    t: np.ndarray
+    r: np.ndarray
+    u_p: np.ndarray
+    theta_1: np.ndarray
+    commands: tuple[float, ...]
+    metrics: SquareMetrics
+
+
+@dataclass(frozen=True, eq=False)
 class CommissionResult:
     """Everything :func:`commission` found and did."""
 
@@ -237,6 +323,9 @@ class CommissionResult:
     checks: tuple[Check, ...]
     steps: tuple[StepRecord, ...]
     stats: Mapping[str, Any]
+    square_before: SquareRun | None = None     # pfc-sac baseline run
+    square_after: SquareRun | None = None      # pfc-sac verification run
+    predicted_square: Mapping[str, float] | None = None
 
     @property
     def accepted(self) -> bool:
@@ -255,6 +344,12 @@ class CommissionResult:
                 return None
             return {"metrics": asdict(m.metrics), "predicted": asdict(m.predicted_metrics),
                     "prediction_error": m.prediction_error}
+
+        def sq(m: SquareRun | None) -> Any:
+            if m is None:
+                return None
+            return {"commands": list(m.commands), **asdict(m.metrics),
+                    "steady_state_errors": list(m.metrics.steady_state_errors)}
 
         fit = None
         if self.fit is not None:
@@ -282,7 +377,11 @@ class CommissionResult:
                 "predicted_before": None if self.predicted_before is None
                 else asdict(self.predicted_before),
                 "checks": [asdict(c) for c in self.checks],
-                "steps": [asdict(s) for s in self.steps], "stats": dict(self.stats)}
+                "steps": [asdict(s) for s in self.steps], "stats": dict(self.stats),
+                "square_before": sq(self.square_before),
+                "square_after": sq(self.square_after),
+                "predicted_square": None if self.predicted_square is None
+                else dict(self.predicted_square)}
 
 
 # ------------------------------------------------------------------ the session
@@ -303,7 +402,8 @@ class _Session:
             model_source=opts.model if isinstance(opts.model, str) else "file",
             identity=None, loop=None, declared=None, model=None, plan=None, frf=None,
             fit=None, design=None, previous=None, committed=None, active=None, before=None,
-            after=None, predicted_after=None, predicted_before=None, checks=())
+            after=None, predicted_after=None, predicted_before=None, checks=(),
+            square_before=None, square_after=None, predicted_square=None)
 
     # -------------------------------------------------------------- helpers
     def step(self, name: str, fn: Callable[[], Mapping[str, Any] | None]) -> None:
@@ -358,14 +458,15 @@ class _Session:
         if STRUCTURE_OF[method] != loop.structure:
             raise ConfigError(f"method {method!r} designs a {STRUCTURE_OF[method]!r} set but "
                               f"drive {c.node_id} runs {loop.structure!r}")
-        if method == "pfc-sac":
-            raise ConfigError("method 'pfc-sac' is not available in commissioning yet "
-                              "(use lpp-pzc or pid-pzc)")
+        if method == "pfc-sac" and self.opts.model == "identify":
+            raise ConfigError("model 'identify' is not supported by method 'pfc-sac' "
+                              "(the PD-closed paddle is not identified): use 'declared' or "
+                              "a plant model file")
         self.method = method
         self.r["method"] = method
         self.verify_th = self.opts.verify or default_thresholds(method)
         self.move = self.opts.move or default_move(method, loop.Ts)
-        rest, self.hold_s = _default_settle(method)
+        rest, self.hold_s = (0.1, 0.0) if method == "pfc-sac" else _default_settle(method)
         self.settle_s = self.opts.settle_s if self.opts.settle_s is not None else rest
         hb_ms = int(c.read(0x1017))
         if hb_ms:                                    # 3 missed heartbeats = lost
@@ -477,6 +578,8 @@ class _Session:
 
     def design_step(self) -> Mapping[str, Any]:
         model: PlantModel = self.r["model"]
+        if self.method == "pfc-sac":
+            return self.design_sac()
         if self.opts.params is not None:
             loop: LoopConfig = self.r["loop"]
             params = {k: float(v) for k, v in self.opts.params.items()}
@@ -492,7 +595,96 @@ class _Session:
                 **{k: d.info[k] for k in ("tau", "gain_margin_db", "phase_margin_deg")
                    if k in d.info}}
 
+    def design_sac(self) -> Mapping[str, Any]:
+        model: PlantModel = self.r["model"]
+        loop: LoopConfig = self.r["loop"]
+        declared: PlantModel | None = self.r["declared"]
+        # the vibratory band: the declared model's anti-resonance (else the model's)
+        self.w_model = zero_antiresonance(declared if declared is not None else model)
+        self.w_band = self.w_model
+        self.band_source = "declared" if declared is not None else "model"
+        if self.opts.params is not None:
+            d = Design("pfc-sac", "sac", check_sac_override(self.opts.params),
+                       {"override": True}, np.zeros(0, complex), np.zeros(0, complex))
+        else:
+            d = design_pfc_sac(model, self.opts.pfc_desired, self.opts.pfc_initial,
+                               self.opts.sac_compensate_offset)
+        d.values(loop.param_names)                  # ConfigError: names do not match
+        self.r["design"] = d
+        keys = ("pfc_num", "pfc_den", "pfc_status", "pfc_iterations", "fit_percent",
+                "offset_ratio", "ref_scale", "aspr_holds")
+        return {**{k: d.info[k] for k in keys if k in d.info},
+                "w_antiresonance": self.w_model}
+
+    def predict_sac(self) -> Mapping[str, Any]:
+        model: PlantModel = self.r["model"]
+        d: Design = self.r["design"]
+        pred = predict_pfc_sac(model, d.params)
+        for k in ("fit_percent", "offset_ratio"):
+            if k in d.info:
+                pred[k] = float(d.info[k])
+        self.r["predicted_square"] = pred
+        return dict(pred)
+
+    def run_square(self, label: str) -> SquareRun:
+        """The Sec. 5.4 square wave with the active set: CSP, lockstep SYNC; u_p and
+        theta_1 recorded (decimated) from the first command; then back to 0, rest there
+        one half period, disable."""
+        c, o = self.client, self.opts
+        loop: LoopConfig = self.r["loop"]
+        assert self.sync is not None
+        inc = loop.increments_per_unit
+        cmds = square_wave(o.sac_amplitude, o.sac_half_periods)
+        Ts_rec = loop.Ts * o.sac_decimation
+        per = int(round(o.sac_half_period_s / Ts_rec))
+        n = per * len(cmds)
+        if not 256 <= n <= 200000:
+            raise ConfigError(f"square wave of {n} recorder samples (half period "
+                              f"{o.sac_half_period_s:g} s, decimation {o.sac_decimation}) "
+                              "is outside the recorder's [256, 200000]")
+        half_cycles = self.cycles(o.sac_half_period_s)
+        for v in cmds:
+            if abs(v * inc) >= 2 ** 31:
+                raise ConfigError(f"square-wave level {v:g} does not fit INTEGER32 "
+                                  f"increments ({inc:g} per unit)")
+        if c.state402() is not State402.OPERATION_ENABLED:
+            self.settle(f"{label} square wave")
+        c.recorder_configure(("u_p", "theta_1"), n, o.sac_decimation,
+                             int(RecorderTrigger.NOW))
+        c.write(0x607A, 0, int(round(cmds[0] * inc)))
+        c.recorder_arm()
+        c.enable(ModeOfOperation.CYCLIC_SYNC_POSITION)
+        for k, v in enumerate(cmds):
+            if k:
+                c.write(0x607A, 0, int(round(v * inc)))
+            self.sync.advance(half_cycles, f"{label} square wave")
+        for _ in range(50):
+            if c.recorder_state() is RecorderState.DONE:
+                break
+            self.sync.advance(self.cycles(0.05), f"{label} square wave")
+        else:
+            raise ProtocolError(f"drive {c.node_id}: recorder not done after the "
+                                f"{label} square wave")
+        st = c.state402()
+        c.write(0x607A, 0, 0)                        # back to the start, rest there
+        self.sync.advance(half_cycles, f"{label} return")
+        c.disable()
+        if st is not State402.OPERATION_ENABLED:
+            raise ProtocolError(f"drive {c.node_id} left OPERATION ENABLED during the "
+                                f"{label} square wave (state {st.name})")
+        rec = c.recorder_upload()
+        u_p, th = rec.column("u_p")[:n], rec.column("theta_1")[:n]
+        t = np.arange(u_p.size) * rec.Ts
+        r = np.repeat(np.asarray(cmds, float), per)[:u_p.size]
+        if label == "before" and o.sac_band == "measured":
+            self.w_band = vibration_band(u_p, rec.Ts, self.w_model)
+            self.band_source = "measured (baseline u_p peak)"
+        m = square_metrics(rec.Ts, th, u_p, cmds, o.sac_half_period_s, self.w_band)
+        return SquareRun(label, t, r, u_p, th, cmds, m)
+
     def predict_step(self) -> Mapping[str, Any]:
+        if self.method == "pfc-sac":
+            return self.predict_sac()
         model: PlantModel = self.r["model"]
         d: Design = self.r["design"]
         r = self.move.reference(model.Ts)
@@ -581,6 +773,12 @@ class _Session:
     def baseline_step(self) -> Mapping[str, Any]:
         prev: ParamSet = self.r["previous"]
         loop: LoopConfig = self.r["loop"]
+        if self.method == "pfc-sac":
+            sq = self.run_square("before")
+            self.r["square_before"] = sq
+            return {"vibratory_rms": sq.metrics.vibratory_rms, "w_band": self.w_band,
+                    "band_source": self.band_source,
+                    "max_steady_state_error": sq.metrics.max_steady_state_error}
         m = self.run_move("before", dict(zip(loop.param_names, prev.values)))
         self.r["before"] = m
         return {"overshoot_pct": m.metrics.overshoot_pct,
@@ -599,6 +797,22 @@ class _Session:
 
     def verify_step(self) -> Mapping[str, Any]:
         d: Design = self.r["design"]
+        if self.method == "pfc-sac":
+            sq = self.run_square("after")
+            self.r["square_after"] = sq
+            before: SquareRun | None = self.r["square_before"]
+            checks = sac_verdict(sq.metrics, self.verify_th,
+                                 self.opts.sac_max_steady_state_error,
+                                 before.metrics if before is not None else None)
+            self.r["checks"] = checks
+            out = {"vibratory_rms": sq.metrics.vibratory_rms, "w_band": self.w_band,
+                   "w_antiresonance": self.w_model, "band_source": self.band_source,
+                   "max_steady_state_error": sq.metrics.max_steady_state_error,
+                   "passed": all(ch.passed for ch in checks)}
+            if before is not None:
+                out["vibration_ratio"] = before.metrics.vibratory_rms / max(
+                    sq.metrics.vibratory_rms, 1e-300)
+            return out
         m = self.run_move("after", d.params)
         self.r["after"] = m
         checks = verdict(m.metrics, m.prediction_error, self.verify_th,

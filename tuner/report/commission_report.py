@@ -77,6 +77,26 @@ def response_figure(res: Any, path: Path) -> Path | None:
                    "ms" if t[-1] < 0.2 else "s")
 
 
+def square_figure(res: Any, path: Path) -> Path | None:
+    """PFC/SAC square-wave runs: theta_1 with the command (top), u_p (bottom), before
+    (previous set) and after (new set)."""
+    runs = [m for m in (getattr(res, "square_before", None),
+                        getattr(res, "square_after", None)) if m is not None]
+    if not runs:
+        return None
+    n = min(m.t.size for m in runs)
+    top: dict[str, np.ndarray] = {"reference": runs[0].r[:n]}
+    bottom: dict[str, np.ndarray] = {}
+    for m in runs:
+        top[f"{m.label}: theta_1"] = m.theta_1[:n]
+        bottom[f"{m.label}: u_p (vibratory rms {m.metrics.vibratory_rms:.3g})"] = m.u_p[:n]
+    unit = res.declared.output_units[0] if res.declared is not None else ""
+    iu = res.declared.input_unit if res.declared is not None else ""
+    return _panels(path, runs[0].t[:n], top, bottom, f"theta_1 [{unit}]",
+                   f"SAC output u_p [{iu}]",
+                   f"Drive {res.node_id}: square wave in CSP ({res.method})", "s")
+
+
 def node_files(res: Any, out: Path) -> list[Path]:
     """The PNGs of one drive."""
     files: list[Path] = []
@@ -86,7 +106,7 @@ def node_files(res: Any, out: Path) -> list[Path]:
                                 title=f"Drive {nid}: measured FRF and fitted model",
                                 true_model=res.declared))
     d = res.design
-    if d is not None and d.poles.size:
+    if d is not None and d.poles.size and d.structure != "sac":
         zeros = {"reference zeros": d.zeros}
         if "pzc_zeros" in d.info and len(d.info["pzc_zeros"]):
             zeros["PZC zeros"] = np.asarray(d.info["pzc_zeros"])
@@ -94,6 +114,9 @@ def node_files(res: Any, out: Path) -> list[Path]:
                                     zeros, title=f"Drive {nid}: closed-loop poles and "
                                                  "reference zeros (z-plane)"))
     p = response_figure(res, out / f"node{nid}_response.png")
+    if p is not None:
+        files.append(p)
+    p = square_figure(res, out / f"node{nid}_square.png")
     if p is not None:
         files.append(p)
     return files
@@ -132,6 +155,22 @@ def summary_md(results: Sequence[Any]) -> str:
             if r.design.info.get("tau") is not None:
                 lines.append(f"- tau = {r.design.info['tau'] * 1e3:.4f} ms (radius "
                              f"{r.design.info.get('radius')})")
+            if r.design.structure == "sac" and "pfc_num" in r.design.info:
+                i = r.design.info
+                lines.append(f"- PFC num {[round(v, 5) for v in i['pfc_num']]}, den "
+                             f"{[round(v, 5) for v in i['pfc_den']]} ({i['pfc_status']}, "
+                             f"{i['pfc_iterations']} iterations), fitting rate "
+                             f"{i['fit_percent']:.2f} %, offset ratio Gp(0)/Ga(0) "
+                             f"{i['offset_ratio']:.4f}, reference scale {i['ref_scale']:.4f}")
+        ps = getattr(r, "predicted_square", None)
+        if ps:
+            lines.append(f"- predicted steady state y_p/r = {ps['steady_state_ratio']:.4f}")
+        for m in (getattr(r, "square_before", None), getattr(r, "square_after", None)):
+            if m is not None:
+                lines.append(f"- square wave {m.label}: vibratory u_p rms "
+                             f"{m.metrics.vibratory_rms:.4g} (band at {m.metrics.w_band:.3f} "
+                             f"rad/s), max steady-state error "
+                             f"{m.metrics.max_steady_state_error * 100:.2f} %")
         for c in r.checks:
             lines.append(f"- [{'ok' if c.passed else 'FAIL'}] {c.text}")
         if r.active is not None:
