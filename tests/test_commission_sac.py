@@ -10,6 +10,7 @@ import itertools
 import json
 
 import can
+import numpy as np
 import pytest
 
 from drive_emulator.node.device import DriveNode, NodeConfig
@@ -158,3 +159,51 @@ def test_pfc_sac_failed_verification_rolls_back(paddle):
     assert res.committed.crc32 != old.crc32
     assert res.active.crc32 == old.crc32 and res.active.values == old.values
     assert not res.stored and store.load() is None
+
+
+def test_pfc_sac_with_a_model_file_and_no_baseline(paddle, tmp_path):
+    from protocol.plant import PlantModel
+
+    net, _ = paddle()
+    path = tmp_path / "paddle.json"
+    path.write_text(DriveClient(net, NID).declared_model().to_json())
+    model = PlantModel.from_json(path.read_text())
+    res = commission(net, NID, CommissionOptions(method="pfc-sac", model=model,
+                                                 baseline=False, store=False,
+                                                 sac_half_period_s=10.0))
+    assert res.accepted, res.reason
+    assert res.model_source == "file" and res.square_before is None
+    assert [c.name for c in res.checks] == ["steady_state_error"]
+    # no baseline: the band is the declared anti-resonance (from the zeros)
+    assert res.square_after.metrics.w_band == pytest.approx(11.74, abs=0.01)
+    assert res.square_after.metrics.max_steady_state_error <= 0.05
+
+
+# ------------------------------------------------------------------ pure parts
+def test_sac_step_pure_parts():
+    from protocol.errors import DesignError
+    from protocol.plant import PlantModel
+    from tuner.master.sac_step import (square_metrics, square_wave, vibration_band,
+                                       zero_antiresonance)
+
+    Ts = 0.01
+    t = np.arange(6000) * Ts
+    u = 0.3 * np.sin(7.3 * t) + 0.05 * np.sin(3.0 * t)
+    assert vibration_band(u, Ts, 11.74) == pytest.approx(7.3, abs=0.16)
+    cmds = square_wave(1.0, 2)
+    assert cmds == (1.0, -1.0)
+    th = np.r_[np.full(3000, 0.9), np.full(3000, -1.02)]
+    m = square_metrics(Ts, th, u, cmds, 30.0, 7.3)
+    assert m.steady_state_errors == pytest.approx((0.1, 0.02))
+    assert m.vibratory_rms == pytest.approx(0.3 / np.sqrt(2), rel=0.05)
+    with pytest.raises(ConfigError, match="half periods"):
+        square_metrics(Ts, th[:5000], u[:5000], cmds, 30.0, 7.3)
+    with pytest.raises(ConfigError, match="amplitude"):
+        square_wave(float("inf"), 2)
+    one = PlantModel(name="no-zeros", Ts=Ts, num=(1.0,), den=(1.0, 1.0))
+    with pytest.raises(DesignError, match="complex zero pair"):
+        zero_antiresonance(one)
+    with pytest.raises(ConfigError, match="sac_half_period_s"):
+        CommissionOptions(method="pfc-sac", sac_half_period_s=0.0)
+    with pytest.raises(ConfigError, match="sac_band"):
+        CommissionOptions(method="pfc-sac", sac_band="guess")
