@@ -254,10 +254,14 @@ def test_commission_bad_options():
         CommissionOptions(method="magic")
 
 
-def test_pfc_sac_is_reported_unavailable(bench_factory):
+def test_method_for_another_structure_is_refused_before_writing(bench_factory):
+    """pfc-sac designs a "sac" set: a lens drive running "lpp" is refused at discovery,
+    with the active set untouched."""
     b = bench_factory([lens_node()])
-    res = commission(b.net, 5, CommissionOptions(method="pfc-sac"))
-    assert res.status == "failed" and "pfc-sac" in res.reason
+    before = DriveClient(b.net, 5).active_set()
+    res = commission(b.net, 5, CommissionOptions(method="pfc-sac", model="declared"))
+    assert res.status == "failed" and "pfc-sac" in res.reason and "lpp" in res.reason
+    assert res.committed is None and res.active.crc32 == before.crc32
 
 
 # ------------------------------------------------------------------ building blocks
