@@ -12,7 +12,7 @@
 #
 #   drives:
 #     network_mode: host
-#     command: [drive-emulator, --node, "5:lens", --node, "6:arm", --node, "7:paddle",
+#     command: [drive-emulator, --config, /etc/servotwin/drives.json,
 #               --interface, socketcan, --channel, vcan0, --mode, lockstep]
 #   tuner:
 #     network_mode: host
@@ -40,13 +40,14 @@ services:
     build: .
     image: servotwin:latest
     restart: unless-stopped
-    # lens (node 5), robot arm (6) and paddle (7) in one process, lockstep on SYNC;
-    # their 0x1010 stores persist in the volume
-    command: [drive-emulator,
-              --node, "5:lens", --node, "6:arm", --node, "7:paddle",
+    # lens (node 5, LPP), robot arm (6, 2DOF PID) and paddle (7, SAC with its minor PD
+    # loop) in one process, listed in deploy/drives.json; lockstep on SYNC; their 0x1010
+    # stores persist in the volume
+    command: [drive-emulator, --config, /etc/servotwin/drives.json,
               --interface, udp_multicast, --channel, "239.74.163.12", --port, "43114",
               --mode, lockstep, --store, "/home/servo/data/drive-{node}.json"]
     volumes:
+      - ./deploy/drives.json:/etc/servotwin/drives.json:ro
       - drive-store:/home/servo/data
     networks: [servo]
 

@@ -41,8 +41,12 @@ def test_compose_file_describes_the_deployment():
     assert "./deploy/zenoh:/etc/zenoh:ro" in z["volumes"]
     assert z["command"] == ["-c", "/etc/zenoh/router.json5"]
     d = SERVICES["drives"]["command"]
-    nodes = [d[i + 1] for i, c in enumerate(d) if c == "--node"]
-    assert [n.split(":")[1] for n in nodes] == ["lens", "arm", "paddle"]
+    assert "./deploy/drives.json:/etc/servotwin/drives.json:ro" in SERVICES["drives"]["volumes"]
+    assert d[d.index("--config") + 1] == "/etc/servotwin/drives.json"
+    nodes = json.loads((ROOT / "deploy" / "drives.json").read_text())["nodes"]
+    assert [(n["plant"], n["structure"]) for n in nodes] == [
+        ("lens", "lpp"), ("arm", "pid"), ("paddle", "sac")]
+    assert nodes[2]["minor_pd"] is True
     t = SERVICES["tuner"]["command"]
     for cmd in (d, t):
         assert cmd[cmd.index("--interface") + 1] == "udp_multicast"
@@ -99,7 +103,8 @@ def test_compose_services_run_locally_and_an_operator_tunes_the_lens(tmp_path):
     try:
         procs.append(start(localize(SERVICES["drives"]["command"], channel=group,
                                     port=udp_port,
-                                    store=tmp_path / "drive-{node}.json")))
+                                    store=tmp_path / "drive-{node}.json",
+                                    config=ROOT / "deploy" / "drives.json")))
         procs.append(start(localize(SERVICES["tuner"]["command"], channel=group,
                                     port=udp_port, connect=ep)))
         operator = zenoh.open(ZenohSettings(mode="client", connect=(ep,), listen=(),
