@@ -230,6 +230,35 @@ class VerifyThresholds:
 
 
 @dataclass(frozen=True)
+class SquareWave:
+    """The SAC verification reference (pfc-sac): +-amplitude, half_periods halves of
+    half_period_s each (Tanemura-Chida Sec. 5.4 uses 1 rad and 25 s)."""
+
+    amplitude: float = 1.0          # [plant output unit]
+    half_period_s: float = 25.0     # [s]
+    half_periods: int = 2
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, v: Any) -> "SquareWave":
+        if not isinstance(v, Mapping):
+            raise SchemaError("square", "must be an object")
+        _no_extra({f"square.{k}": x for k, x in v.items()},
+                  {f"square.{k}" for k in cls.__dataclass_fields__})
+        amp = _num(v, "amplitude", lo=0, required=False, default=cls.amplitude)
+        half = _num(v, "half_period_s", lo=0, hi=3600, required=False,
+                    default=cls.half_period_s)
+        if amp <= 0 or half <= 0:
+            bad = "amplitude" if amp <= 0 else "half_period_s"
+            raise SchemaError(f"square.{bad}", "must be > 0")
+        n = _num(v, "half_periods", lo=1, hi=100, required=False,
+                 default=cls.half_periods, integer=True)
+        return cls(amp, half, n)
+
+
+@dataclass(frozen=True)
 class TuneRequest:
     """A commissioning request (``tune`` queryable)."""
 
@@ -239,17 +268,21 @@ class TuneRequest:
     radius: float = 0.9                           # determined poles inside this radius
     verify: VerifyThresholds = field(default_factory=VerifyThresholds)
     store: bool = True                            # 0x1010 save when accepted
+    square: SquareWave | None = None              # pfc-sac verification reference
 
     def to_dict(self) -> dict[str, Any]:
-        return {"schema": TUNE_REQUEST, "method": self.method,
-                "model": self.model if isinstance(self.model, str) else dict(self.model),
-                "tau": self.tau, "radius": self.radius, "verify": self.verify.to_dict(),
-                "store": self.store}
+        d = {"schema": TUNE_REQUEST, "method": self.method,
+             "model": self.model if isinstance(self.model, str) else dict(self.model),
+             "tau": self.tau, "radius": self.radius, "verify": self.verify.to_dict(),
+             "store": self.store}
+        if self.square is not None:
+            d["square"] = self.square.to_dict()
+        return d
 
     @classmethod
     def from_dict(cls, d: Any) -> "TuneRequest":
         d = _obj(d, TUNE_REQUEST)
-        _no_extra(d, {"method", "model", "tau", "radius", "verify", "store"})
+        _no_extra(d, {"method", "model", "tau", "radius", "verify", "store", "square"})
         model = d.get("model", "declared")
         if isinstance(model, str):
             if model not in MODEL_SOURCES:
@@ -285,8 +318,10 @@ class TuneRequest:
         radius = _num(d, "radius", lo=0, hi=1, required=False, default=0.9)
         if radius <= 0:
             raise SchemaError("radius", f"(={radius!r}) must be in (0, 1]")
+        square = SquareWave.from_dict(d["square"]) if d.get("square") is not None else None
         return cls(method=_str(d, "method", METHODS, required=False, default="lpp-pzc"),
-                   model=model, tau=tau, radius=radius, verify=verify, store=store)
+                   model=model, tau=tau, radius=radius, verify=verify, store=store,
+                   square=square)
 
     @classmethod
     def decode(cls, payload: bytes | str) -> "TuneRequest":

@@ -53,6 +53,9 @@ def test_tune_request_defaults_and_round_trip():
     ({"verify": {"max_overshoot_pct": -1}}, "max_overshoot_pct"),
     ({"verify": {"bogus": 1}}, "verify.bogus"), ({"extra": 1}, "extra"),
     ({"model": {"name": "x"}}, "model"), ({"store": "yes"}, "store"),
+    ({"square": {"amplitude": 0}}, "square.amplitude"), ({"square": 3}, "square"),
+    ({"square": {"half_periods": 0}}, "half_periods"),
+    ({"square": {"period": 1}}, "square.period"),
 ])
 def test_tune_request_errors_name_the_field(body, field):
     with pytest.raises(SchemaError) as exc:
@@ -63,3 +66,16 @@ def test_tune_request_errors_name_the_field(body, field):
 def test_error_reply():
     d = json.loads(error_reply("tau: must be > 0", "tau"))
     assert d["field"] == "tau" and d["schema"] == "servotwin.error/1"
+
+
+def test_tune_request_square_wave_reaches_the_commissioning_options():
+    from tuner.master.commission import options_from_request
+
+    r = TuneRequest.from_dict({"schema": "servotwin.tune-request/1", "method": "pfc-sac",
+                               "square": {"amplitude": 0.5, "half_period_s": 10,
+                                          "half_periods": 4}})
+    assert TuneRequest.from_dict(json.loads(json.dumps(r.to_dict()))) == r
+    o = options_from_request(r)
+    assert (o.sac_amplitude, o.sac_half_period_s, o.sac_half_periods) == (0.5, 10.0, 4)
+    d = options_from_request(TuneRequest(method="pfc-sac"))
+    assert (d.sac_amplitude, d.sac_half_period_s, d.sac_half_periods) == (1.0, 25.0, 2)

@@ -1,4 +1,4 @@
-"""``tuner``: design, commissioning and the Zenoh service.
+"""tuner: design, commissioning and the Zenoh service.
 
 Errors raised on purpose (:class:`protocol.errors.ServotwinError`) end the command with
 one line naming the value and what is allowed, exit status 2; ``--debug`` shows the

@@ -186,11 +186,14 @@ class CommissionOptions:
 def options_from_request(req: TuneRequest) -> CommissionOptions:
     """The options of a Zenoh ``tune`` request (:class:`protocol.schemas.TuneRequest`):
     method, model (``declared`` / ``identify`` / an inline plant model), tau, radius,
-    verification thresholds and store."""
+    verification thresholds, store and the pfc-sac square wave."""
     model: str | PlantModel = req.model if isinstance(req.model, str) else \
         PlantModel.from_dict(req.model)
+    sq = {} if req.square is None else {
+        "sac_amplitude": req.square.amplitude, "sac_half_period_s": req.square.half_period_s,
+        "sac_half_periods": req.square.half_periods}
     return CommissionOptions(method=req.method, model=model, tau=req.tau,
-                             radius=req.radius, verify=req.verify, store=req.store)
+                             radius=req.radius, verify=req.verify, store=req.store, **sq)
 
 
 def default_thresholds(method: str) -> VerifyThresholds:
