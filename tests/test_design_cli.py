@@ -189,3 +189,6 @@ def test_full_demo_commissions_both_drives_over_can(capsys, tmp_path):
     assert vib[0] / vib[1] >= 5.0
     for name in ("commission.json", "node5_response.png", "node6_response.png"):
         assert (out / name).stat().st_size > 0
+    md = (out / "summary.md").read_text()       # both parts, each once
+    assert md.count("# servotwin commissioning report") == 1
+    assert md.count("Drive 5: accepted") == 1 and "stability bound" in md

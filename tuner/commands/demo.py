@@ -235,7 +235,6 @@ def run(args: argparse.Namespace) -> int:
     files = write_report(args.report, result, curves)
     out: dict[str, Any] = dict(result)
     if not args.design_only:
-        from tuner.report.commission_report import summary_md
         from tuner.report.commission_report import write_report as write_commission
 
         def progress(step: str, msg: str) -> None:
@@ -243,12 +242,10 @@ def run(args: argparse.Namespace) -> int:
                 print(f"  {step}: {msg}", file=sys.stderr, flush=True)
 
         results = commissioning(args.port, progress)
-        cfiles = write_commission(args.report, results)
+        # one summary.md: the commissioning report first, the design summary after it
+        design_md = (args.report / "summary.md").read_text()
+        cfiles = write_commission(args.report, results, extra_md=design_md)
         files += [p.name for p in cfiles if p.name != "summary.md"]
-        md = summary_md(results) + "\n" + (args.report / "summary.md").read_text()
-        md += "\n## Commissioning plots\n" + "\n".join(
-            f"![{p.name}]({p.name})" for p in cfiles if p.suffix == ".png") + "\n"
-        (args.report / "summary.md").write_text(md)
         out["commissioning"] = [r.to_dict() for r in results]
     if args.json:
         print(json.dumps(jsonable(out)))
