@@ -102,7 +102,7 @@ from drive_emulator.sim.kernel import (KernelFlags, LiftedLoop, build_kernel, cl
                                        zero_realization)
 from drive_emulator.sim.recorder import Recorder
 from protocol.catalog import PaddleParams
-from protocol.errors import ConfigError, require_finite
+from protocol.errors import ConfigError, require_finite, require_positive
 from protocol.plant import PlantModel
 
 __all__ = ["DriveConfig", "ServoDrive", "CycleResult"]
@@ -191,16 +191,6 @@ def _int_in(name: str, v: Any, lo: int, hi: int) -> int:
     return int(v)
 
 
-def _pos_float(name: str, v: Any) -> float:
-    try:
-        f = float(v)
-    except (TypeError, ValueError) as err:
-        raise ConfigError(f"{name} (={v!r}) must be a real number") from err
-    if not math.isfinite(f) or f <= 0.0:
-        raise ConfigError(f"{name} (={v!r}) must be finite and > 0")
-    return f
-
-
 class ServoDrive:
     """One emulated drive (see the module docstring for the whole API)."""
 
@@ -219,7 +209,7 @@ class ServoDrive:
             model = plant_model(cfg.plant, cfg.variant, cfg.overrides)
             nominal = cfg.nominal if cfg.nominal is not None else \
                 plant_model(cfg.plant, cfg.variant, {})
-        Ts = model.Ts if cfg.Ts is None else _pos_float("Ts", cfg.Ts)
+        Ts = model.Ts if cfg.Ts is None else require_positive("Ts", cfg.Ts)
         if not 1e-6 <= Ts <= 1.0:
             raise ConfigError(f"Ts (={Ts!r}) must be in [1e-06, 1] s")
         n = model.delay_samples if cfg.delay_samples is None else \
@@ -244,9 +234,9 @@ class ServoDrive:
             cpr = _int_in("encoder_counts_per_rev", cfg.encoder_counts_per_rev, 1, 2 ** 40)
             self._res = 2.0 * math.pi / cpr
         elif cfg.encoder_resolution is not None:
-            self._res = _pos_float("encoder_resolution", cfg.encoder_resolution)
+            self._res = require_positive("encoder_resolution", cfg.encoder_resolution)
         self._limit = None if cfg.torque_limit is None else \
-            _pos_float("torque_limit", cfg.torque_limit)
+            require_positive("torque_limit", cfg.torque_limit)
         try:
             ns = float(cfg.noise_std)
         except (TypeError, ValueError) as err:
