@@ -322,13 +322,19 @@ def verdict(measured: MoveMetrics, prediction_error: float, th: VerifyThresholds
                          f"settling time {ts * 1e3:.2f} ms (limit "
                          f"{th.max_settling_s * 1e3:g} ms)"))
     if th.min_vibration_ratio is not None and before is not None:
-        ratio = before.residual_vibration / max(measured.residual_vibration, 1e-300)
-        out.append(Check("vibration_ratio", ratio, th.min_vibration_ratio,
-                         ratio >= th.min_vibration_ratio,
-                         f"residual vibration {before.residual_vibration:.3g} -> "
-                         f"{measured.residual_vibration:.3g} (ratio {ratio:.2f}, limit "
-                         f"{th.min_vibration_ratio:g})"))
+        out.append(vibration_ratio_check("residual vibration", before.residual_vibration,
+                                         measured.residual_vibration,
+                                         th.min_vibration_ratio, ".3g"))
     return tuple(out)
+
+
+def vibration_ratio_check(what: str, before: float, after: float, limit: float,
+                          fmt: str) -> Check:
+    """``before / after >= limit`` (a vibration measure improved by at least ``limit``)."""
+    ratio = before / max(after, 1e-300)
+    return Check("vibration_ratio", ratio, limit, ratio >= limit,
+                 f"{what} {before:{fmt}} -> {after:{fmt}} (ratio {ratio:.2f}, limit "
+                 f"{limit:g})")
 
 
 def prediction_error(measured: np.ndarray, predicted: np.ndarray, distance: float) -> float:

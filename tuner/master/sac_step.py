@@ -30,7 +30,7 @@ from protocol.schemas import VerifyThresholds
 from tuner.design.pfc import PFCDesigner, paper_desired_model, paper_initial_pfc
 from tuner.design.sac_design import (offset_ref_scale, paper_reference_model,
                                      sac_parameter_set, vibratory_rms)
-from tuner.master.design_step import Check, Design
+from tuner.master.design_step import Check, Design, vibration_ratio_check
 
 TF = tuple[Sequence[float], Sequence[float]]
 
@@ -268,10 +268,7 @@ def sac_verdict(measured: SquareMetrics, th: VerifyThresholds, max_steady_state_
                  f"steady-state error of theta_1 {e * 100:.2f} % of the command (limit "
                  f"{max_steady_state_error * 100:g} %)")]
     if th.min_vibration_ratio is not None and before is not None:
-        ratio = before.vibratory_rms / max(measured.vibratory_rms, 1e-300)
-        out.append(Check("vibration_ratio", ratio, th.min_vibration_ratio,
-                         ratio >= th.min_vibration_ratio,
-                         f"vibratory input {before.vibratory_rms:.4g} -> "
-                         f"{measured.vibratory_rms:.4g} (ratio {ratio:.2f}, limit "
-                         f"{th.min_vibration_ratio:g})"))
+        out.append(vibration_ratio_check("vibratory input", before.vibratory_rms,
+                                         measured.vibratory_rms, th.min_vibration_ratio,
+                                         ".4g"))
     return tuple(out)
