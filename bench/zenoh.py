@@ -51,20 +51,26 @@ def pct(xs: list[float], q: float) -> float:
     return xs[min(len(xs) - 1, int(q * len(xs)))]
 
 
+class SampleCounter:
+    """Zenoh subscriber callback: counts the telemetry samples it receives."""
+
+    def __init__(self) -> None:
+        self.n = 0
+        self._lock = threading.Lock()
+
+    def __call__(self, sample) -> None:
+        b = decode_telemetry(sample)
+        with self._lock:
+            self.n += len(b)
+
+
 def throughput_service(router, drives: int, seconds: float) -> dict:
     ch = f"bench-{time.monotonic_ns()}"
     cfg = ServiceConfig(bus=BusConfig("virtual", ch), sync=SyncSettings("off"),
                         zenoh=router.client_settings(), batch_size=50, queue_size=4096)
     client = router.client()
-    count = [0]
-    lock = threading.Lock()
-
-    def on(s):
-        b = decode_telemetry(s)
-        with lock:
-            count[0] += len(b)
-
-    sub = client.declare_subscriber("servo/@v1/*/telemetry", on)
+    count = SampleCounter()
+    sub = client.declare_subscriber("servo/@v1/*/telemetry", count)
     feeder = can.Bus(interface="virtual", channel=ch)
     with TunerService(cfg) as svc:
         nodes = range(1, drives + 1)
@@ -76,7 +82,8 @@ def throughput_service(router, drives: int, seconds: float) -> dict:
                           is_extended_id=False) for n in nodes]
         f2 = [can.Message(arbitration_id=0x280 + n, data=struct.pack("<ii", 0, 0),
                           is_extended_id=False) for n in nodes]
-        f3 = [can.Message(arbitration_id=0x380 + n, data=struct.pack("<bi", 1, 0),
+        # TPDO3 default map: mode display (8), position demand (32), torque demand (16)
+        f3 = [can.Message(arbitration_id=0x380 + n, data=struct.pack("<bih", 1, 0, 0),
                           is_extended_id=False) for n in nodes]
         sent = 0
         t0 = time.perf_counter()
@@ -89,14 +96,14 @@ def throughput_service(router, drives: int, seconds: float) -> dict:
             if sent % 2000 < drives:           # let the service's thread keep up
                 time.sleep(0)
         t_feed = time.perf_counter() - t0
-        wait_until(lambda: count[0] >= (sent // 50) * 50 - 50 * drives, 30, 0.05)
+        wait_until(lambda: count.n >= (sent // 50) * 50 - 50 * drives, 30, 0.05)
         t_all = time.perf_counter() - t0
         dropped = svc.dropped_batches
     sub.undeclare()
     client.close()
     feeder.shutdown()
-    return {"samples_sent": sent, "samples_received": count[0], "feed_s": t_feed,
-            "wall_s": t_all, "samples_per_s": count[0] / t_all, "dropped_batches": dropped}
+    return {"samples_sent": sent, "samples_received": count.n, "feed_s": t_feed,
+            "wall_s": t_all, "samples_per_s": count.n / t_all, "dropped_batches": dropped}
 
 
 def throughput_can(drives: int, seconds: float) -> dict:
@@ -137,15 +144,8 @@ def throughput_can(drives: int, seconds: float) -> dict:
 def throughput_raw(router, seconds: float) -> dict:
     pub_s = router.client()
     sub_s = router.client()
-    count = [0]
-    lock = threading.Lock()
-
-    def on(s):
-        b = decode_telemetry(s)
-        with lock:
-            count[0] += len(b)
-
-    sub = sub_s.declare_subscriber("bench/raw/telemetry", on)
+    count = SampleCounter()
+    sub = sub_s.declare_subscriber("bench/raw/telemetry", count)
     pub = pub_s.declare_publisher("bench/raw/telemetry",
                                   encoding=zenoh.Encoding.APPLICATION_CBOR,
                                   congestion_control=zenoh.CongestionControl.BLOCK)
@@ -160,14 +160,14 @@ def throughput_raw(router, seconds: float) -> dict:
     while time.perf_counter() - t0 < seconds:
         pub.put(payload.to_cbor())                 # encode each time, as the service does
         n += 50
-    wait_until(lambda: count[0] >= n, 30, 0.05)
+    wait_until(lambda: count.n >= n, 30, 0.05)
     t_all = time.perf_counter() - t0
     sub.undeclare()
     pub.undeclare()
     pub_s.close()
     sub_s.close()
-    return {"samples_sent": n, "samples_received": count[0], "wall_s": t_all,
-            "samples_per_s": count[0] / t_all}
+    return {"samples_sent": n, "samples_received": count.n, "wall_s": t_all,
+            "samples_per_s": count.n / t_all}
 
 
 def latency_service(router, seconds: float) -> dict:
