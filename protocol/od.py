@@ -597,7 +597,8 @@ def _pdo_map(index: int, name: str, mapping: tuple[int, ...]) -> ODObject:
                     "the entries, sub0 = n, validate the PDO")
 
 
-def _map(index: int, subindex: int, bits: int) -> int:
+def pdo_mapping(index: int, subindex: int, bits: int) -> int:
+    """A PDO mapping entry (0x16xx / 0x1Axx value): index, subindex, length in bits."""
     return (index << 16) | (subindex << 8) | bits
 
 
@@ -662,15 +663,15 @@ def _build() -> ObjectDictionary:
            node_offset=True),
     ), doc="default SDO channel"))
     # PDOs (default mappings)
-    objs.extend(_rpdo(1, 0x200, True, (_map(0x6040, 0, 16), _map(0x607A, 0, 32))))
-    objs.extend(_rpdo(2, 0x300, True, (_map(0x6060, 0, 8),)))
-    objs.extend(_rpdo(3, 0x400, False, (_map(0x6081, 0, 32), _map(0x6083, 0, 32))))
+    objs.extend(_rpdo(1, 0x200, True, (pdo_mapping(0x6040, 0, 16), pdo_mapping(0x607A, 0, 32))))
+    objs.extend(_rpdo(2, 0x300, True, (pdo_mapping(0x6060, 0, 8),)))
+    objs.extend(_rpdo(3, 0x400, False, (pdo_mapping(0x6081, 0, 32), pdo_mapping(0x6083, 0, 32))))
     objs.extend(_rpdo(4, 0x500, False, ()))
-    objs.extend(_tpdo(1, 0x180, True, (_map(0x6041, 0, 16), _map(0x6064, 0, 32),
-                                       _map(0x2105, 0, 16))))
-    objs.extend(_tpdo(2, 0x280, True, (_map(0x60F4, 0, 32), _map(0x606C, 0, 32))))
-    objs.extend(_tpdo(3, 0x380, True, (_map(0x6061, 0, 8), _map(0x6062, 0, 32),
-                                       _map(0x6074, 0, 16))))
+    objs.extend(_tpdo(1, 0x180, True, (pdo_mapping(0x6041, 0, 16), pdo_mapping(0x6064, 0, 32),
+                                       pdo_mapping(0x2105, 0, 16))))
+    objs.extend(_tpdo(2, 0x280, True, (pdo_mapping(0x60F4, 0, 32), pdo_mapping(0x606C, 0, 32))))
+    objs.extend(_tpdo(3, 0x380, True, (pdo_mapping(0x6061, 0, 8), pdo_mapping(0x6062, 0, 32),
+                                       pdo_mapping(0x6074, 0, 16))))
     objs.extend(_tpdo(4, 0x480, False, (), trans=255))
     objs.sort(key=lambda o: o.index)
     # ---------------------------------------------------- manufacturer

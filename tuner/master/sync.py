@@ -27,9 +27,10 @@ from typing import Sequence
 import canopen
 
 from protocol.errors import ConfigError, ProtocolError, ServotwinTimeoutError
+from protocol.od import pdo_mapping
 from tuner.master.client import DriveClient
 
-_MAP_CYCLES = (0x2400 << 16) | (1 << 8) | 32
+_MAP_CYCLES = pdo_mapping(0x2400, 1, 32)        # cycles run, UNSIGNED32
 
 
 @dataclass(frozen=True)
