@@ -271,10 +271,11 @@ def servotwin_service(servotwin_router: Router) -> Iterator[Callable[..., Any]]:
 
     def make(bus_config: Any, remote_tuning: bool = True, sync: str = "lockstep",
              speed: float | None = None, max_cycles: int | None = None,
-             lockstep_timeout: float = 0.1, **kw: Any) -> Any:
+             lockstep_timeout: float | None = None, **kw: Any) -> Any:
+        timing = {} if lockstep_timeout is None else {"lockstep_timeout": lockstep_timeout}
         cfg = ServiceConfig(bus=bus_config,
                             sync=SyncSettings(sync, speed=speed, max_cycles=max_cycles,
-                                              lockstep_timeout=lockstep_timeout),
+                                              **timing),
                             zenoh=servotwin_router.client_settings(),
                             enable_remote_tuning=remote_tuning, **kw)
         svc = TunerService(cfg).__enter__()
