@@ -335,6 +335,172 @@ class ControllerStructure(enum.IntEnum):
     SAC = 3
 
 
+# ----------------------------------------------------------- names of the objects
+class Index(enum.IntEnum):
+    """The object indices of this drive, named once (the table below and the node use
+    these names). A PDO's objects are ``<base> + n - 1`` for PDO n = 1..4."""
+
+    # CiA 301 communication profile
+    DEVICE_TYPE = 0x1000
+    ERROR_REGISTER = 0x1001
+    ERROR_FIELD = 0x1003                 # pre-defined error field (EMCY history)
+    SYNC_COB_ID = 0x1005
+    COMMUNICATION_CYCLE = 0x1006
+    DEVICE_NAME = 0x1008
+    HARDWARE_VERSION = 0x1009
+    SOFTWARE_VERSION = 0x100A
+    STORE_PARAMETERS = 0x1010
+    RESTORE_DEFAULTS = 0x1011
+    EMCY_COB_ID = 0x1014
+    HEARTBEAT_TIME = 0x1017              # producer heartbeat time
+    IDENTITY = 0x1018
+    SYNC_OVERFLOW = 0x1019               # synchronous counter overflow value
+    SDO_SERVER = 0x1200
+    RPDO_COMMUNICATION = 0x1400
+    RPDO_MAPPING = 0x1600
+    TPDO_COMMUNICATION = 0x1800
+    TPDO_MAPPING = 0x1A00
+    # manufacturer objects
+    PLANT = 0x2000
+    PLANT_PARAMETERS = 0x2001
+    PLANT_MODEL = 0x2002
+    LOOP = 0x2010
+    STAGED_SET = 0x2100
+    PARAMETER_NAMES = 0x2101
+    COMMIT = 0x2102
+    ACTIVE_SET_ID = 0x2103
+    ACTIVE_SET = 0x2104
+    FOLLOWING_ERROR_16 = 0x2105
+    STAGED_SET_PACKED = 0x2106
+    RECORDER = 0x2200
+    RECORDER_DATA = 0x2201
+    EXCITATION = 0x2300
+    STATISTICS = 0x2400
+    # CiA 402 drive profile
+    ERROR_CODE = 0x603F
+    CONTROLWORD = 0x6040
+    STATUSWORD = 0x6041
+    QUICK_STOP_OPTION = 0x605A
+    MODES_OF_OPERATION = 0x6060
+    MODES_DISPLAY = 0x6061
+    POSITION_DEMAND = 0x6062
+    POSITION_ACTUAL = 0x6064
+    FOLLOWING_ERROR_WINDOW = 0x6065
+    FOLLOWING_ERROR_TIMEOUT = 0x6066
+    POSITION_WINDOW = 0x6067
+    POSITION_WINDOW_TIME = 0x6068
+    VELOCITY_ACTUAL = 0x606C
+    TORQUE_DEMAND = 0x6074
+    RATED_TORQUE = 0x6076
+    TARGET_POSITION = 0x607A
+    PROFILE_VELOCITY = 0x6081
+    PROFILE_ACCELERATION = 0x6083
+    PROFILE_DECELERATION = 0x6084
+    QUICK_STOP_DECELERATION = 0x6085
+    FOLLOWING_ERROR_ACTUAL = 0x60F4
+    SUPPORTED_MODES = 0x6502
+
+
+#: Number of RPDOs and of TPDOs.
+PDO_COUNT = 4
+
+
+class PdoComm(enum.IntEnum):
+    """Sub-indices of a PDO communication parameter (0x14xx / 0x18xx)."""
+
+    COB_ID = 1
+    TRANSMISSION_TYPE = 2
+    INHIBIT_TIME = 3
+    EVENT_TIMER = 5
+    SYNC_START = 6
+
+
+class PlantSub(enum.IntEnum):
+    """Sub-indices of 0x2000."""
+
+    NAME = 1
+    VARIANT = 2
+    PARAMETER_NAMES = 3
+
+
+class LoopSub(enum.IntEnum):
+    """Sub-indices of 0x2010."""
+
+    SAMPLE_PERIOD = 1
+    DELAY = 2
+    STRUCTURE = 3
+    CYCLE_RATIO = 4
+    CYCLE = 5
+    MODE = 6
+    INCREMENTS_PER_UNIT = 7
+    STRUCTURE_NAME = 8
+
+
+class ActiveSetSub(enum.IntEnum):
+    """Sub-indices of 0x2103."""
+
+    SET_ID = 1
+    CRC32 = 2
+    COUNT = 3
+
+
+class RecorderSub(enum.IntEnum):
+    """Sub-indices of 0x2200."""
+
+    SIGNALS = 1
+    LENGTH = 2
+    DECIMATION = 3
+    TRIGGER = 4
+    CONTROL = 5
+    STATE = 6
+    CAPTURED = 7
+
+
+class ExcitationSub(enum.IntEnum):
+    """Sub-indices of 0x2300."""
+
+    TYPE = 1
+    START_FREQUENCY = 2
+    END_FREQUENCY = 3
+    AMPLITUDE = 4
+    INJECTION_POINT = 5
+    DURATION = 6
+    SEED = 7
+    CONTROL = 8
+    ACTIVE = 9
+
+
+class Statistic(enum.IntEnum):
+    """Sub-indices of 0x2400 (the counters)."""
+
+    CYCLES = 1
+    OVERRUNS = 2
+    SDO_ABORTS = 3
+    SYNC = 4
+    RPDO = 5
+    TPDO = 6
+    SAMPLES = 7
+
+
+class CobId(enum.IntFlag):
+    """Bits of a COB-ID entry (0x1005, 0x1014, 0x14xx:1, 0x18xx:1) above the CAN id."""
+
+    INVALID = 0x80000000          # PDO: not valid; EMCY: not produced
+    NO_RTR = 0x40000000           # PDO: no remote request; SYNC: this node generates SYNC
+    EXTENDED = 0x20000000         # 29-bit CAN identifier
+
+
+#: The 11-bit CAN identifier in a COB-ID entry.
+CAN_ID_MASK = 0x7FF
+
+#: CiA 301 areas of the object dictionary: [first, end) indices the resets restore
+#: (reset communication the communication area, reset node both).
+COMMUNICATION_AREA = (0x1000, 0x2000)
+APPLICATION_AREA = (0x2000, 0x10000)
+#: 0x6065 following error window value that switches the monitor off
+FOLLOWING_ERROR_OFF = 0xFFFFFFFF
+
+
 # ------------------------------------------------------------- value encoding
 _STRUCTS: Mapping[DataType, struct.Struct] = {
     DataType.BOOLEAN: struct.Struct("<?"),
@@ -528,6 +694,7 @@ class ObjectDictionary:
 # --------------------------------------------------------------- builders
 T = DataType
 RO, WO, RW, CONST = Access.RO, Access.WO, Access.RW, Access.CONST
+IX = Index
 
 
 def _var(index: int, name: str, dt: DataType, access: Access, default: Any = 0,
@@ -554,9 +721,9 @@ def _e(index: int, sub: int, name: str, dt: DataType, access: Access, default: A
 
 
 def _rpdo(n: int, cob: int, valid: bool, mapping: tuple[int, ...]) -> tuple[ODObject, ...]:
-    ci, mi = 0x1400 + n - 1, 0x1600 + n - 1
+    ci, mi = IX.RPDO_COMMUNICATION + n - 1, IX.RPDO_MAPPING + n - 1
     com = _record(ci, f"RPDO {n} communication parameter", (
-        _e(ci, 1, "COB-ID used by RPDO", T.UNSIGNED32, RW, cob | (0 if valid else 0x80000000),
+        _e(ci, 1, "COB-ID used by RPDO", T.UNSIGNED32, RW, cob | (0 if valid else CobId.INVALID),
            node_offset=True, persist=True,
            doc="bit 31 = PDO not valid; bits 0-10 CAN id"),
         _e(ci, 2, "Transmission type", T.UNSIGNED8, RW, 255, persist=True,
@@ -568,9 +735,9 @@ def _rpdo(n: int, cob: int, valid: bool, mapping: tuple[int, ...]) -> tuple[ODOb
 
 def _tpdo(n: int, cob: int, valid: bool, mapping: tuple[int, ...], trans: int = 1
           ) -> tuple[ODObject, ...]:
-    ci, mi = 0x1800 + n - 1, 0x1A00 + n - 1
+    ci, mi = IX.TPDO_COMMUNICATION + n - 1, IX.TPDO_MAPPING + n - 1
     com = _record(ci, f"TPDO {n} communication parameter", (
-        _e(ci, 1, "COB-ID used by TPDO", T.UNSIGNED32, RW, cob | (0 if valid else 0x80000000),
+        _e(ci, 1, "COB-ID used by TPDO", T.UNSIGNED32, RW, cob | (0 if valid else CobId.INVALID),
            node_offset=True, persist=True, doc="bit 31 = PDO not valid; bit 30 = no RTR"),
         _e(ci, 2, "Transmission type", T.UNSIGNED8, RW, trans, persist=True,
            doc="0: acyclic synchronous; 1-240: every n-th SYNC; 254/255: event driven"),
@@ -614,214 +781,232 @@ def _build() -> ObjectDictionary:
     objs: list[ODObject] = []
     add = objs.append
     # ------------------------------------------------------------ CiA 301
-    add(_var(0x1000, "Device type", T.UNSIGNED32, RO, DEVICE_TYPE,
+    add(_var(IX.DEVICE_TYPE, "Device type", T.UNSIGNED32, RO, DEVICE_TYPE,
              "CiA 402 servo drive: 0x00020192"))
-    add(_var(0x1001, "Error register", T.UNSIGNED8, RO, 0, "bit 0 generic, 4 communication, "
+    add(_var(IX.ERROR_REGISTER, "Error register",
+             T.UNSIGNED8, RO, 0, "bit 0 generic, 4 communication, "
              "5 device profile, 7 manufacturer", pdo=True))
-    hist = [Entry(0x1003, 0, "Number of errors", T.UNSIGNED8, RW, 0,
+    hist = [Entry(IX.ERROR_FIELD, 0, "Number of errors", T.UNSIGNED8, RW, 0,
                   doc="number of entries in the history; write 0 to clear it (any other "
                       "value is refused with 0x06090030)")]
     for i in range(1, ERROR_HISTORY + 1):
-        hist.append(_e(0x1003, i, f"Standard error field {i}", T.UNSIGNED32, RO, 0,
+        hist.append(_e(IX.ERROR_FIELD, i, f"Standard error field {i}", T.UNSIGNED32, RO, 0,
                        doc="bits 0-15 EMCY code, 16-31 manufacturer info; 1 = newest"))
-    add(ODObject(0x1003, "Pre-defined error field", ObjectType.ARRAY, tuple(hist),
+    add(ODObject(IX.ERROR_FIELD, "Pre-defined error field", ObjectType.ARRAY, tuple(hist),
                  "EMCY history, newest first"))
-    add(_var(0x1005, "COB-ID SYNC message", T.UNSIGNED32, RW, 0x80, persist=True,
+    add(_var(IX.SYNC_COB_ID, "COB-ID SYNC message", T.UNSIGNED32, RW, 0x80, persist=True,
              doc="CAN id of the SYNC this node consumes"))
-    add(_var(0x1006, "Communication cycle period", T.UNSIGNED32, RW, 0, persist=True,
+    add(_var(IX.COMMUNICATION_CYCLE, "Communication cycle period",
+             T.UNSIGNED32, RW, 0, persist=True,
              doc="expected SYNC period [us], 0 = not monitored (informational)"))
-    add(_var(0x1008, "Manufacturer device name", T.VISIBLE_STRING, CONST,
+    add(_var(IX.DEVICE_NAME, "Manufacturer device name", T.VISIBLE_STRING, CONST,
              "servotwin drive"))
-    add(_var(0x1009, "Manufacturer hardware version", T.VISIBLE_STRING, CONST, "emulated"))
-    add(_var(0x100A, "Manufacturer software version", T.VISIBLE_STRING, CONST, "0.1.0"))
-    add(_record(0x1010, "Store parameters", (
-        _e(0x1010, 1, "Save all parameters", T.UNSIGNED32, RW, 1,
+    add(_var(IX.HARDWARE_VERSION, "Manufacturer hardware version",
+             T.VISIBLE_STRING, CONST, "emulated"))
+    add(_var(IX.SOFTWARE_VERSION, "Manufacturer software version",
+             T.VISIBLE_STRING, CONST, "0.1.0"))
+    add(_record(IX.STORE_PARAMETERS, "Store parameters", (
+        _e(IX.STORE_PARAMETERS, 1, "Save all parameters", T.UNSIGNED32, RW, 1,
            doc="write 0x65766173 ('save') to store atomically; reads 1 (saves on command)"),
     ), doc="0x1010:1 'save' writes the persistent entries and the active controller set "
            "to the store file (write then rename)", object_type=ObjectType.ARRAY))
-    add(_record(0x1011, "Restore default parameters", (
-        _e(0x1011, 1, "Restore all default parameters", T.UNSIGNED32, RW, 1,
+    add(_record(IX.RESTORE_DEFAULTS, "Restore default parameters", (
+        _e(IX.RESTORE_DEFAULTS, 1, "Restore all default parameters", T.UNSIGNED32, RW, 1,
            doc="write 0x64616F6C ('load'): defaults become valid at the next reset"),
     ), doc="0x1011:1 'load' drops the store; defaults apply after reset node",
         object_type=ObjectType.ARRAY))
-    add(_var(0x1014, "COB-ID EMCY", T.UNSIGNED32, RO, 0x80, node_offset=True,
+    add(_var(IX.EMCY_COB_ID, "COB-ID EMCY", T.UNSIGNED32, RO, 0x80, node_offset=True,
              doc="CAN id of this node's EMCY frames"))
-    add(_var(0x1017, "Producer heartbeat time", T.UNSIGNED16, RW, 1000, persist=True,
+    add(_var(IX.HEARTBEAT_TIME, "Producer heartbeat time", T.UNSIGNED16, RW, 1000, persist=True,
              doc="heartbeat period [ms], 0 = off"))
-    add(_record(0x1018, "Identity object", (
-        _e(0x1018, 1, "Vendor-ID", T.UNSIGNED32, RO, VENDOR_ID),
-        _e(0x1018, 2, "Product code", T.UNSIGNED32, RO, PRODUCT_CODE),
-        _e(0x1018, 3, "Revision number", T.UNSIGNED32, RO, REVISION),
-        _e(0x1018, 4, "Serial number", T.UNSIGNED32, RO, 0, node_offset=True),
+    add(_record(IX.IDENTITY, "Identity object", (
+        _e(IX.IDENTITY, 1, "Vendor-ID", T.UNSIGNED32, RO, VENDOR_ID),
+        _e(IX.IDENTITY, 2, "Product code", T.UNSIGNED32, RO, PRODUCT_CODE),
+        _e(IX.IDENTITY, 3, "Revision number", T.UNSIGNED32, RO, REVISION),
+        _e(IX.IDENTITY, 4, "Serial number", T.UNSIGNED32, RO, 0, node_offset=True),
     ), doc="identity; serial number = node id"))
-    add(_var(0x1019, "Synchronous counter overflow value", T.UNSIGNED8, RW, 0, high=240,
+    add(_var(IX.SYNC_OVERFLOW, "Synchronous counter overflow value", T.UNSIGNED8, RW, 0, high=240,
              persist=True, doc="0: SYNC without counter; 2-240: counter wraps at this value"))
-    add(_record(0x1200, "SDO server parameter", (
-        _e(0x1200, 1, "COB-ID client to server (rx)", T.UNSIGNED32, RO, 0x600,
+    add(_record(IX.SDO_SERVER, "SDO server parameter", (
+        _e(IX.SDO_SERVER, 1, "COB-ID client to server (rx)", T.UNSIGNED32, RO, 0x600,
            node_offset=True),
-        _e(0x1200, 2, "COB-ID server to client (tx)", T.UNSIGNED32, RO, 0x580,
+        _e(IX.SDO_SERVER, 2, "COB-ID server to client (tx)", T.UNSIGNED32, RO, 0x580,
            node_offset=True),
     ), doc="default SDO channel"))
     # PDOs (default mappings)
-    objs.extend(_rpdo(1, 0x200, True, (pdo_mapping(0x6040, 0, 16), pdo_mapping(0x607A, 0, 32))))
-    objs.extend(_rpdo(2, 0x300, True, (pdo_mapping(0x6060, 0, 8),)))
-    objs.extend(_rpdo(3, 0x400, False, (pdo_mapping(0x6081, 0, 32), pdo_mapping(0x6083, 0, 32))))
-    objs.extend(_rpdo(4, 0x500, False, ()))
-    objs.extend(_tpdo(1, 0x180, True, (pdo_mapping(0x6041, 0, 16), pdo_mapping(0x6064, 0, 32),
-                                       pdo_mapping(0x2105, 0, 16))))
-    objs.extend(_tpdo(2, 0x280, True, (pdo_mapping(0x60F4, 0, 32), pdo_mapping(0x606C, 0, 32))))
-    objs.extend(_tpdo(3, 0x380, True, (pdo_mapping(0x6061, 0, 8), pdo_mapping(0x6062, 0, 32),
-                                       pdo_mapping(0x6074, 0, 16))))
-    objs.extend(_tpdo(4, 0x480, False, (), trans=255))
+    objs.extend(_rpdo(1, FunctionCode.RPDO1, True, (pdo_mapping(IX.CONTROLWORD, 0, 16),
+                                       pdo_mapping(IX.TARGET_POSITION, 0, 32))))
+    objs.extend(_rpdo(2, FunctionCode.RPDO2, True, (pdo_mapping(IX.MODES_OF_OPERATION, 0, 8),)))
+    objs.extend(_rpdo(3, FunctionCode.RPDO3, False, (pdo_mapping(IX.PROFILE_VELOCITY, 0, 32),
+                                        pdo_mapping(IX.PROFILE_ACCELERATION, 0, 32))))
+    objs.extend(_rpdo(4, FunctionCode.RPDO4, False, ()))
+    objs.extend(_tpdo(1, FunctionCode.TPDO1, True, (pdo_mapping(IX.STATUSWORD, 0, 16),
+                                       pdo_mapping(IX.POSITION_ACTUAL, 0, 32),
+                                       pdo_mapping(IX.FOLLOWING_ERROR_16, 0, 16))))
+    objs.extend(_tpdo(2, FunctionCode.TPDO2, True, (pdo_mapping(IX.FOLLOWING_ERROR_ACTUAL, 0, 32),
+                                       pdo_mapping(IX.VELOCITY_ACTUAL, 0, 32))))
+    objs.extend(_tpdo(3, FunctionCode.TPDO3, True, (pdo_mapping(IX.MODES_DISPLAY, 0, 8),
+                                       pdo_mapping(IX.POSITION_DEMAND, 0, 32),
+                                       pdo_mapping(IX.TORQUE_DEMAND, 0, 16))))
+    objs.extend(_tpdo(4, FunctionCode.TPDO4, False, (), trans=255))
     objs.sort(key=lambda o: o.index)
     # ---------------------------------------------------- manufacturer
-    add(_record(0x2000, "Plant", (
-        _e(0x2000, 1, "Plant name", T.VISIBLE_STRING, RO, "",
+    add(_record(IX.PLANT, "Plant", (
+        _e(IX.PLANT, 1, "Plant name", T.VISIBLE_STRING, RO, "",
            doc="catalog name of the simulated plant (lens, arm-onemass, sec23, arm, ...)"),
-        _e(0x2000, 2, "Plant variant", T.VISIBLE_STRING, RO, "", doc="catalog variant"),
-        _e(0x2000, 3, "Physical parameter names", T.VISIBLE_STRING, RO, "",
+        _e(IX.PLANT, 2, "Plant variant", T.VISIBLE_STRING, RO, "", doc="catalog variant"),
+        _e(IX.PLANT, 3, "Physical parameter names", T.VISIBLE_STRING, RO, "",
            doc="comma separated, the order of 0x2001"),
     ), doc="the simulated plant: catalog name, variant, parameter names"))
-    plant = [Entry(0x2001, 0, "Number of entries", T.UNSIGNED8, RO, 0,
+    plant = [Entry(IX.PLANT_PARAMETERS, 0, "Number of entries", T.UNSIGNED8, RO, 0,
                    high=MAX_PLANT_PARAMS)]
     for i in range(1, MAX_PLANT_PARAMS + 1):
-        plant.append(_e(0x2001, i, f"Physical parameter {i}", T.REAL64, RW, 0.0,
+        plant.append(_e(IX.PLANT_PARAMETERS, i, f"Physical parameter {i}", T.REAL64, RW, 0.0,
                         persist=True, doc="SI units of the catalog; writable when not "
                                           "operation enabled (device state abort otherwise)"))
-    add(ODObject(0x2001, "Plant physical parameters", ObjectType.ARRAY, tuple(plant),
+    add(ODObject(IX.PLANT_PARAMETERS, "Plant physical parameters", ObjectType.ARRAY, tuple(plant),
                  "physical parameters of the simulated plant (names in 0x2000:3); "
                  "a write rebuilds the simulated plant (a perturbation); the declared "
                  "model 0x2002 stays the nominal one"))
-    add(_var(0x2002, "Declared plant model", T.DOMAIN, RO, b"",
+    add(_var(IX.PLANT_MODEL, "Declared plant model", T.DOMAIN, RO, b"",
              "nominal model the drive declares, JSON servotwin.plant/1 (codecs)"))
-    add(_record(0x2010, "Loop", (
-        _e(0x2010, 1, "Sample period", T.REAL64, RO, 0.0, doc="servo sample period Ts [s]"),
-        _e(0x2010, 2, "Delay", T.UNSIGNED16, RO, 0, doc="computation delay [samples]"),
-        _e(0x2010, 3, "Controller structure", T.UNSIGNED8, RO, 0,
+    add(_record(IX.LOOP, "Loop", (
+        _e(IX.LOOP, 1, "Sample period", T.REAL64, RO, 0.0, doc="servo sample period Ts [s]"),
+        _e(IX.LOOP, 2, "Delay", T.UNSIGNED16, RO, 0, doc="computation delay [samples]"),
+        _e(IX.LOOP, 3, "Controller structure", T.UNSIGNED8, RO, 0,
            doc="1 LPP (Kpz(z^2+bz z+cz)/((z-1)(z+az)) + PZC), 2 digital 2DOF PID, 3 SAC"),
-        _e(0x2010, 4, "Cycle ratio", T.UNSIGNED16, RO, 1,
+        _e(IX.LOOP, 4, "Cycle ratio", T.UNSIGNED16, RO, 1,
            doc="servo samples per communication cycle k"),
-        _e(0x2010, 5, "Communication cycle", T.REAL64, RO, 0.0, doc="k * Ts [s]"),
-        _e(0x2010, 6, "Mode", T.UNSIGNED8, RO, 0, doc="0 lockstep (SYNC runs a cycle), "
+        _e(IX.LOOP, 5, "Communication cycle", T.REAL64, RO, 0.0, doc="k * Ts [s]"),
+        _e(IX.LOOP, 6, "Mode", T.UNSIGNED8, RO, 0, doc="0 lockstep (SYNC runs a cycle), "
                                                        "1 real time (pacer)"),
-        _e(0x2010, 7, "Increments per unit", T.REAL64, RO, 1.0,
+        _e(IX.LOOP, 7, "Increments per unit", T.REAL64, RO, 1.0,
            doc="position increments per plant output unit (um, rad, ...)"),
-        _e(0x2010, 8, "Controller structure name", T.VISIBLE_STRING, RO, ""),
+        _e(IX.LOOP, 8, "Controller structure name", T.VISIBLE_STRING, RO, ""),
     ), doc="the digital servo loop: sample period, delay, structure, cycle ratio, scaling"))
-    add(_array_real64(0x2100, "Staged controller parameter", MAX_PARAMS, RW,
+    add(_array_real64(IX.STAGED_SET, "Staged controller parameter", MAX_PARAMS, RW,
                       "staged set: write entries (or 0x2106 at once), then commit 0x2102"))
-    add(_var(0x2101, "Controller parameter names", T.VISIBLE_STRING, RO, "",
+    add(_var(IX.PARAMETER_NAMES, "Controller parameter names", T.VISIBLE_STRING, RO, "",
              "comma separated names of the entries of 0x2100 / 0x2104"))
-    add(_var(0x2102, "Commit staged set", T.UNSIGNED32, RW, 0, low=1,
+    add(_var(IX.COMMIT, "Commit staged set", T.UNSIGNED32, RW, 0, low=1,
              doc="write the new set id (>= 1): the whole staged set is validated (finite, "
                  "in range, closed loop stable on 0x2002) and swapped in between two "
                  "samples. Aborts: 0x06090030 value not finite / out of range, "
                  "0x08000020 unstable or rejected, 0x08000022 device state (fault reaction,"
                  " profile move running). Reads the id of the last commit."))
-    add(_record(0x2103, "Active controller set", (
-        _e(0x2103, 1, "Set id", T.UNSIGNED32, RO, 0, pdo=True,
+    add(_record(IX.ACTIVE_SET_ID, "Active controller set", (
+        _e(IX.ACTIVE_SET_ID, 1, "Set id", T.UNSIGNED32, RO, 0, pdo=True,
            doc="id given at the last successful commit (0 = power-on defaults)"),
-        _e(0x2103, 2, "CRC-32", T.UNSIGNED32, RO, 0, pdo=True,
+        _e(IX.ACTIVE_SET_ID, 2, "CRC-32", T.UNSIGNED32, RO, 0, pdo=True,
            doc="CRC-32 (zlib) of the packed REAL64 values of the active set"),
-        _e(0x2103, 3, "Number of parameters", T.UNSIGNED8, RO, 0),
+        _e(IX.ACTIVE_SET_ID, 3, "Number of parameters", T.UNSIGNED8, RO, 0),
     ), doc="identity of the active controller set"))
-    add(_array_real64(0x2104, "Active controller parameter", MAX_PARAMS, RO,
+    add(_array_real64(IX.ACTIVE_SET, "Active controller parameter", MAX_PARAMS, RO,
                       "active set, read back (same order as 0x2101)"))
-    add(_var(0x2105, "Following error actual 16 bit", T.INTEGER16, RO, 0, pdo=True,
+    add(_var(IX.FOLLOWING_ERROR_16, "Following error actual 16 bit", T.INTEGER16, RO, 0, pdo=True,
              doc="0x60F4 saturated to INTEGER16 [increments] (fits TPDO1)"))
-    add(_var(0x2106, "Staged set packed", T.DOMAIN, RW, b"",
+    add(_var(IX.STAGED_SET_PACKED, "Staged set packed", T.DOMAIN, RW, b"",
              "the whole staged set as n little-endian REAL64 (n = 0x2100:0), one transfer"))
-    add(_record(0x2200, "Recorder", (
-        _e(0x2200, 1, "Signals", T.VISIBLE_STRING, RW, "reference,position,error,command",
+    add(_record(IX.RECORDER, "Recorder", (
+        _e(IX.RECORDER, 1, "Signals", T.VISIBLE_STRING, RW, "reference,position,error,command",
            persist=True, doc="comma separated signal names (reference, position, error, "
                              "command, excitation, plant outputs)"),
-        _e(0x2200, 2, "Length", T.UNSIGNED32, RW, 1000, low=1, high=200000, persist=True,
+        _e(IX.RECORDER, 2, "Length", T.UNSIGNED32, RW, 1000, low=1, high=200000, persist=True,
            doc="samples per signal"),
-        _e(0x2200, 3, "Decimation", T.UNSIGNED16, RW, 1, low=1, persist=True,
+        _e(IX.RECORDER, 3, "Decimation", T.UNSIGNED16, RW, 1, low=1, persist=True,
            doc="record every n-th servo sample"),
-        _e(0x2200, 4, "Trigger", T.UNSIGNED8, RW, 0, high=2, persist=True,
+        _e(IX.RECORDER, 4, "Trigger", T.UNSIGNED8, RW, 0, high=2, persist=True,
            doc="0 now, 1 next profile move, 2 excitation start"),
-        _e(0x2200, 5, "Control", T.UNSIGNED8, RW, 0, high=2,
+        _e(IX.RECORDER, 5, "Control", T.UNSIGNED8, RW, 0, high=2,
            doc="write 1 to arm, 2 to stop/clear"),
-        _e(0x2200, 6, "State", T.UNSIGNED8, RO, 0, pdo=True,
+        _e(IX.RECORDER, 6, "State", T.UNSIGNED8, RO, 0, pdo=True,
            doc="0 idle, 1 armed, 2 recording, 3 done"),
-        _e(0x2200, 7, "Samples captured", T.UNSIGNED32, RO, 0, pdo=True),
+        _e(IX.RECORDER, 7, "Samples captured", T.UNSIGNED32, RO, 0, pdo=True),
     ), doc="trace recorder at the loop rate; upload 0x2201 when done"))
-    add(_var(0x2201, "Recorder data", T.DOMAIN, RO, b"",
+    add(_var(IX.RECORDER_DATA, "Recorder data", T.DOMAIN, RO, b"",
              "captured samples: header + REAL64 columns (codecs.RecorderData); "
              "segmented or block upload"))
-    add(_record(0x2300, "Excitation", (
-        _e(0x2300, 1, "Type", T.UNSIGNED8, RW, 1, low=1, high=2, persist=True,
+    add(_record(IX.EXCITATION, "Excitation", (
+        _e(IX.EXCITATION, 1, "Type", T.UNSIGNED8, RW, 1, low=1, high=2, persist=True,
            doc="1 chirp, 2 multisine"),
-        _e(0x2300, 2, "Start frequency", T.REAL64, RW, 1.0, low=0.0, persist=True,
+        _e(IX.EXCITATION, 2, "Start frequency", T.REAL64, RW, 1.0, low=0.0, persist=True,
            doc="f0 [Hz]"),
-        _e(0x2300, 3, "End frequency", T.REAL64, RW, 100.0, low=0.0, persist=True,
+        _e(IX.EXCITATION, 3, "End frequency", T.REAL64, RW, 100.0, low=0.0, persist=True,
            doc="f1 [Hz], below Nyquist"),
-        _e(0x2300, 4, "Amplitude", T.REAL64, RW, 0.1, low=0.0, persist=True,
+        _e(IX.EXCITATION, 4, "Amplitude", T.REAL64, RW, 0.1, low=0.0, persist=True,
            doc="[plant input unit] (torque) or [output unit] (reference)"),
-        _e(0x2300, 5, "Injection point", T.UNSIGNED8, RW, 0, high=1, persist=True,
+        _e(IX.EXCITATION, 5, "Injection point", T.UNSIGNED8, RW, 0, high=1, persist=True,
            doc="0 torque command, 1 position reference"),
-        _e(0x2300, 6, "Duration", T.REAL64, RW, 1.0, low=0.0, persist=True, doc="[s]"),
-        _e(0x2300, 7, "Seed", T.UNSIGNED32, RW, 0, persist=True,
+        _e(IX.EXCITATION, 6, "Duration", T.REAL64, RW, 1.0, low=0.0, persist=True, doc="[s]"),
+        _e(IX.EXCITATION, 7, "Seed", T.UNSIGNED32, RW, 0, persist=True,
            doc="multisine random phases"),
-        _e(0x2300, 8, "Control", T.UNSIGNED8, RW, 0, high=1, doc="write 1 start, 0 stop"),
-        _e(0x2300, 9, "Active", T.UNSIGNED8, RO, 0, pdo=True),
+        _e(IX.EXCITATION, 8, "Control", T.UNSIGNED8, RW, 0, high=1, doc="write 1 start, 0 stop"),
+        _e(IX.EXCITATION, 9, "Active", T.UNSIGNED8, RO, 0, pdo=True),
     ), doc="excitation generator (chirp or multisine) injected at torque or reference"))
-    add(_record(0x2400, "Statistics", (
-        _e(0x2400, 1, "Cycles run", T.UNSIGNED32, RO, 0, pdo=True,
+    add(_record(IX.STATISTICS, "Statistics", (
+        _e(IX.STATISTICS, 1, "Cycles run", T.UNSIGNED32, RO, 0, pdo=True,
            doc="communication cycles executed"),
-        _e(0x2400, 2, "Overruns", T.UNSIGNED32, RO, 0, pdo=True,
+        _e(IX.STATISTICS, 2, "Overruns", T.UNSIGNED32, RO, 0, pdo=True,
            doc="real-time cycles started late by more than one period"),
-        _e(0x2400, 3, "SDO aborts sent", T.UNSIGNED32, RO, 0, pdo=True),
-        _e(0x2400, 4, "SYNC received", T.UNSIGNED32, RO, 0, pdo=True),
-        _e(0x2400, 5, "RPDOs received", T.UNSIGNED32, RO, 0, pdo=True),
-        _e(0x2400, 6, "TPDOs sent", T.UNSIGNED32, RO, 0, pdo=True),
-        _e(0x2400, 7, "Servo samples", T.UNSIGNED32, RO, 0, pdo=True,
+        _e(IX.STATISTICS, 3, "SDO aborts sent", T.UNSIGNED32, RO, 0, pdo=True),
+        _e(IX.STATISTICS, 4, "SYNC received", T.UNSIGNED32, RO, 0, pdo=True),
+        _e(IX.STATISTICS, 5, "RPDOs received", T.UNSIGNED32, RO, 0, pdo=True),
+        _e(IX.STATISTICS, 6, "TPDOs sent", T.UNSIGNED32, RO, 0, pdo=True),
+        _e(IX.STATISTICS, 7, "Servo samples", T.UNSIGNED32, RO, 0, pdo=True,
            doc="servo samples run (mod 2^32)"),
     ), doc="loop and communication statistics"))
     # ------------------------------------------------------------- CiA 402
-    add(_var(0x603F, "Error code", T.UNSIGNED16, RO, 0, "last EMCY code of a fault",
+    add(_var(IX.ERROR_CODE, "Error code", T.UNSIGNED16, RO, 0, "last EMCY code of a fault",
              pdo=True))
-    add(_var(0x6040, "Controlword", T.UNSIGNED16, RW, 0, "CiA 402 device control",
+    add(_var(IX.CONTROLWORD, "Controlword", T.UNSIGNED16, RW, 0, "CiA 402 device control",
              pdo=True))
-    add(_var(0x6041, "Statusword", T.UNSIGNED16, RO, 0, "CiA 402 device status",
+    add(_var(IX.STATUSWORD, "Statusword", T.UNSIGNED16, RO, 0, "CiA 402 device status",
              pdo=True))
-    add(_var(0x605A, "Quick stop option code", T.INTEGER16, RW, 2, persist=True,
+    add(_var(IX.QUICK_STOP_OPTION, "Quick stop option code", T.INTEGER16, RW, 2, persist=True,
              doc="2: stop on the quick stop ramp, then switch on disabled; 6: stop on the "
                  "quick stop ramp and stay in quick stop active"))
-    add(_var(0x6060, "Modes of operation", T.INTEGER8, RW, 0, pdo=True,
+    add(_var(IX.MODES_OF_OPERATION, "Modes of operation", T.INTEGER8, RW, 0, pdo=True,
              doc="0 no mode, 1 profile position, 8 cyclic synchronous position"))
-    add(_var(0x6061, "Modes of operation display", T.INTEGER8, RO, 0, pdo=True))
-    add(_var(0x6062, "Position demand value", T.INTEGER32, RO, 0, pdo=True,
+    add(_var(IX.MODES_DISPLAY, "Modes of operation display", T.INTEGER8, RO, 0, pdo=True))
+    add(_var(IX.POSITION_DEMAND, "Position demand value", T.INTEGER32, RO, 0, pdo=True,
              doc="reference of the servo loop [inc]"))
-    add(_var(0x6064, "Position actual value", T.INTEGER32, RO, 0, pdo=True, doc="[inc]"))
-    add(_var(0x6065, "Following error window", T.UNSIGNED32, RW, 0xFFFFFFFF, persist=True,
+    add(_var(IX.POSITION_ACTUAL, "Position actual value",
+             T.INTEGER32, RO, 0, pdo=True, doc="[inc]"))
+    add(_var(IX.FOLLOWING_ERROR_WINDOW, "Following error window",
+             T.UNSIGNED32, RW, 0xFFFFFFFF, persist=True,
              doc="[inc]; 0xFFFFFFFF switches the monitor off"))
-    add(_var(0x6066, "Following error time out", T.UNSIGNED16, RW, 10, persist=True,
+    add(_var(IX.FOLLOWING_ERROR_TIMEOUT, "Following error time out",
+             T.UNSIGNED16, RW, 10, persist=True,
              doc="[ms] the error must exceed the window this long to fault"))
-    add(_var(0x6067, "Position window", T.UNSIGNED32, RW, 100, persist=True,
+    add(_var(IX.POSITION_WINDOW, "Position window", T.UNSIGNED32, RW, 100, persist=True,
              doc="target reached window [inc]"))
-    add(_var(0x6068, "Position window time", T.UNSIGNED16, RW, 0, persist=True, doc="[ms]"))
-    add(_var(0x606C, "Velocity actual value", T.INTEGER32, RO, 0, pdo=True, doc="[inc/s]"))
-    add(_var(0x6074, "Torque demand", T.INTEGER16, RO, 0, pdo=True,
+    add(_var(IX.POSITION_WINDOW_TIME, "Position window time",
+             T.UNSIGNED16, RW, 0, persist=True, doc="[ms]"))
+    add(_var(IX.VELOCITY_ACTUAL, "Velocity actual value",
+             T.INTEGER32, RO, 0, pdo=True, doc="[inc/s]"))
+    add(_var(IX.TORQUE_DEMAND, "Torque demand", T.INTEGER16, RO, 0, pdo=True,
              doc="torque command of the servo loop (after saturation) in thousandths of "
                  "the motor rated torque 0x6076, saturated to INTEGER16"))
-    add(_var(0x6076, "Motor rated torque", T.UNSIGNED32, RW, 1000, low=1, persist=True,
+    add(_var(IX.RATED_TORQUE, "Motor rated torque", T.UNSIGNED32, RW, 1000, low=1, persist=True,
              doc="[milli plant-input units]: 1000 = 1 A for the lens, 1 cmd for the arm"))
-    add(_var(0x607A, "Target position", T.INTEGER32, RW, 0, pdo=True,
+    add(_var(IX.TARGET_POSITION, "Target position", T.INTEGER32, RW, 0, pdo=True,
              doc="PP: latched on the new set-point edge; CSP: reference each cycle [inc]"))
-    add(_var(0x6081, "Profile velocity", T.UNSIGNED32, RW, 100000, low=1, pdo=True,
+    add(_var(IX.PROFILE_VELOCITY, "Profile velocity", T.UNSIGNED32, RW, 100000, low=1, pdo=True,
              persist=True, doc="trapezoid cruise velocity [inc/s]"))
-    add(_var(0x6083, "Profile acceleration", T.UNSIGNED32, RW, 10000000, low=1, pdo=True,
+    add(_var(IX.PROFILE_ACCELERATION, "Profile acceleration",
+             T.UNSIGNED32, RW, 10000000, low=1, pdo=True,
              persist=True, doc="[inc/s^2]"))
-    add(_var(0x6084, "Profile deceleration", T.UNSIGNED32, RW, 10000000, low=1, pdo=True,
+    add(_var(IX.PROFILE_DECELERATION, "Profile deceleration",
+             T.UNSIGNED32, RW, 10000000, low=1, pdo=True,
              persist=True, doc="[inc/s^2] used by halt (bit 8); the PP trapezoid of the "
                                "servo core is symmetric and uses 0x6083 for both ramps"))
-    add(_var(0x6085, "Quick stop deceleration", T.UNSIGNED32, RW, 50000000, low=1,
+    add(_var(IX.QUICK_STOP_DECELERATION, "Quick stop deceleration",
+             T.UNSIGNED32, RW, 50000000, low=1,
              persist=True, doc="[inc/s^2]"))
-    add(_var(0x60F4, "Following error actual value", T.INTEGER32, RO, 0, pdo=True,
+    add(_var(IX.FOLLOWING_ERROR_ACTUAL, "Following error actual value",
+             T.INTEGER32, RO, 0, pdo=True,
              doc="position demand - position actual [inc]"))
-    add(_var(0x6502, "Supported drive modes", T.UNSIGNED32, RO, SUPPORTED_MODES,
+    add(_var(IX.SUPPORTED_MODES, "Supported drive modes", T.UNSIGNED32, RO, SUPPORTED_MODES,
              "bit 0 profile position, bit 7 cyclic synchronous position"))
     objs.sort(key=lambda o: o.index)
     return ObjectDictionary(tuple(objs))
@@ -881,7 +1066,8 @@ def generate_eds(od: ObjectDictionary = OD, file_name: str = "servotwin.eds") ->
     file_name : str
         Written into ``[FileInfo]``.
     """
-    mandatory = [o for o in od.objects if o.index in (0x1000, 0x1001, 0x1018)]
+    mandatory = [o for o in od.objects
+                 if o.index in (IX.DEVICE_TYPE, IX.ERROR_REGISTER, IX.IDENTITY)]
     optional = [o for o in od.objects
                 if (o.index < 0x2000 or o.index >= 0x6000) and o not in mandatory]
     manufacturer = [o for o in od.objects if 0x2000 <= o.index < 0x6000]
