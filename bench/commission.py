@@ -19,8 +19,9 @@ import time
 from protocol.bus import BusConfig
 from protocol.catalog import get_model
 from tuner.master.bus import close_network, open_network
-from tuner.master.commission import CommissionOptions, commission
-from tuner.master.design_step import design_lpp_pzc
+from tuner.commissioning.design import design_lpp_pzc
+from tuner.commissioning.options import CommissionOptions
+from tuner.master.commission import commission
 from tuner.master.emulator import EmulatorProcess
 
 GROUP = f"239.74.201.{1 + os.getpid() % 250}"

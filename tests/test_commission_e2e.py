@@ -12,7 +12,7 @@ import pytest
 
 from protocol.catalog import get_model
 from tuner.cli import main
-from tuner.master.design_step import design_lpp_pzc, design_pid_pzc
+from tuner.commissioning.design import design_lpp_pzc, design_pid_pzc
 from tuner.master.emulator import EmulatorProcess
 
 GROUP = f"239.74.{100 + os.getpid() % 100}.{1 + os.getpid() % 250}"
@@ -83,7 +83,8 @@ def test_recommission_tuned_lens_with_frame_loss(emulator):
     bus that drops 5 % of the tuner's frames."""
     from protocol.bus import BusConfig
     from tuner.master.bus import LossyBus, close_network, open_network
-    from tuner.master.commission import CommissionOptions, commission
+    from tuner.commissioning.options import CommissionOptions
+    from tuner.master.commission import commission
 
     net = open_network(BusConfig("udp_multicast", GROUP, PORT),
                        lambda b: LossyBus(b, 0.05, seed=11))
@@ -105,7 +106,8 @@ def test_reboot_mid_commissioning_in_processes(emulator):
     from protocol.bus import BusConfig
     from tuner.master.bus import close_network, open_network
     from tuner.master.client import DriveClient
-    from tuner.master.commission import CommissionOptions, commission
+    from tuner.commissioning.options import CommissionOptions
+    from tuner.master.commission import commission
 
     net = open_network(BusConfig("udp_multicast", GROUP, PORT))
     try:

@@ -25,7 +25,8 @@ from tuner.design.pfc import paper_initial_pfc
 from tuner.design.sac_design import sac_parameter_set
 from tuner.master.bus import close_network, open_network
 from tuner.master.client import DriveClient
-from tuner.master.commission import CommissionOptions, commission
+from tuner.commissioning.options import CommissionOptions
+from tuner.master.commission import commission
 
 _chan = itertools.count()
 INC = 1e5                     # increments per rad
@@ -183,7 +184,7 @@ def test_pfc_sac_with_a_model_file_and_no_baseline(paddle, tmp_path):
 def test_sac_step_pure_parts():
     from protocol.errors import DesignError
     from protocol.plant import PlantModel
-    from tuner.master.sac_step import (square_metrics, square_wave, vibration_band,
+    from tuner.commissioning.sac import (square_metrics, square_wave, vibration_band,
                                        zero_antiresonance)
 
     Ts = 0.01

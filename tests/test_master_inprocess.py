@@ -24,9 +24,10 @@ from protocol.schemas import VerifyThresholds
 from tuner.master.bus import LossyBus, close_network, open_network
 from tuner.master.client import (DriveAbortError, DriveClient, DriveRebootedError,
                                  decode_state)
-from tuner.master.commission import CommissionOptions, commission
-from tuner.master.design_step import (MoveSpec, design_lpp_pzc, design_pid_pzc,
-                                      onemass_reduction)
+from tuner.commissioning.design import design_lpp_pzc, design_pid_pzc, onemass_reduction
+from tuner.commissioning.move import MoveSpec
+from tuner.commissioning.options import CommissionOptions
+from tuner.master.commission import commission
 from tuner.master.scan import scan
 
 _chan = itertools.count()
@@ -349,7 +350,7 @@ def test_commission_cli_human_and_errors(bench_factory, capsys, tmp_path):
 
 def test_options_from_tune_request():
     from protocol.schemas import TuneRequest
-    from tuner.master.commission import options_from_request
+    from tuner.commissioning.options import options_from_request
 
     req = TuneRequest.from_dict({"schema": "servotwin.tune-request/1", "method": "pid-pzc",
                                  "model": "identify", "radius": 0.8,

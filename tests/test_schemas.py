@@ -69,7 +69,7 @@ def test_error_reply():
 
 
 def test_tune_request_square_wave_reaches_the_commissioning_options():
-    from tuner.master.commission import options_from_request
+    from tuner.commissioning.options import options_from_request
 
     r = TuneRequest.from_dict({"schema": "servotwin.tune-request/1", "method": "pfc-sac",
                                "square": {"amplitude": 0.5, "half_period_s": 10,

@@ -20,7 +20,7 @@ from tuner.service.decode import (
 def lens_params():
     """An LPP set for the drive's declared lens model (the master's design step)."""
     from drive_emulator.plants.discrete import plant_model
-    from tuner.master.design_step import design_lpp_pzc
+    from tuner.commissioning.design import design_lpp_pzc
 
     return dict(design_lpp_pzc(plant_model("lens", None), tau=6e-3).params)
 

@@ -90,7 +90,7 @@ def options_from_args(args: argparse.Namespace) -> Any:
 
     from protocol.plant import PlantModel
     from protocol.schemas import VerifyThresholds
-    from tuner.master.commission import CommissionOptions, default_thresholds
+    from tuner.commissioning.options import CommissionOptions, default_thresholds
 
     model: Any = args.model
     if model not in ("declared", "identify"):

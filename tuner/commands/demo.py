@@ -167,7 +167,7 @@ LENS_NODE, ARM_NODE = 5, 6
 def factory_sets() -> tuple[dict[str, float], dict[str, float]]:
     """Pure: the drives' factory sets (the 'before'): lens LPP at tau = 6 ms without
     feedforward, arm sec. 4.2 PID (triple pole -200 rad/s, double zero on the pole)."""
-    from tuner.master.design_step import design_lpp_pzc, design_pid_pzc
+    from tuner.commissioning.design import design_lpp_pzc, design_pid_pzc
 
     lens = design_lpp_pzc(get_model("lens"), tau=TAU, pzc=False).params
     arm = design_pid_pzc(get_model("arm"), ARM_POLE, pzc=False).params
@@ -181,7 +181,8 @@ def commissioning(port: int | None = None, progress: Any = None) -> list[Any]:
     from protocol.bus import BusConfig
     from protocol.od import DEFAULT_UDP_GROUP, DEFAULT_UDP_PORT
     from tuner.master.bus import close_network, open_network
-    from tuner.master.commission import CommissionOptions, commission
+    from tuner.commissioning.options import CommissionOptions
+    from tuner.master.commission import commission
     from tuner.master.emulator import EmulatorProcess
 
     lens, arm = factory_sets()

@@ -38,6 +38,7 @@ from protocol.od import (
     SdoAbort, State402, Statusword, decode_value, encode_value, state_from_statusword,
 )
 from protocol.plant import PlantModel
+from tuner.commissioning.records import Identity, LoopConfig, ParamSet
 
 EDS_PATH = Path(__file__).resolve().parents[2] / "protocol" / "servotwin.eds"
 
@@ -64,67 +65,6 @@ class DriveAbortError(ProtocolError):
 
 class DriveRebootedError(ProtocolError):
     """The drive sent a boot-up frame (or stopped its heartbeat) while we worked."""
-
-
-@dataclass(frozen=True)
-class Identity:
-    """0x1000 / 0x1008 / 0x100A / 0x1018 of a drive."""
-
-    node_id: int
-    device_type: int
-    vendor_id: int
-    product_code: int
-    revision: int
-    serial: int
-    device_name: str
-    software_version: str
-
-
-@dataclass(frozen=True)
-class LoopConfig:
-    """0x2010 and 0x2101: the drive's servo loop.
-
-    Attributes
-    ----------
-    Ts : float
-        Servo sample period [s].
-    delay_samples : int
-        Computation delay [samples].
-    structure : str
-        Controller structure name (``lpp``, ``pid``, ``sac``).
-    cycle_ratio : int
-        Servo samples per communication cycle k.
-    cycle : float
-        Communication cycle k Ts [s].
-    realtime : bool
-        The drive paces itself (else lockstep: one SYNC = one cycle).
-    increments_per_unit : float
-        Position increments per plant output unit.
-    param_names : tuple of str
-        Names of the controller set entries (0x2100 / 0x2104 order).
-    """
-
-    Ts: float
-    delay_samples: int
-    structure: str
-    cycle_ratio: int
-    cycle: float
-    realtime: bool
-    increments_per_unit: float
-    param_names: tuple[str, ...]
-
-
-@dataclass(frozen=True)
-class ParamSet:
-    """The active controller set (0x2103 / 0x2104)."""
-
-    set_id: int
-    crc32: int
-    values: tuple[float, ...]
-
-    @property
-    def empty(self) -> bool:
-        return not self.values
 
 
 @dataclass

@@ -13,7 +13,8 @@ import canopen
 
 from protocol.errors import ConfigError, ServotwinError
 from protocol.od import DEVICE_TYPE
-from tuner.master.client import DriveClient, Identity
+from tuner.commissioning.records import Identity
+from tuner.master.client import DriveClient
 
 
 @dataclass(frozen=True)

@@ -1,10 +1,9 @@
 """The ``tune`` queryable's backend: the master's commissioning workflow on the service's bus.
 
 :func:`options_from_request` maps a :class:`~protocol.schemas.TuneRequest` onto
-:class:`tuner.master.commission.CommissionOptions` (the master's mapping);
-:func:`result_record` turns a :class:`~tuner.master.commission.CommissionResult` into
-the reply body with ``verified``
-and the ``events`` (commit, rollback, store) the service publishes; :func:`master_backend`
+:class:`tuner.commissioning.options.CommissionOptions`; :func:`result_record` turns a
+:class:`~tuner.commissioning.records.CommissionResult` into the reply body with
+``verified`` and the ``events`` (commit, rollback, store) the service publishes; :func:`master_backend`
 runs :func:`tuner.master.commission.commission` on the service's ``canopen.Network``,
 with the service's own SYNC producer held in lockstep mode (the workflow's lockstep
 handshake drives the cycles; the service counts those SYNCs for telemetry time).
@@ -16,15 +15,16 @@ from typing import TYPE_CHECKING, Any, Callable, Mapping
 from protocol.schemas import TuneRequest
 
 if TYPE_CHECKING:  # pragma: no cover
-    from tuner.master.commission import CommissionOptions, CommissionResult
+    from tuner.commissioning.options import CommissionOptions
+    from tuner.commissioning.records import CommissionResult
     from tuner.service.jobs import TuneBackend
     from tuner.service.service import TunerService
 
 
 def options_from_request(request: TuneRequest) -> "CommissionOptions":
     """The commissioning options of a remote request: the master's own mapping
-    (:func:`tuner.master.commission.options_from_request`)."""
-    from tuner.master.commission import options_from_request as _master_options
+    (:func:`tuner.commissioning.options.options_from_request`)."""
+    from tuner.commissioning.options import options_from_request as _master_options
 
     return _master_options(request)
 

@@ -1,6 +1,7 @@
 """Pure parts of the ``pfc-sac`` commissioning method (Tanemura & Chida; PFC.md).
 
-No bus, no clock. :mod:`tuner.master.commission` calls these between its I/O steps.
+Pure: no bus, no clock. :mod:`tuner.master.commission` calls these between its I/O
+steps.
 
 * :func:`design_pfc_sac` -- the PFC by the descriptor method (Sec. 4.2) on the model's
   transfer function with the paper's Gr (Eq. 44) and initial PFC (Eq. 45) as defaults,
@@ -14,7 +15,8 @@ No bus, no clock. :mod:`tuner.master.commission` calls these between its I/O ste
   declared P2 has its anti-resonance at 11.74 rad/s).
 * :func:`square_wave` / :func:`square_metrics` / :func:`sac_verdict` -- the Sec. 5.4
   square wave, its vibratory input (band-passed u_p RMS) and steady-state errors of
-  theta_1, and the pass/fail checks.
+  theta_1, and the pass/fail checks; :func:`square_run` -- a recorded run with its
+  figures.
 """
 from __future__ import annotations
 
@@ -30,12 +32,14 @@ from protocol.schemas import VerifyThresholds
 from tuner.design.pfc import PFCDesigner, paper_desired_model, paper_initial_pfc
 from tuner.design.sac_design import (offset_ref_scale, paper_reference_model,
                                      sac_parameter_set, vibratory_rms)
-from tuner.master.design_step import Check, Design, vibration_ratio_check
+from tuner.commissioning.checks import Check, vibration_ratio_check
+from tuner.commissioning.design import Design
 
 TF = tuple[Sequence[float], Sequence[float]]
 
-__all__ = ["zero_antiresonance", "vibration_band", "design_pfc_sac", "predict_pfc_sac", "square_wave",
-           "SquareMetrics", "square_metrics", "sac_verdict", "check_sac_override"]
+__all__ = ["zero_antiresonance", "vibration_band", "design_pfc_sac", "predict_pfc_sac",
+           "square_wave", "SquareMetrics", "square_metrics", "SquareRun", "square_run",
+           "sac_verdict", "check_sac_override"]
 
 
 def zero_antiresonance(model: PlantModel, output: int = 0) -> float:
@@ -256,6 +260,46 @@ def square_metrics(Ts_rec: float, theta_1: np.ndarray, u_p: np.ndarray,
                  for k, c in enumerate(commands))
     vib = vibratory_rms(up[:per * len(commands)], Ts_rec, w_band)
     return SquareMetrics(vib, float(w_band), errs, max(errs), float(window_s))
+
+
+@dataclass(frozen=True, eq=False)
+class SquareRun:
+    """A PFC/SAC square-wave run on the drive (CSP, lockstep SYNC) and its figures.
+
+    Attributes
+    ----------
+    label : str
+        ``before`` (previous set) or ``after`` (new set).
+    t : numpy.ndarray
+        Time from the first command [s] (recorder samples, decimated).
+    r : numpy.ndarray
+        Commanded position [unit] at each sample (what was written to 0x607A).
+    u_p, theta_1 : numpy.ndarray
+        Recorded SAC output (ahead of the minor PD loop) [input unit] and paddle angle
+        [unit].
+    commands : tuple of float
+        The square wave's levels [unit].
+    metrics : SquareMetrics
+    """
+
+    label: str
+    t: np.ndarray
+    r: np.ndarray
+    u_p: np.ndarray
+    theta_1: np.ndarray
+    commands: tuple[float, ...]
+    metrics: SquareMetrics
+
+
+def square_run(label: str, Ts_rec: float, u_p: np.ndarray, theta_1: np.ndarray,
+               commands: Sequence[float], per: int, half_period_s: float,
+               w_band: float) -> SquareRun:
+    """A recorded square wave (``per`` recorder samples of ``Ts_rec`` per half period,
+    from the first command) with its figures around ``w_band``."""
+    t = np.arange(u_p.size) * Ts_rec
+    r = np.repeat(np.asarray(commands, float), per)[:u_p.size]
+    m = square_metrics(Ts_rec, theta_1, u_p, commands, half_period_s, w_band)
+    return SquareRun(label, t, r, u_p, theta_1, tuple(commands), m)
 
 
 def sac_verdict(measured: SquareMetrics, th: VerifyThresholds, max_steady_state_error: float,

@@ -1,6 +1,6 @@
-"""Pure parts of commissioning: design on a model, prediction, move metrics, verdict.
+"""Design on a model: the controller set a commissioning method writes to the drive.
 
-No bus, no clock. :mod:`tuner.master.commission` calls these between its I/O steps.
+Pure: no bus, no clock.
 
 * :func:`design_lpp_pzc` -- LPP (Urakawa Eqs. 6-14) with tau chosen automatically as
   the smallest tau whose determined poles stay inside ``radius`` (bisection of
@@ -9,9 +9,9 @@ No bus, no clock. :mod:`tuner.master.commission` calls these between its I/O ste
 * :func:`design_pid_pzc` -- the sec. 4.2 digital 2DOF PID by LPP on the model's
   low-frequency asymptote Gp/(s(T0 s+1)) (triple pole ``pole``), then alpha, beta
   cancelling the least damped closed-loop pair of the loop on the whole model (PZC).
-* :func:`predict` -- the designed loop's response on the model to a reference.
-* :func:`move_metrics` / :func:`verdict` -- overshoot, settling time, residual
-  vibration of the last output (the arm angle), tracking error; pass/fail.
+* :func:`bootstrap_design` -- a conservative set to close the loop for identification
+  when a drive has none.
+* :func:`controller` -- the analysis controller of a drive structure's set.
 """
 from __future__ import annotations
 
@@ -23,7 +23,6 @@ import numpy as np
 
 from protocol.errors import ConfigError, DesignError
 from protocol.plant import PlantModel
-from protocol.schemas import VerifyThresholds
 from tuner.design import analysis as an
 from tuner.design.cdm import DEFAULT_GAMMA
 from tuner.design.discrete import zoh
@@ -70,6 +69,12 @@ class Design:
             raise ConfigError(f"drive parameters {list(names)} do not match the "
                               f"{self.method} design {list(self.params)}")
         return tuple(float(self.params[n]) for n in names)
+
+    @classmethod
+    def given(cls, method: str, params: Mapping[str, float]) -> "Design":
+        """An expert set used instead of a design (``info = {"override": True}``)."""
+        return cls(method, STRUCTURE_OF[method], {k: float(v) for k, v in params.items()},
+                   {"override": True}, np.zeros(0, complex), np.zeros(0, complex))
 
 
 def controller(structure: str, params: Mapping[str, float], Ts: float
@@ -193,151 +198,21 @@ def design_pid_pzc(model: PlantModel, pole: float = -200.0, pzc: bool = True) ->
     return Design("pid-pzc", "pid", params, info, cl, an.reference_zeros(plant, ctrl))
 
 
-# ----------------------------------------------------------------- moves
-@dataclass(frozen=True)
-class MoveSpec:
-    """A profile-position move for prediction and verification.
+def bootstrap_design(method: str, declared: PlantModel, radius: float = 0.9,
+                     pole: float = -200.0) -> Design:
+    """A conservative set from the declared model that closes the loop for
+    identification when the drive has none: LPP at three times the smallest tau for
+    ``radius``, or the PID at a quarter of ``pole``, both without PZC.
 
-    Attributes
-    ----------
-    distance : float
-        [plant output unit].
-    velocity, acceleration : float
-        Profile velocity [unit/s] and acceleration [unit/s^2].
-    duration : float
-        Record length from the move start [s].
-    settle_after : float
-        Residual vibration is taken from the move end + this [s].
+    Raises
+    ------
+    ConfigError
+        ``method`` identifies no model (``pfc-sac``).
     """
-
-    distance: float
-    velocity: float
-    acceleration: float
-    duration: float
-    settle_after: float = 0.02
-
-    def __post_init__(self) -> None:
-        for n in ("distance", "velocity", "acceleration", "duration"):
-            v = getattr(self, n)
-            if not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
-                raise ConfigError(f"move {n} (={v!r}) must be finite and > 0")
-
-    @property
-    def move_time(self) -> float:
-        """Duration of the trapezoid (triangle when v is not reached) [s]."""
-        L, v, a = self.distance, self.velocity, self.acceleration
-        ta = v / a
-        if a * ta * ta >= L:
-            return 2.0 * math.sqrt(L / a)
-        return 2 * ta + (L - a * ta * ta) / v
-
-    def reference(self, Ts: float) -> np.ndarray:
-        """Trapezoid sampled at Ts over ``duration`` (starts at 0)."""
-        r, _ = an.trapezoid(self.distance, self.velocity, self.acceleration, Ts,
-                            t_end=self.duration)
-        return r
-
-
-@dataclass(frozen=True)
-class MoveMetrics:
-    """Figures of one move (measured or predicted).
-
-    Attributes
-    ----------
-    overshoot_pct : float
-        Of the feedback output, relative to the distance [%].
-    settling_time : float
-        2 % band, from the move start [s] (nan: never).
-    residual_vibration : float
-        Peak-to-peak of the last output (arm angle; the feedback for one output)
-        after the move end + ``settle_after`` [output unit].
-    max_tracking_error : float
-        max |r - y| of the feedback [output unit].
-    rms_tracking_error : float
-    """
-
-    overshoot_pct: float
-    settling_time: float
-    residual_vibration: float
-    max_tracking_error: float
-    rms_tracking_error: float
-
-
-def move_metrics(t: np.ndarray, r: np.ndarray, y: np.ndarray, move: MoveSpec,
-                 y_last: np.ndarray | None = None) -> MoveMetrics:
-    """Metrics of a move record (``t`` from the move start; r, y absolute)."""
-    t = np.asarray(t, float)
-    r = np.asarray(r, float)
-    y = np.asarray(y, float)
-    x0 = float(r[0])
-    target = x0 + move.distance
-    sm = an.step_metrics(t, np.r_[x0, y[1:]], target)
-    last = y if y_last is None else np.asarray(y_last, float)
-    last_target = last[0] + move.distance if y_last is not None else target
-    t_after = min(move.move_time + move.settle_after, float(t[-1]))
-    rv = an.residual_vibration(t, last, last_target, t_after)
-    e = r - y
-    return MoveMetrics(overshoot_pct=sm.overshoot_pct, settling_time=sm.settling_time,
-                       residual_vibration=rv, max_tracking_error=float(np.max(np.abs(e))),
-                       rms_tracking_error=float(np.sqrt(np.mean(e * e))))
-
-
-def predict(model: PlantModel, structure: str, params: Mapping[str, float], r: np.ndarray
-            ) -> np.ndarray:
-    """Outputs (n_out x N) of the loop on ``model`` for the reference ``r`` (absolute:
-    the loop starts at rest at r[0])."""
-    plant = zoh(model)
-    r = np.asarray(r, float)
-    x0 = float(r[0])
-    res = an.simulate_loop(plant, controller(structure, params, plant.Ts), r - x0)
-    if not np.all(np.isfinite(res.y)):
-        raise DesignError("the predicted response diverges (unstable loop on the model)")
-    return res.y + x0
-
-
-@dataclass(frozen=True)
-class Check:
-    name: str
-    value: float
-    limit: float
-    passed: bool
-    text: str
-
-
-def verdict(measured: MoveMetrics, prediction_error: float, th: VerifyThresholds,
-            before: MoveMetrics | None = None) -> tuple[Check, ...]:
-    """The pass/fail checks of a verification move."""
-    out = [Check("overshoot", measured.overshoot_pct, th.max_overshoot_pct,
-                 measured.overshoot_pct <= th.max_overshoot_pct,
-                 f"overshoot {measured.overshoot_pct:.3f} % (limit "
-                 f"{th.max_overshoot_pct:g} %)"),
-           Check("prediction", prediction_error, th.max_prediction_error,
-                 prediction_error <= th.max_prediction_error,
-                 f"measured vs predicted relative RMS {prediction_error:.4f} (limit "
-                 f"{th.max_prediction_error:g})")]
-    if th.max_settling_s is not None:
-        ts = measured.settling_time
-        ok = math.isfinite(ts) and ts <= th.max_settling_s
-        out.append(Check("settling", ts, th.max_settling_s, ok,
-                         f"settling time {ts * 1e3:.2f} ms (limit "
-                         f"{th.max_settling_s * 1e3:g} ms)"))
-    if th.min_vibration_ratio is not None and before is not None:
-        out.append(vibration_ratio_check("residual vibration", before.residual_vibration,
-                                         measured.residual_vibration,
-                                         th.min_vibration_ratio, ".3g"))
-    return tuple(out)
-
-
-def vibration_ratio_check(what: str, before: float, after: float, limit: float,
-                          fmt: str) -> Check:
-    """``before / after >= limit`` (a vibration measure improved by at least ``limit``)."""
-    ratio = before / max(after, 1e-300)
-    return Check("vibration_ratio", ratio, limit, ratio >= limit,
-                 f"{what} {before:{fmt}} -> {after:{fmt}} (ratio {ratio:.2f}, limit "
-                 f"{limit:g})")
-
-
-def prediction_error(measured: np.ndarray, predicted: np.ndarray, distance: float) -> float:
-    """RMS of measured - predicted, relative to the move distance."""
-    d = np.asarray(measured, float) - np.asarray(predicted, float)
-    return float(np.sqrt(np.mean(d * d)) / abs(distance))
+    if method == "lpp-pzc":
+        tau = 3.0 * design_lpp_pzc(declared, radius).info["tau"]
+        return design_lpp_pzc(declared, radius, tau=tau, pzc=False)
+    if method == "pid-pzc":
+        return design_pid_pzc(declared, pole / 4.0, pzc=False)
+    raise ConfigError(f"method {method!r} has no identification set (allowed: lpp-pzc, "
+                      "pid-pzc)")

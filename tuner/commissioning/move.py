@@ -1,0 +1,225 @@
+"""The verification move: its reference, its figures, the prediction and the verdict.
+
+Pure: no bus, no clock.
+
+* :class:`MoveSpec` -- a profile-position trapezoid (distance, velocity, acceleration).
+* :func:`predict` -- the designed loop's response on the model to a reference.
+* :func:`move_metrics` / :func:`verdict` -- overshoot, settling time, residual
+  vibration of the last output (the arm angle), tracking error; pass/fail.
+* :func:`predicted_move` -- the figures a set predicts on the model for a move;
+  :func:`move_record` -- a recorded move with its prediction and figures.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+from typing import Mapping
+
+import numpy as np
+
+from protocol.errors import ConfigError, DesignError
+from protocol.plant import PlantModel
+from protocol.schemas import VerifyThresholds
+from tuner.commissioning.checks import Check, vibration_ratio_check
+from tuner.commissioning.design import controller
+from tuner.design import analysis as an
+from tuner.design.discrete import zoh
+
+
+@dataclass(frozen=True)
+class MoveSpec:
+    """A profile-position move for prediction and verification.
+
+    Attributes
+    ----------
+    distance : float
+        [plant output unit].
+    velocity, acceleration : float
+        Profile velocity [unit/s] and acceleration [unit/s^2].
+    duration : float
+        Record length from the move start [s].
+    settle_after : float
+        Residual vibration is taken from the move end + this [s].
+    """
+
+    distance: float
+    velocity: float
+    acceleration: float
+    duration: float
+    settle_after: float = 0.02
+
+    def __post_init__(self) -> None:
+        for n in ("distance", "velocity", "acceleration", "duration"):
+            v = getattr(self, n)
+            if not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+                raise ConfigError(f"move {n} (={v!r}) must be finite and > 0")
+
+    @property
+    def move_time(self) -> float:
+        """Duration of the trapezoid (triangle when v is not reached) [s]."""
+        L, v, a = self.distance, self.velocity, self.acceleration
+        ta = v / a
+        if a * ta * ta >= L:
+            return 2.0 * math.sqrt(L / a)
+        return 2 * ta + (L - a * ta * ta) / v
+
+    def reference(self, Ts: float) -> np.ndarray:
+        """Trapezoid sampled at Ts over ``duration`` (starts at 0)."""
+        r, _ = an.trapezoid(self.distance, self.velocity, self.acceleration, Ts,
+                            t_end=self.duration)
+        return r
+
+
+@dataclass(frozen=True)
+class MoveMetrics:
+    """Figures of one move (measured or predicted).
+
+    Attributes
+    ----------
+    overshoot_pct : float
+        Of the feedback output, relative to the distance [%].
+    settling_time : float
+        2 % band, from the move start [s] (nan: never).
+    residual_vibration : float
+        Peak-to-peak of the last output (arm angle; the feedback for one output)
+        after the move end + ``settle_after`` [output unit].
+    max_tracking_error : float
+        max |r - y| of the feedback [output unit].
+    rms_tracking_error : float
+    """
+
+    overshoot_pct: float
+    settling_time: float
+    residual_vibration: float
+    max_tracking_error: float
+    rms_tracking_error: float
+
+
+def move_metrics(t: np.ndarray, r: np.ndarray, y: np.ndarray, move: MoveSpec,
+                 y_last: np.ndarray | None = None) -> MoveMetrics:
+    """Metrics of a move record (``t`` from the move start; r, y absolute)."""
+    t = np.asarray(t, float)
+    r = np.asarray(r, float)
+    y = np.asarray(y, float)
+    x0 = float(r[0])
+    target = x0 + move.distance
+    sm = an.step_metrics(t, np.r_[x0, y[1:]], target)
+    last = y if y_last is None else np.asarray(y_last, float)
+    last_target = last[0] + move.distance if y_last is not None else target
+    t_after = min(move.move_time + move.settle_after, float(t[-1]))
+    rv = an.residual_vibration(t, last, last_target, t_after)
+    e = r - y
+    return MoveMetrics(overshoot_pct=sm.overshoot_pct, settling_time=sm.settling_time,
+                       residual_vibration=rv, max_tracking_error=float(np.max(np.abs(e))),
+                       rms_tracking_error=float(np.sqrt(np.mean(e * e))))
+
+
+def predict(model: PlantModel, structure: str, params: Mapping[str, float], r: np.ndarray
+            ) -> np.ndarray:
+    """Outputs (n_out x N) of the loop on ``model`` for the reference ``r`` (absolute:
+    the loop starts at rest at r[0])."""
+    plant = zoh(model)
+    r = np.asarray(r, float)
+    x0 = float(r[0])
+    res = an.simulate_loop(plant, controller(structure, params, plant.Ts), r - x0)
+    if not np.all(np.isfinite(res.y)):
+        raise DesignError("the predicted response diverges (unstable loop on the model)")
+    return res.y + x0
+
+
+def verdict(measured: MoveMetrics, prediction_error: float, th: VerifyThresholds,
+            before: MoveMetrics | None = None) -> tuple[Check, ...]:
+    """The pass/fail checks of a verification move."""
+    out = [Check("overshoot", measured.overshoot_pct, th.max_overshoot_pct,
+                 measured.overshoot_pct <= th.max_overshoot_pct,
+                 f"overshoot {measured.overshoot_pct:.3f} % (limit "
+                 f"{th.max_overshoot_pct:g} %)"),
+           Check("prediction", prediction_error, th.max_prediction_error,
+                 prediction_error <= th.max_prediction_error,
+                 f"measured vs predicted relative RMS {prediction_error:.4f} (limit "
+                 f"{th.max_prediction_error:g})")]
+    if th.max_settling_s is not None:
+        ts = measured.settling_time
+        ok = math.isfinite(ts) and ts <= th.max_settling_s
+        out.append(Check("settling", ts, th.max_settling_s, ok,
+                         f"settling time {ts * 1e3:.2f} ms (limit "
+                         f"{th.max_settling_s * 1e3:g} ms)"))
+    if th.min_vibration_ratio is not None and before is not None:
+        out.append(vibration_ratio_check("residual vibration", before.residual_vibration,
+                                         measured.residual_vibration,
+                                         th.min_vibration_ratio, ".3g"))
+    return tuple(out)
+
+
+def prediction_error(measured: np.ndarray, predicted: np.ndarray, distance: float) -> float:
+    """RMS of measured - predicted, relative to the move distance."""
+    d = np.asarray(measured, float) - np.asarray(predicted, float)
+    return float(np.sqrt(np.mean(d * d)) / abs(distance))
+
+
+def predicted_move(model: PlantModel, structure: str, params: Mapping[str, float],
+                   move: MoveSpec) -> MoveMetrics:
+    """The figures of ``move`` as the set ``params`` predicts them on ``model``.
+
+    Raises
+    ------
+    DesignError
+        The loop diverges on the model.
+    """
+    r = move.reference(model.Ts)
+    t = np.arange(r.size) * model.Ts
+    y = predict(model, structure, params, r)
+    return move_metrics(t, r, y[0], move, y[-1] if y.shape[0] > 1 else None)
+
+
+@dataclass(frozen=True, eq=False)
+class MoveRecord:
+    """A move run on the drive, its prediction and its figures.
+
+    Attributes
+    ----------
+    label : str
+        ``before`` (previous set) or ``after`` (new set).
+    t : numpy.ndarray
+        Time from the move start [s].
+    r, y : numpy.ndarray
+        Recorded reference and feedback [unit].
+    y_last : numpy.ndarray or None
+        Recorded last plant output (arm angle) when the plant has several.
+    predicted : numpy.ndarray
+        Predicted outputs on the design model for the recorded reference (n_out x N).
+    metrics, predicted_metrics : MoveMetrics
+    prediction_error : float
+        RMS(measured - predicted) / distance.
+    """
+
+    label: str
+    t: np.ndarray
+    r: np.ndarray
+    y: np.ndarray
+    y_last: np.ndarray | None
+    predicted: np.ndarray
+    metrics: MoveMetrics
+    predicted_metrics: MoveMetrics
+    prediction_error: float
+
+
+def move_record(label: str, Ts: float, r: np.ndarray, y: np.ndarray,
+                y_last: np.ndarray | None, model: PlantModel, structure: str,
+                params: Mapping[str, float], move: MoveSpec) -> MoveRecord:
+    """A recorded move (reference ``r``, feedback ``y``, last output ``y_last``, sampled
+    at ``Ts`` from the move start) against what ``params`` predicts on ``model`` for the
+    same recorded reference."""
+    t = np.arange(r.size) * Ts
+    # the recorded move in plant units from the recorded start (demand is rounded)
+    used = replace(move, distance=float(r[-1] - r[0])) if r[-1] != r[0] else move
+    yp = predict(model, structure, params, r)
+    m = move_metrics(t, r, y, used, y_last)
+    # an identified model has the feedback only: its residual vibration is then
+    # that of the feedback, not of the arm angle
+    pm = move_metrics(t, r, yp[0], used,
+                      yp[-1] if y_last is not None and yp.shape[0] > 1 else None)
+    err = prediction_error(y, yp[0], used.distance)
+    if y_last is not None and yp.shape[0] > 1:
+        err = max(err, prediction_error(y_last, yp[-1], used.distance))
+    return MoveRecord(label, t, r, y, y_last, yp, m, pm, err)

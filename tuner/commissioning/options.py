@@ -1,0 +1,190 @@
+"""What a commissioning run is asked to do: the options, and the defaults per method.
+
+Pure: the CLI flags and the Zenoh ``TuneRequest`` map onto :class:`CommissionOptions`;
+bad values raise :class:`~protocol.errors.ConfigError` before anything is sent.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Mapping
+
+from protocol.errors import ConfigError, UnknownNameError
+from protocol.plant import PlantModel
+from protocol.schemas import TuneRequest, VerifyThresholds
+from tuner.commissioning.design import METHODS
+from tuner.commissioning.move import MoveSpec
+from tuner.commissioning.sac import square_wave
+
+
+@dataclass(frozen=True)
+class CommissionOptions:
+    """What to do (the CLI flags and the Zenoh ``TuneRequest`` map onto this).
+
+    Parameters
+    ----------
+    method : str, optional
+        ``lpp-pzc``, ``pid-pzc`` or ``pfc-sac``; default from the drive's controller
+        structure.
+    model : str or PlantModel
+        ``"declared"``, ``"identify"`` or a model (e.g. read from a file); ``pfc-sac``
+        takes ``declared`` or a model only.
+    tau : float, optional
+        LPP tau [s]; default the smallest tau for ``radius``.
+    radius : float
+        Determined poles inside this radius (LPP), (0, 1].
+    pole : float
+        Triple pole of the PID design [rad/s].
+    verify : VerifyThresholds, optional
+        Pass/fail limits; default per method (:func:`default_thresholds`).
+    store : bool
+        0x1010 'save' when accepted.
+    move : MoveSpec, optional
+        Verification move; default per method (:func:`default_move`).
+    baseline : bool
+        Run the move with the previous set first (before/after figures).
+    ident_samples : int
+        Identification record length [samples] (one multisine period).
+    ident_amplitude : float, optional
+        Excitation peak at the torque command [input unit] (default per method).
+    ident_order : int, optional
+        Fitted model order (default: the declared model's, else 2 / 4).
+    ident_seed : int
+        Multisine phase seed.
+    params : Mapping[str, float], optional
+        Use this set instead of the design (expert / test override).
+    settle_s : float, optional
+        Time the plant rests, disabled, before each move [s] (default per method).
+    sdo_timeout, retries, sync_timeout : float, int, float
+        Transport: SDO response timeout [s], whole-transfer retries, SYNC handshake
+        timeout [s].
+    sac_amplitude : float
+        PFC/SAC square wave amplitude (+/-) [plant output unit, rad for the paddle].
+    sac_half_period_s : float
+        Half period of the square wave [s] (Sec. 5.4: 25).
+    sac_half_periods : int
+        Half periods per run (the run then returns to 0 and rests for one more).
+    sac_decimation : int
+        Recorder decimation of u_p / theta_1 [servo samples].
+    sac_max_steady_state_error : float
+        Verify: |theta_1 - command| / amplitude at the end of each half period, (0, 1].
+    pfc_desired, pfc_initial : (num, den), optional
+        Desired model Gr and initial PFC Gf0 of the PFC design (default Eq. 44, Eq. 45).
+    sac_compensate_offset : bool
+        Scale the SAC reference so that y_p settles on the command (PFC.md).
+    sac_band : str
+        Centre of the vibratory-input band: ``"measured"`` (the u_p spectral peak of the
+        baseline run within 0.5-2x the declared anti-resonance; the declared one when no
+        baseline runs) or ``"declared"`` (the declared model's anti-resonance).
+    """
+
+    method: str | None = None
+    model: str | PlantModel = "declared"
+    tau: float | None = None
+    radius: float = 0.9
+    pole: float = -200.0
+    verify: VerifyThresholds | None = None
+    store: bool = True
+    move: MoveSpec | None = None
+    baseline: bool = True
+    ident_samples: int = 8192
+    ident_amplitude: float | None = None
+    ident_order: int | None = None
+    ident_seed: int = 1
+    params: Mapping[str, float] | None = None
+    settle_s: float | None = None
+    sdo_timeout: float = 0.3
+    retries: int = 4
+    sync_timeout: float = 0.25
+    sac_amplitude: float = 1.0
+    sac_half_period_s: float = 25.0
+    sac_half_periods: int = 2
+    sac_decimation: int = 5
+    sac_max_steady_state_error: float = 0.05
+    pfc_desired: tuple[Any, Any] | None = None
+    pfc_initial: tuple[Any, Any] | None = None
+    sac_compensate_offset: bool = True
+    sac_band: str = "measured"
+
+    def __post_init__(self) -> None:
+        if self.method is not None and self.method not in METHODS:
+            raise UnknownNameError(f"method (={self.method!r}) must be one of {list(METHODS)}")
+        if isinstance(self.model, str) and self.model not in ("declared", "identify"):
+            raise ConfigError(f"model (={self.model!r}) must be 'declared', 'identify' or a "
+                              "plant model file")
+        if not isinstance(self.model, (str, PlantModel)):
+            raise ConfigError("model must be 'declared', 'identify' or a PlantModel")
+        if not (isinstance(self.radius, (int, float)) and 0 < self.radius <= 1):
+            raise ConfigError(f"radius (={self.radius!r}) must be in (0, 1]")
+        if self.tau is not None and not (math.isfinite(self.tau) and 0 < self.tau <= 10):
+            raise ConfigError(f"tau (={self.tau!r}) must be in (0, 10] s")
+        if isinstance(self.ident_samples, bool) or not isinstance(self.ident_samples, int) \
+                or not 256 <= self.ident_samples <= 200000:
+            raise ConfigError(f"ident_samples (={self.ident_samples!r}) must be in "
+                              "[256, 200000] (the recorder's 0x2200:2 range)")
+        if self.method == "pfc-sac" and self.model == "identify":
+            raise ConfigError("model 'identify' is not supported by method 'pfc-sac' "
+                              "(the PD-closed paddle is not identified): use 'declared' or "
+                              "a plant model file")
+        square_wave(self.sac_amplitude, self.sac_half_periods)      # ConfigError
+        if not (isinstance(self.sac_half_period_s, (int, float))
+                and math.isfinite(self.sac_half_period_s)
+                and 1.0 <= self.sac_half_period_s <= 1000.0):
+            raise ConfigError(f"sac_half_period_s (={self.sac_half_period_s!r}) must be in "
+                              "[1, 1000] s")
+        if isinstance(self.sac_decimation, bool) or not isinstance(self.sac_decimation, int) \
+                or not 1 <= self.sac_decimation <= 1000:
+            raise ConfigError(f"sac_decimation (={self.sac_decimation!r}) must be an "
+                              "integer in [1, 1000]")
+        if self.sac_band not in ("measured", "declared"):
+            raise ConfigError(f"sac_band (={self.sac_band!r}) must be 'measured' or "
+                              "'declared'")
+        e = self.sac_max_steady_state_error
+        if not (isinstance(e, (int, float)) and math.isfinite(e) and 0 < e <= 1):
+            raise ConfigError(f"sac_max_steady_state_error (={e!r}) must be in (0, 1]")
+
+
+def options_from_request(req: TuneRequest) -> CommissionOptions:
+    """The options of a Zenoh ``tune`` request (:class:`protocol.schemas.TuneRequest`):
+    method, model (``declared`` / ``identify`` / an inline plant model), tau, radius,
+    verification thresholds, store and the pfc-sac square wave."""
+    model: str | PlantModel = req.model if isinstance(req.model, str) else \
+        PlantModel.from_dict(req.model)
+    sq = {} if req.square is None else {
+        "sac_amplitude": req.square.amplitude, "sac_half_period_s": req.square.half_period_s,
+        "sac_half_periods": req.square.half_periods}
+    return CommissionOptions(method=req.method, model=model, tau=req.tau,
+                             radius=req.radius, verify=req.verify, store=req.store, **sq)
+
+
+def default_thresholds(method: str) -> VerifyThresholds:
+    """Verification limits per method (lens: <= 1 % overshoot; arm: <= 10 %)."""
+    if method == "pid-pzc":
+        return VerifyThresholds(max_overshoot_pct=10.0, max_prediction_error=0.2)
+    if method == "pfc-sac":          # square wave: vibratory input not worse than before
+        return VerifyThresholds(max_overshoot_pct=100.0, min_vibration_ratio=1.0)
+    return VerifyThresholds(max_overshoot_pct=1.0, max_prediction_error=0.2)
+
+
+def default_move(method: str, Ts: float) -> MoveSpec:
+    """The verification move: lens a near step (1 unit in 4 samples), arm Fig. 21's
+    trapezoid (0.5 rad, 5 rad/s, 100 rad/s^2)."""
+    if method == "pid-pzc":
+        return MoveSpec(0.5, 5.0, 100.0, duration=0.6)
+    t = 4 * Ts
+    a = 4.0 / (t * t)
+    return MoveSpec(1.0, a * t, a, duration=300 * Ts)
+
+
+def default_settle(method: str) -> tuple[float, float]:
+    """(rest disabled before the first enable, hold enabled after each move's return)
+    [s].
+
+    The drive stays enabled from the first move to the end: each move returns to its
+    start and holds there, the commit happens at standstill, and the next move starts
+    at rest at the same place, as the prediction assumes. The arm holds 2 s (its least
+    damped closed-loop pair decays at about 2.4 rad/s), the lens 20 ms. The square wave
+    rests 0.1 s and holds nothing (each run ends disabled)."""
+    if method == "pfc-sac":
+        return (0.1, 0.0)
+    return (0.3, 2.0) if method == "pid-pzc" else (0.1, 0.02)

@@ -1,0 +1,215 @@
+"""The records of a commissioning run: what was read from the drive, what each step did,
+and the :class:`CommissionResult` the workflow fills step by step.
+
+Pure data (``to_dict()`` for JSON). :mod:`tuner.master` reads the drive records over
+the bus; :mod:`tuner.report` and the service read the result.
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from typing import Any, Mapping
+
+from protocol.plant import PlantModel
+from tuner.commissioning.checks import Check
+from tuner.commissioning.design import Design
+from tuner.commissioning.move import MoveMetrics, MoveRecord
+from tuner.commissioning.sac import SquareRun
+from tuner.design.excitation_plan import ExcitationPlan
+from tuner.design.ident import FrfEstimate, ModelFit
+
+
+# ------------------------------------------------------------- the drive
+@dataclass(frozen=True)
+class Identity:
+    """0x1000 / 0x1008 / 0x100A / 0x1018 of a drive."""
+
+    node_id: int
+    device_type: int
+    vendor_id: int
+    product_code: int
+    revision: int
+    serial: int
+    device_name: str
+    software_version: str
+
+
+@dataclass(frozen=True)
+class LoopConfig:
+    """0x2010 and 0x2101: the drive's servo loop.
+
+    Attributes
+    ----------
+    Ts : float
+        Servo sample period [s].
+    delay_samples : int
+        Computation delay [samples].
+    structure : str
+        Controller structure name (``lpp``, ``pid``, ``sac``).
+    cycle_ratio : int
+        Servo samples per communication cycle k.
+    cycle : float
+        Communication cycle k Ts [s].
+    realtime : bool
+        The drive paces itself (else lockstep: one SYNC = one cycle).
+    increments_per_unit : float
+        Position increments per plant output unit.
+    param_names : tuple of str
+        Names of the controller set entries (0x2100 / 0x2104 order).
+    """
+
+    Ts: float
+    delay_samples: int
+    structure: str
+    cycle_ratio: int
+    cycle: float
+    realtime: bool
+    increments_per_unit: float
+    param_names: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class ParamSet:
+    """The active controller set (0x2103 / 0x2104)."""
+
+    set_id: int
+    crc32: int
+    values: tuple[float, ...]
+
+    @property
+    def empty(self) -> bool:
+        return not self.values
+
+
+
+# ------------------------------------------------------------- the run
+@dataclass(frozen=True)
+class StepRecord:
+    """One workflow step: wall time, simulated time it covered, details."""
+
+    name: str
+    wall_s: float
+    sim_s: float
+    detail: Mapping[str, Any] = field(default_factory=dict)
+
+
+@dataclass(eq=False)
+class CommissionResult:
+    """Everything :func:`tuner.master.commission.commission` found and did.
+
+    The workflow fills it step by step (a field stays ``None`` when its step did not
+    run); once returned it is read only.
+
+    Attributes
+    ----------
+    node_id : int
+    status : str
+        ``accepted``, ``rejected`` (the previous set is active) or ``failed``.
+    reason : str
+        Why, in one line.
+    stored : bool
+        The accepted set was stored (0x1010).
+    method, model_source : str
+        The commissioning method, and ``declared`` / ``identify`` / ``file``.
+    identity, loop, declared : Identity, LoopConfig, PlantModel
+        Read from the drive (discover).
+    model, plan, frf, fit : PlantModel, ExcitationPlan, FrfEstimate, ModelFit
+        The design model; the identification's plan, FRF and fit when identified.
+    design : Design
+    previous, committed, active : ParamSet
+        The active set found, the set written, the set active at the end.
+    before, after : MoveRecord
+        The move with the previous and the new set (move methods).
+    predicted_after, predicted_before : MoveMetrics
+        The move as the new and the previous set predict it on the model.
+    square_before, square_after : SquareRun
+        The square wave with the previous and the new set (``pfc-sac``).
+    predicted_square : Mapping[str, float]
+        What the PFC/SAC design predicts for the square wave.
+    checks : tuple of Check
+        The verification's pass/fail figures.
+    steps : tuple of StepRecord
+    stats : Mapping[str, Any]
+        Transport figures (SDO retries, SYNCs sent / resent, TPDOs lost, times).
+    """
+
+    node_id: int
+    model_source: str
+    status: str = "failed"
+    reason: str = ""
+    stored: bool = False
+    method: str | None = None
+    identity: Identity | None = None
+    loop: LoopConfig | None = None
+    declared: PlantModel | None = None
+    model: PlantModel | None = None
+    plan: ExcitationPlan | None = None
+    frf: FrfEstimate | None = None
+    fit: ModelFit | None = None
+    design: Design | None = None
+    previous: ParamSet | None = None
+    committed: ParamSet | None = None
+    active: ParamSet | None = None
+    before: MoveRecord | None = None
+    after: MoveRecord | None = None
+    predicted_after: MoveMetrics | None = None
+    predicted_before: MoveMetrics | None = None
+    checks: tuple[Check, ...] = ()
+    steps: tuple[StepRecord, ...] = ()
+    stats: Mapping[str, Any] = field(default_factory=dict)
+    square_before: SquareRun | None = None
+    square_after: SquareRun | None = None
+    predicted_square: Mapping[str, float] | None = None
+
+    @property
+    def accepted(self) -> bool:
+        return self.status == "accepted"
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-able summary (no sample arrays)."""
+        def pset(p: ParamSet | None) -> Any:
+            return None if p is None else {"set_id": p.set_id, "crc32": f"0x{p.crc32:08X}",
+                                           "values": list(p.values)}
+
+        def mv(m: MoveRecord | None) -> Any:
+            if m is None:
+                return None
+            return {"metrics": asdict(m.metrics), "predicted": asdict(m.predicted_metrics),
+                    "prediction_error": m.prediction_error}
+
+        def sq(m: SquareRun | None) -> Any:
+            if m is None:
+                return None
+            return {"commands": list(m.commands), **asdict(m.metrics),
+                    "steady_state_errors": list(m.metrics.steady_state_errors)}
+
+        fit = None
+        if self.fit is not None:
+            fit = {"order": self.fit.model.order if hasattr(self.fit.model, "order") else None,
+                   "resonances_hz": [r.f_hz for r in self.fit.resonances],
+                   "antiresonances_hz": [r.f_hz for r in self.fit.antiresonances],
+                   "fit_error": self.fit.fit_error, "implementation": self.fit.implementation,
+                   "model": self.fit.model.to_dict()}
+        return {"schema": "servotwin.commission/1", "node_id": self.node_id,
+                "status": self.status, "reason": self.reason, "stored": self.stored,
+                "method": self.method, "model_source": self.model_source,
+                "identity": None if self.identity is None else asdict(self.identity),
+                "loop": None if self.loop is None else asdict(self.loop),
+                "model": None if self.model is None else self.model.to_dict(),
+                "identification": fit,
+                "plan": None if self.plan is None else self.plan.to_dict(),
+                "design": None if self.design is None else {
+                    "method": self.design.method, "structure": self.design.structure,
+                    "params": dict(self.design.params), **dict(self.design.info)},
+                "previous": pset(self.previous), "committed": pset(self.committed),
+                "active": pset(self.active), "before": mv(self.before),
+                "after": mv(self.after),
+                "predicted_after": None if self.predicted_after is None
+                else asdict(self.predicted_after),
+                "predicted_before": None if self.predicted_before is None
+                else asdict(self.predicted_before),
+                "checks": [asdict(c) for c in self.checks],
+                "steps": [asdict(s) for s in self.steps], "stats": dict(self.stats),
+                "square_before": sq(self.square_before),
+                "square_after": sq(self.square_after),
+                "predicted_square": None if self.predicted_square is None
+                else dict(self.predicted_square)}
