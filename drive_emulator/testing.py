@@ -18,7 +18,7 @@ Fixtures
     ``kill()`` and ``restart()``).
 ``servotwin_service``
     Factory: ``servotwin_service(bus_config, remote_tuning=True)`` runs
-    :class:`tuner.service.service.TunerService` in this process as a Zenoh client of
+    :class:`tuner.service.TunerService` in this process as a Zenoh client of
     ``servotwin_router`` (lockstep SYNC, as fast as the drives answer).
 ``servotwin_zenoh``
     Factory: a Zenoh client session on the router (closed at teardown).
@@ -91,7 +91,7 @@ class Router:
     session: Any
 
     def client_settings(self, user: str | None = None, password: str | None = None) -> Any:
-        from tuner.service.zconfig import ZenohSettings
+        from tuner.service import ZenohSettings
 
         return ZenohSettings(mode="client", connect=(self.endpoint,), listen=(), user=user,
                              password=password)
@@ -105,7 +105,7 @@ class Router:
 def open_router(port: int | None = None) -> Router:
     import zenoh
 
-    from tuner.service.zconfig import ZenohSettings
+    from tuner.service import ZenohSettings
 
     ep = f"tcp/127.0.0.1:{port or free_port()}"
     s = zenoh.open(ZenohSettings(mode="router", listen=(ep,)).to_config())
@@ -264,8 +264,7 @@ def servotwin_udp_drives() -> Iterator[Callable[..., EmulatorProcess]]:
 # ----------------------------------------------------------------- service
 @pytest.fixture
 def servotwin_service(servotwin_router: Router) -> Iterator[Callable[..., Any]]:
-    from tuner.service.link import SyncSettings
-    from tuner.service.service import ServiceConfig, TunerService
+    from tuner.service import ServiceConfig, SyncSettings, TunerService
 
     made: list[Any] = []
 
@@ -329,7 +328,7 @@ class Stack:
     def next_telemetry(self, drive: str, timeout: float = 10.0) -> Any:
         """The next telemetry batch of ``drive`` (subscribes, waits, unsubscribes)."""
         from protocol.keys import key
-        from tuner.service.service import decode_telemetry
+        from tuner.service import decode_telemetry
 
         q: queue.Queue[Any] = queue.Queue()
         sub = self.zenoh.declare_subscriber(key(drive, "telemetry"),

@@ -9,10 +9,11 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, is_dataclass
 from typing import Any, Mapping
 
 import cbor2
+import numpy as np
 
 from protocol.errors import ConfigError
 
@@ -331,3 +332,33 @@ class TuneRequest:
 def error_reply(message: str, field_name: str | None = None) -> bytes:
     """The JSON body of a Zenoh error reply."""
     return json.dumps({"schema": ERROR, "error": message, "field": field_name}).encode()
+
+
+# ------------------------------------------------------------ JSON of results
+def jsonable(obj: Any) -> Any:
+    """Convert numpy values, complex numbers ([re, im]) and dataclasses for JSON."""
+    if is_dataclass(obj) and not isinstance(obj, type):
+        return jsonable(asdict(obj))
+    if isinstance(obj, dict):
+        return {str(k): jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return [jsonable(v) for v in obj.tolist()]
+    if isinstance(obj, (complex, np.complexfloating)):
+        return [_json_number(obj.real), _json_number(obj.imag)]
+    if isinstance(obj, (np.floating, float)):
+        return _json_number(float(obj))
+    if isinstance(obj, (np.integer,)):
+        return int(obj)
+    if isinstance(obj, np.bool_):
+        return bool(obj)
+    return obj
+
+
+def _json_number(x: float) -> float | None | str:
+    if math.isnan(x):
+        return None
+    if math.isinf(x):
+        return "inf" if x > 0 else "-inf"
+    return x

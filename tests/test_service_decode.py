@@ -1,6 +1,5 @@
 """The service's pure bus side: frames of a real (in-process) drive node in, samples,
 state, events and liveliness out; heartbeat consumer timing with explicit time."""
-import math
 import struct
 
 import pytest

@@ -37,9 +37,11 @@ def test_60s_of_1khz_telemetry_complete_and_in_order(servotwin_virtual_drives,
     drives = servotwin_virtual_drives("5:lens")
     client = servotwin_zenoh()
     sub, gap, batches = collect(client, "servo/@v1/virtual-5/telemetry")
-    # a lockstep timeout far above any scheduler stall: every SYNC waits for its TPDO
+    # a lockstep timeout far above any scheduler stall: every SYNC waits for its TPDO;
+    # and a batch age far above it too: a stall on a loaded machine flushes no partial
+    # batch (the count of batches below is exact)
     svc = servotwin_service(drives.bus_config, max_cycles=N_CYCLES, batch_size=50,
-                            lockstep_timeout=5.0)
+                            lockstep_timeout=5.0, max_batch_age=30.0)
     assert wait_until(lambda: gap.received_samples >= N_CYCLES, timeout=150, step=0.2), \
         f"only {gap.received_samples} samples after {svc.loop.sync_sent} SYNC"
     assert svc.loop.late_cycles == 0

@@ -1,42 +1,11 @@
-"""Helpers shared by the CLI commands: JSON output of results."""
+"""Helpers shared by the CLI commands: JSON output of results (:func:`emit`)."""
 from __future__ import annotations
 
 import json
-import math
 import sys
-from dataclasses import asdict, is_dataclass
 from typing import Any, Callable, TextIO
 
-import numpy as np
-
-
-def jsonable(obj: Any) -> Any:
-    """Convert numpy values, complex numbers ([re, im]) and dataclasses for JSON."""
-    if is_dataclass(obj) and not isinstance(obj, type):
-        return jsonable(asdict(obj))
-    if isinstance(obj, dict):
-        return {str(k): jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return [jsonable(v) for v in obj.tolist()]
-    if isinstance(obj, (complex, np.complexfloating)):
-        return [_num(obj.real), _num(obj.imag)]
-    if isinstance(obj, (np.floating, float)):
-        return _num(float(obj))
-    if isinstance(obj, (np.integer,)):
-        return int(obj)
-    if isinstance(obj, np.bool_):
-        return bool(obj)
-    return obj
-
-
-def _num(x: float) -> float | None | str:
-    if math.isnan(x):
-        return None
-    if math.isinf(x):
-        return "inf" if x > 0 else "-inf"
-    return x
+from protocol.schemas import jsonable
 
 
 def emit(result: Any, as_json: bool, human: Callable[[Any], str] | None = None,

@@ -23,7 +23,7 @@ from typing import Any
 from protocol.bus import INTERFACES, BusConfig
 from protocol.errors import ConfigError
 from protocol.od import DEFAULT_UDP_GROUP, DEFAULT_UDP_PORT
-from tuner.commands._common import jsonable
+from protocol.schemas import jsonable
 
 
 def add_bus_arguments(p: argparse.ArgumentParser) -> None:

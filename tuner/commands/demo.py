@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from protocol.catalog import get_model
-from tuner.commands._common import jsonable
+from protocol.schemas import jsonable
 from tuner.commands.design_common import fmt_c, fmt_list
 
 TAU = 0.006          # the paper's tau for Figs. 8-11 [s]

@@ -26,10 +26,9 @@ import argparse
 import json
 import re
 import signal
-import sys
 import threading
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 from protocol.bus import INTERFACES, BusConfig
 from protocol.errors import ConfigError
@@ -200,9 +199,3 @@ def run(args: argparse.Namespace) -> int:
               f"{summary['dropped_batches']} batches dropped; drives "
               f"{', '.join(summary['drives']) or 'none'}", flush=True)
     return 0
-
-
-def main(argv: Sequence[str] | None = None) -> int:  # pragma: no cover - via tuner.cli
-    from tuner.cli import main as tuner_main
-
-    return tuner_main(["serve", *(argv or sys.argv[1:])])

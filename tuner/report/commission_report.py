@@ -183,7 +183,7 @@ def summary_md(results: Sequence[Any]) -> str:
 
 def write_report(out: Path, results: Sequence[Any], extra_md: str = "") -> list[Path]:
     """PNGs, ``summary.md`` and ``commission.json`` into ``out``; the paths written."""
-    from tuner.commands._common import jsonable
+    from protocol.schemas import jsonable
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)

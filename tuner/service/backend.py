@@ -18,7 +18,7 @@ if TYPE_CHECKING:  # pragma: no cover
     from tuner.commissioning.options import CommissionOptions
     from tuner.commissioning.records import CommissionResult
     from tuner.service.jobs import TuneBackend
-    from tuner.service.service import TunerService
+    from tuner.service.link import BusLoop
 
 
 def options_from_request(request: TuneRequest) -> "CommissionOptions":
@@ -51,16 +51,16 @@ def result_record(result: "CommissionResult") -> dict[str, Any]:
     return d
 
 
-def master_backend(service: "TunerService") -> "TuneBackend":
-    """A backend that runs the master's ``commission`` on ``service``'s bus."""
+def master_backend(loop: "BusLoop", lockstep: bool) -> "TuneBackend":
+    """A backend that runs the master's ``commission`` on ``loop``'s network; in
+    ``lockstep`` mode the loop's own SYNC is held while the workflow's handshake drives
+    the cycles."""
     from tuner.master.commission import commission
 
     def run(node: int, request: TuneRequest,
             progress: Callable[[str, str, Mapping[str, Any]], None]) -> Mapping[str, Any]:
         opts = options_from_request(request)
-        loop = service.loop
-        assert loop is not None
-        hold = loop.hold_sync() if service.config.sync.mode == "lockstep" else _null()
+        hold = loop.hold_sync() if lockstep else _null()
         with hold:
             res = commission(loop.network, node, opts,
                              progress=lambda step, msg: progress(step, msg, {}))

@@ -32,7 +32,7 @@ from protocol.bus import BusConfig
 from protocol.errors import ConfigError, ServotwinError
 from protocol.keys import Topic, job_key, key
 from protocol.schemas import (
-    DriveEvent, DriveState, SchemaError, TelemetryBatch, TuneRequest, error_reply,
+    DriveEvent, DriveState, SchemaError, TelemetryBatch, TuneRequest, error_reply, jsonable,
 )
 from tuner.service.decode import (
     BusMonitor, DriveSample, HeartbeatConsumer, Liveliness, Output,
@@ -138,8 +138,8 @@ class TunerService:
     ----------
     config : ServiceConfig
     backend : TuneBackend, optional
-        Runs commissioning jobs (:func:`tuner.service.backend.default_backend` by
-        default: the master's workflow on this service's bus).
+        Runs commissioning jobs (default :func:`tuner.service.backend.master_backend`:
+        the master's workflow on this service's bus).
     session : zenoh.Session, optional
         Use this session instead of opening one (not closed on exit).
     loop : BusLoop, optional
@@ -493,7 +493,7 @@ class TunerService:
                                  lambda step, msg="", detail=None: self._progress(
                                      drive, job_id, "running", step, msg, detail))
             body = {"schema": RESULT_SCHEMA, "drive": drive, "job": job_id,
-                    "request": request.to_dict(), "result": _jsonable(result)}
+                    "request": request.to_dict(), "result": jsonable(result)}
             self._after_job(drive, node, job_id, body["result"])
             r = body["result"] if isinstance(body["result"], dict) else {}
             self._progress(drive, job_id, "done", "report", "commissioning finished",
@@ -533,10 +533,6 @@ class TunerService:
     def _default_backend(self) -> TuneBackend:
         from tuner.service.backend import master_backend
 
-        return master_backend(self)
+        assert self.loop is not None
+        return master_backend(self.loop, self.config.sync.mode == "lockstep")
 
-
-def _jsonable(obj: Any) -> Any:
-    from tuner.commands._common import jsonable
-
-    return jsonable(obj)
