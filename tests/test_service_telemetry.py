@@ -70,7 +70,9 @@ def test_json_telemetry_has_its_schema_version(servotwin_virtual_drives, servotw
     raw = []
     client.declare_subscriber("servo/@v1/virtual-7/telemetry",
                               lambda s: raw.append((str(s.encoding), s.payload.to_bytes())))
-    servotwin_service(drives.bus_config, max_cycles=500, batch_size=100, encoding="json")
+    # full batches only: a stall of a loaded machine must not flush a partial one by age
+    servotwin_service(drives.bus_config, max_cycles=500, batch_size=100, encoding="json",
+                      max_batch_age=30.0)
     assert wait_until(lambda: len(raw) >= 5, timeout=30)
     enc, body = raw[0]
     assert enc == "application/json"
