@@ -193,7 +193,7 @@ def main(argv: list[str] | None = None) -> int:
         p = lens_params()
         names = node.sdo[0x2101].raw.split(",")
         times, times_packed = [], []
-        from protocol.codecs import pack_params
+        from protocol.paramset import pack as pack_params
         for k in range(20):
             t0 = time.perf_counter()
             for i, nm in enumerate(names, 1):

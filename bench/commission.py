@@ -18,6 +18,7 @@ import time
 
 from protocol.bus import BusConfig
 from protocol.catalog import get_model
+from protocol.paramset import ParamSet
 from tuner.master.bus import close_network, open_network
 from tuner.commissioning.design import design_lpp_pzc
 from tuner.commissioning.options import CommissionOptions
@@ -33,7 +34,7 @@ def run(cycle: str, model: str) -> tuple[object, float]:
     lens = design_lpp_pzc(get_model("lens"), tau=0.006, pzc=False).params
     cfg = {"interface": "udp_multicast", "channel": GROUP, "port": PORT,
            "mode": "lockstep", "cycle": cycle,
-           "nodes": [{"id": 5, "plant": "lens", "structure": "lpp", "params": lens}]}
+           "nodes": [{"id": 5, "plant": "lens", "structure": "lpp", "params": ParamSet.from_mapping("lpp", lens).to_dict()}]}
     with tempfile.TemporaryDirectory() as tmp, EmulatorProcess(cfg, tmp):
         net = open_network(BusConfig("udp_multicast", GROUP, PORT))
         try:

@@ -7,14 +7,31 @@
     drive-emulator --node 5 --interface virtual --channel test
     drive-emulator --config drives.json                       # nodes listed in a file
     drive-emulator --node 5:lens --noise-std 0.005 --encoder-resolution 0.01   # real sensor
+    drive-emulator --node 5:axis.json --params set.json       # your own plant and set
+    drive-emulator --node 5:axis.json --perturb gain=1.2,freq=0.9,damping=0.5,delay=+1
+    drive-emulator --node 5:axis.json --true-plant axis-measured.json
+
+A plant is a catalog name (``lens``, ``arm:exact``, ``paddle:P2``, ...) or a
+``servotwin.plant/1`` JSON file (transfer function or state space, order <= 12, with Ts,
+delay and units): the model the drive declares in 0x2002. The simulated (true) plant is
+the declared one unless ``--true-plant FILE`` (another model) or ``--perturb`` (factors
+on the declared one, :mod:`drive_emulator.plants.perturb`) says otherwise: a model error
+the drive does not declare. ``--params`` takes a ``servotwin.params/1`` set (or the
+``tuner design ... --json`` output that carries one under ``params``); its structure is
+the drive's unless ``--structure`` names the same one.
 
 Precedence: command-line flags over the config file over the built-in defaults. The
 config file is JSON::
 
     {"interface": "udp_multicast", "channel": "239.74.163.12", "port": 43114,
      "mode": "lockstep", "cycle": "1ms",
-     "nodes": [{"id": 5, "plant": "lens", "store": "n5.json",
-                "params": {"Kpz": ..., ...}}]}
+     "nodes": [{"id": 5, "plant": "lens", "store": "n5.json", "params": "lens-set.json"},
+               {"id": 8, "plant": "axis.json", "perturb": "gain=1.2,delay=+1",
+                "params": {"schema": "servotwin.params/1", "structure": "pid",
+                           "values": {"Kp": ..., ...}}}]}
+
+Relative file names of plant, true_plant and params in a config file are relative to
+the config file's folder.
 
 The process prints one JSON line ``{"event": "ready", ...}`` on stdout when the nodes
 are on the bus, serves until SIGINT/SIGTERM, closes the bus and exits 0.
@@ -37,10 +54,14 @@ from drive_emulator.node.drive_port import servo_drive_factory
 from drive_emulator.node.runner import NodeRunner, open_bus
 from protocol.bus import INTERFACES, BusConfig
 from drive_emulator.node.store import FileStore, MemoryStore
-from drive_emulator.plants.discrete import plant_model
+from drive_emulator.plants.discrete import (PLANT_NAMES, check_emulatable, plant_from_json,
+                                            plant_model)
+from drive_emulator.plants.perturb import Perturbation
 from drive_emulator.sim.drive import DriveConfig
-from protocol.errors import ConfigError, ServotwinError
+from protocol.errors import ConfigError, ServotwinError, UnknownNameError
 from protocol.od import DEFAULT_UDP_GROUP, DEFAULT_UDP_PORT
+from protocol.paramset import ParamSet
+from protocol.plant import PlantModel
 
 _UNIT_SCALE = {"um": 100.0, "mm": 1.0e5, "m": 1.0e8, "rad": 1.0e5}
 
@@ -61,6 +82,13 @@ def parse_duration(text: str | float) -> float:
 
 @dataclass(frozen=True)
 class NodeSpec:
+    """One drive of the process.
+
+    ``plant`` is the catalog name (or the label of ``model``); ``model`` the declared
+    model read from a plant file; ``true_plant`` / ``perturb`` make the simulated plant
+    differ from the declared one.
+    """
+
     node_id: int
     plant: str = "lens"
     variant: str | None = None
@@ -73,6 +101,9 @@ class NodeSpec:
     encoder_resolution: float | None = None  # feedback quantisation step [output unit]
     torque_limit: float | None = None       # |command| limit [plant input unit]
     seed: int = 0                           # noise generator seed
+    model: PlantModel | None = None         # declared model from a plant file
+    true_plant: PlantModel | None = None    # simulated instead of the declared one
+    perturb: Perturbation | None = None     # factors on the simulated plant
 
 
 @dataclass(frozen=True)
@@ -85,25 +116,80 @@ class EmulatorConfig:
     cycle: float | None = None     # None: 1 ms, or one servo sample when Ts is longer
 
 
-def _node_arg(text: str, default_plant: str, default_variant: str | None) -> NodeSpec:
+def _is_catalog(name: str) -> bool:
+    return name in PLANT_NAMES
+
+
+def load_plant_file(path: str | Path, what: str = "plant file") -> PlantModel:
+    """A ``servotwin.plant/1`` file the emulator can run (the file edge).
+
+    Raises
+    ------
+    ConfigError
+        Unreadable, not JSON, or a model the drive cannot run; the message names the
+        file and the field.
+    """
+    try:
+        text = Path(path).read_text()
+    except OSError as err:
+        raise ConfigError(f"{what} {str(path)!r} cannot be read: {err.strerror or err}") \
+            from err
+    try:
+        return check_emulatable(plant_from_json(text))
+    except ConfigError as err:
+        raise type(err)(f"{what} {str(path)!r}: {err}") from err
+
+
+def _plant_arg(text: str, base: Path | None) -> tuple[str, PlantModel | None]:
+    """A catalog name stays a name; anything else is a plant file (``base``: the folder
+    relative names are taken from)."""
+    if _is_catalog(text):
+        return text, None
+    path = Path(text)
+    if not path.is_absolute() and base is not None:
+        path = base / path
+    if path.suffix.lower() != ".json" and not path.exists():
+        raise UnknownNameError(f"unknown plant {text!r}; allowed: {list(PLANT_NAMES)} or a "
+                               "servotwin.plant/1 file (.json)")
+    model = load_plant_file(path)
+    return str(text), model
+
+
+def _node_arg(text: str, default_plant: str, default_variant: str | None,
+              base: Path | None = None) -> NodeSpec:
     parts = text.split(":")
     try:
         nid = int(parts[0], 0)
     except ValueError as err:
-        raise ConfigError(f"--node (={text!r}) must be ID[:PLANT[:VARIANT]]") from err
+        raise ConfigError(f"--node (={text!r}) must be ID[:PLANT[:VARIANT]] or "
+                          "ID:PLANT_FILE.json") from err
     plant = parts[1] if len(parts) > 1 and parts[1] else default_plant
     variant = parts[2] if len(parts) > 2 and parts[2] else (
         default_variant if len(parts) < 2 else None)
-    return NodeSpec(nid, plant, variant)
+    name, model = _plant_arg(plant, None if len(parts) > 1 and parts[1] else base)
+    if model is not None and variant:
+        raise ConfigError(f"--node (={text!r}): a variant applies to catalog plants, not "
+                          f"to the plant file {plant!r}")
+    return NodeSpec(nid, name, variant, model=model)
 
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="drive-emulator", description=__doc__.split("\n")[0])
-    p.add_argument("--node", action="append", default=None, metavar="ID[:PLANT[:VARIANT]]",
-                   help="node id (1-127), optionally with its plant; repeat for more drives")
-    p.add_argument("--plant", default=None, help="plant for nodes without one (lens)")
+    p.add_argument("--node", action="append", default=None,
+                   metavar="ID[:PLANT[:VARIANT]]",
+                   help="node id (1-127), optionally with its plant (catalog name or a "
+                        "servotwin.plant/1 file); repeat for more drives")
+    p.add_argument("--plant", default=None,
+                   help="plant for nodes without one: catalog name or plant file (lens)")
     p.add_argument("--variant", default=None, help="catalog variant for --plant")
-    p.add_argument("--structure", default=None, help="controller structure (lpp, pid)")
+    p.add_argument("--true-plant", default=None, metavar="FILE",
+                   help="simulate this servotwin.plant/1 model instead of the declared one")
+    p.add_argument("--perturb", default=None, metavar="SPEC",
+                   help="simulate the declared plant perturbed: gain=G,freq=F,damping=D,"
+                        "delay=+N (any subset)")
+    p.add_argument("--structure", default=None,
+                   help="controller structure (lpp, pid, sac; default: that of --params, "
+                        "else lpp)")
     p.add_argument("--interface", choices=INTERFACES, default=None)
     p.add_argument("--channel", default=None,
                    help=f"multicast group / virtual channel / netdev ({DEFAULT_UDP_GROUP})")
@@ -117,7 +203,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--store", default=None,
                    help="store file for 0x1010 (with several nodes: '{node}' in the name, "
                         "else .nodeID is added)")
-    p.add_argument("--params", default=None, help="JSON file: initial controller set")
+    p.add_argument("--params", default=None,
+                   help="servotwin.params/1 file: the initial controller set")
     p.add_argument("--increments-per-unit", type=float, default=None)
     p.add_argument("--noise-std", type=float, default=None,
                    help="gaussian feedback noise [output unit] (default 0)")
@@ -130,31 +217,89 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _load_json(path: str, what: str) -> Any:
+def _load_json(path: str | Path, what: str) -> Any:
     try:
         return json.loads(Path(path).read_text())
     except OSError as err:
-        raise ConfigError(f"{what} {path!r} cannot be read: {err}") from err
+        raise ConfigError(f"{what} {str(path)!r} cannot be read: {err.strerror or err}") \
+            from err
     except json.JSONDecodeError as err:
-        raise ConfigError(f"{what} {path!r} is not valid JSON: {err}") from err
+        raise ConfigError(f"{what} {str(path)!r} is not valid JSON: {err}") from err
+
+
+def _params_arg(value: Any, base: Path | None, where: str) -> ParamSet | None:
+    """A params file name, or an inline servotwin.params/1 object (config file)."""
+    if value is None:
+        return None
+    if isinstance(value, str):
+        path = Path(value)
+        if not path.is_absolute() and base is not None:
+            path = base / path
+        doc = _load_json(path, "params file")
+        where = f"params file {value!r}"
+    else:
+        doc = value
+    try:
+        return ParamSet.from_document(doc)
+    except ConfigError as err:
+        raise type(err)(f"{where}: {err}") from err
+
+
+def _true_plant_arg(value: Any, base: Path | None) -> PlantModel | None:
+    if value is None:
+        return None
+    if not isinstance(value, str):
+        raise ConfigError(f"true_plant (={value!r}) must be a servotwin.plant/1 file name")
+    path = Path(value)
+    if not path.is_absolute() and base is not None:
+        path = base / path
+    return load_plant_file(path, "true plant file")
+
+
+def _perturb_arg(value: Any) -> Perturbation | None:
+    if value is None:
+        return None
+    p = Perturbation.from_value(value)
+    return None if p.is_identity else p
+
+
+def _structure(flag: Any, ps: ParamSet | None, where: str) -> str:
+    if flag is None:
+        return ps.structure.label if ps is not None else "lpp"
+    if ps is not None and ps.structure.label != flag:
+        raise ConfigError(f"{where}: structure {flag!r} but the params set is a "
+                          f"{ps.structure.label!r} set")
+    return str(flag)
+
+
+_FILE_KEYS = {"interface", "channel", "port", "bitrate", "mode", "cycle", "nodes", "plant",
+              "variant", "structure", "store", "params", "increments_per_unit", "minor_pd",
+              "noise_std", "encoder_resolution", "torque_limit", "seed", "true_plant",
+              "perturb"}
+_NODE_KEYS = {"id", "plant", "variant", "structure", "store", "params",
+              "increments_per_unit", "minor_pd", "noise_std", "encoder_resolution",
+              "torque_limit", "seed", "true_plant", "perturb"}
 
 
 def config_from_args(args: argparse.Namespace) -> EmulatorConfig:
     """Build the frozen config: flags > config file > defaults."""
     file: dict[str, Any] = {}
+    base: Path | None = None
     if args.config:
         file = _load_json(args.config, "config file")
         if not isinstance(file, dict):
             raise ConfigError("the config file must hold a JSON object")
-        unknown = set(file) - {"interface", "channel", "port", "bitrate", "mode", "cycle",
-                               "nodes", "plant", "variant", "structure", "store", "params",
-                               "increments_per_unit", "minor_pd", "noise_std",
-                               "encoder_resolution", "torque_limit", "seed"}
+        unknown = set(file) - _FILE_KEYS
         if unknown:
-            raise ConfigError(f"unknown config key(s) {sorted(unknown)}")
+            raise ConfigError(f"unknown config key(s) {sorted(unknown)}; allowed: "
+                              f"{sorted(_FILE_KEYS)}")
+        base = Path(args.config).resolve().parent
 
     def pick(flag: Any, key: str, default: Any) -> Any:
         return flag if flag is not None else file.get(key, default)
+
+    def from_file(flag: Any) -> Path | None:       # relative names: the file's folder
+        return None if flag is not None else base
 
     interface = pick(args.interface, "interface", "udp_multicast")
     default_channel = DEFAULT_UDP_GROUP if interface == "udp_multicast" else \
@@ -163,13 +308,14 @@ def config_from_args(args: argparse.Namespace) -> EmulatorConfig:
                     port=int(pick(args.port, "port", DEFAULT_UDP_PORT)),
                     bitrate=pick(args.bitrate, "bitrate", None))
     plant = pick(args.plant, "plant", "lens")
+    plant_base = from_file(args.plant)
     variant = pick(args.variant, "variant", None)
-    structure = pick(args.structure, "structure", "lpp")
-    params_file = pick(args.params, "params", None)
-    params = _load_json(params_file, "params file") if isinstance(params_file, str) \
-        else params_file
-    if params is not None and not isinstance(params, dict):
-        raise ConfigError("the controller parameters must be a JSON object name -> value")
+    structure_flag = pick(args.structure, "structure", None)
+    params = _params_arg(pick(args.params, "params", None), from_file(args.params),
+                         "params")
+    true_plant = _true_plant_arg(pick(args.true_plant, "true_plant", None),
+                                 from_file(args.true_plant))
+    perturb = _perturb_arg(pick(args.perturb, "perturb", None))
     minor_pd = bool(pick(args.minor_pd, "minor_pd", False))
     # measurement and actuator options: flag > file (top level or per node) > default
     meas = {"noise_std": pick(args.noise_std, "noise_std", 0.0),
@@ -178,23 +324,46 @@ def config_from_args(args: argparse.Namespace) -> EmulatorConfig:
             "seed": pick(args.seed, "seed", 0)}
     flags = {"noise_std": args.noise_std, "encoder_resolution": args.encoder_resolution,
              "torque_limit": args.torque_limit, "seed": args.seed}
+
+    def spec(s: NodeSpec, nd: Mapping[str, Any], where: str) -> NodeSpec:
+        ps = _params_arg(nd["params"], base, f"{where}.params") if "params" in nd \
+            else params
+        tp = _true_plant_arg(nd["true_plant"], base) if "true_plant" in nd else true_plant
+        pt = _perturb_arg(nd["perturb"]) if "perturb" in nd else perturb
+        if tp is not None and pt is not None:
+            raise ConfigError(f"{where}: give true_plant or perturb, not both (perturb "
+                              "applies to the declared model)")
+        st = _structure(nd.get("structure", structure_flag), ps, where)
+        node_meas = {k: v if flags[k] is not None else nd.get(k, v) for k, v in meas.items()}
+        return replace(s, structure=st, store=nd.get("store"),
+                       params=ps.as_mapping() if ps is not None else None,
+                       increments_per_unit=nd.get("increments_per_unit",
+                                                  args.increments_per_unit),
+                       minor_pd=bool(nd.get("minor_pd", minor_pd)), true_plant=tp,
+                       perturb=pt, **node_meas)
+
     specs: list[NodeSpec] = []
     if args.node:
         for text in args.node:
-            s = _node_arg(text, plant, variant)
-            specs.append(NodeSpec(s.node_id, s.plant, s.variant, structure, None, params,
-                                  args.increments_per_unit, minor_pd, **meas))
+            specs.append(spec(_node_arg(text, plant, variant, plant_base), {}, "--node"))
     else:
         for i, nd in enumerate(file.get("nodes", [])):
+            where = f"nodes[{i}]"
             if not isinstance(nd, dict) or "id" not in nd:
-                raise ConfigError(f"nodes[{i}] must be an object with an 'id'")
-            node_meas = {k: v if flags[k] is not None else nd.get(k, v)
-                         for k, v in meas.items()}
-            specs.append(NodeSpec(int(nd["id"]), nd.get("plant", plant),
-                                  nd.get("variant", variant), nd.get("structure", structure),
-                                  nd.get("store"), nd.get("params", params),
-                                  nd.get("increments_per_unit", args.increments_per_unit),
-                                  bool(nd.get("minor_pd", minor_pd)), **node_meas))
+                raise ConfigError(f"{where} must be an object with an 'id'")
+            bad = sorted(set(nd) - _NODE_KEYS)
+            if bad:
+                raise ConfigError(f"{where}: unknown key(s) {bad}; allowed: "
+                                  f"{sorted(_NODE_KEYS)}")
+            if "plant" in nd:
+                name, model = _plant_arg(str(nd["plant"]), base)
+            else:
+                name, model = _plant_arg(plant, plant_base)
+            var = nd.get("variant", variant if "plant" not in nd else None)
+            if model is not None and var:
+                raise ConfigError(f"{where}: a variant applies to catalog plants, not to "
+                                  f"the plant file {name!r}")
+            specs.append(spec(NodeSpec(int(nd["id"]), name, var, model=model), nd, where))
     if not specs:
         raise ConfigError("no drive: give --node ID (or nodes in --config)")
     store = pick(args.store, "store", None)
@@ -220,15 +389,24 @@ def _store_path(template: str, node_id: int, n: int) -> str:
 
 def build_node(spec: NodeSpec, cycle: float | None, realtime: bool) -> DriveNode:
     """One :class:`DriveNode` with its ServoDrive factory and store."""
-    model = plant_model(spec.plant, spec.variant)
+    declared = spec.model if spec.model is not None else plant_model(spec.plant, spec.variant)
     if cycle is None:
-        cycle = max(1e-3, model.Ts)
-    k = cycle / model.Ts
+        cycle = max(1e-3, declared.Ts)
+    k = cycle / declared.Ts
     if abs(k - round(k)) > 1e-6 * k or round(k) < 1:
         raise ConfigError(f"cycle (={cycle:g} s) must be a whole multiple of the plant's "
-                          f"Ts (={model.Ts:g} s)")
-    inc = spec.increments_per_unit or _UNIT_SCALE.get(model.output_units[0], 1000.0)
-    cfg = DriveConfig(plant=spec.plant, variant=spec.variant, structure=spec.structure,
+                          f"Ts (={declared.Ts:g} s)")
+    inc = spec.increments_per_unit or _UNIT_SCALE.get(declared.output_units[0], 1000.0)
+    if spec.true_plant is not None:          # another model simulated, none declared in it
+        plant: str | PlantModel = spec.true_plant
+        nominal: PlantModel | None = declared
+        variant = None
+    elif spec.model is not None:
+        plant, nominal, variant = spec.model, None, None
+    else:
+        plant, nominal, variant = spec.plant, None, spec.variant
+    cfg = DriveConfig(plant=plant, variant=variant, nominal=nominal,
+                      perturbation=spec.perturb, structure=spec.structure,
                       params=dict(spec.params) if spec.params else None,
                       cycle_ratio=int(round(k)), minor_pd=spec.minor_pd,
                       noise_std=spec.noise_std, encoder_resolution=spec.encoder_resolution,
@@ -264,6 +442,11 @@ def main(argv: Sequence[str] | None = None) -> int:
                           "channel": cfg.bus.channel, "port": cfg.bus.port,
                           "mode": "realtime" if cfg.realtime else "lockstep",
                           "nodes": [{"id": n.node_id, "plant": s.plant,
+                                     "structure": s.structure,
+                                     "true_plant": None if s.true_plant is None
+                                     else s.true_plant.name,
+                                     "perturb": None if s.perturb is None
+                                     else s.perturb.to_dict(),
                                      "cycle_ratio": n.drive.cycle_ratio,
                                      "store": s.store} for n, s in zip(nodes, cfg.nodes)]}),
               flush=True)

@@ -137,15 +137,11 @@ class VirtualDrives:
 
 
 def node_spec(text: str) -> Any:
-    """``ID[:PLANT[:VARIANT]]`` (as ``drive-emulator --node``) to a NodeSpec."""
-    from drive_emulator.cli import NodeSpec
-    from protocol.errors import ConfigError
+    """``ID[:PLANT[:VARIANT]]`` or ``ID:PLANT_FILE.json`` (as ``drive-emulator --node``)
+    to a NodeSpec."""
+    from drive_emulator.cli import _node_arg
 
-    parts = text.split(":")
-    if not parts[0].isdigit():
-        raise ConfigError(f"drive spec (={text!r}) must be ID[:PLANT[:VARIANT]]")
-    return NodeSpec(int(parts[0]), parts[1] if len(parts) > 1 and parts[1] else "lens",
-                    parts[2] if len(parts) > 2 and parts[2] else None)
+    return _node_arg(text, "lens", None)
 
 
 def start_virtual_drives(*specs: str, channel: str | None = None,

@@ -1,8 +1,7 @@
 """Codecs of the drive's manufacturer objects (pure; bytes in, values out).
 
-* Controller parameter sets (0x2100 / 0x2104 / 0x2106): ``n`` little-endian REAL64; the
-  set's identity is the CRC-32 (zlib/IEEE 802.3 polynomial) of exactly these bytes
-  (:func:`param_set_crc32`, read back in 0x2103:2).
+* Controller parameter sets (0x2100 / 0x2104 / 0x2106) have their own module,
+  :mod:`protocol.paramset` (packing, CRC-32, the ``servotwin.params/1`` document).
 * Recorder DOMAIN (0x2201): :class:`RecorderData` with a header (magic, version, sizes,
   sample period, first sample index, signal names), REAL64 columns, and a CRC-32
   trailer over everything before it::
@@ -23,53 +22,20 @@
 """
 from __future__ import annotations
 
-import math
 import struct
 import zlib
 from dataclasses import dataclass
-from typing import Mapping, Sequence
+from typing import Mapping
 
 import numpy as np
 
 from protocol.errors import ConfigError, ProtocolError
 from protocol.plant import PlantModel
 
-_REAL64 = struct.Struct("<d")
 _REC_HEADER = struct.Struct("<4sHHIdQ")
 _U32 = struct.Struct("<I")
 RECORDER_MAGIC = b"STRC"
 RECORDER_VERSION = 1
-
-
-# ----------------------------------------------------------- parameter sets
-def pack_params(values: Sequence[float]) -> bytes:
-    """Pack a controller parameter set as little-endian REAL64 (8 bytes each)."""
-    return b"".join(_REAL64.pack(float(v)) for v in values)
-
-
-def unpack_params(data: bytes) -> tuple[float, ...]:
-    """Inverse of :func:`pack_params`.
-
-    Raises
-    ------
-    ProtocolError
-        When the length is not a multiple of 8 bytes.
-    """
-    if len(data) % 8:
-        raise ProtocolError(f"a REAL64 set needs a multiple of 8 bytes, got {len(data)}")
-    return tuple(v for (v,) in _REAL64.iter_unpack(bytes(data)))
-
-
-def param_set_crc32(values: Sequence[float]) -> int:
-    """CRC-32 (zlib) of the packed set: the identity a master reads back in 0x2103:2."""
-    return zlib.crc32(pack_params(values)) & 0xFFFFFFFF
-
-
-def check_finite(names: Sequence[str], values: Sequence[float]) -> None:
-    """Raise :class:`ConfigError` naming the first non-finite parameter."""
-    for n, v in zip(names, values):
-        if not math.isfinite(v):
-            raise ConfigError(f"controller parameter {n} (={v!r}) must be finite")
 
 
 # ----------------------------------------------------------------- recorder

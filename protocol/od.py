@@ -245,6 +245,7 @@ class EmcyCode(enum.IntEnum):
     ERROR_RESET = 0x0000
     GENERIC = 0x1000
     SOFTWARE_INTERNAL = 0x6100
+    PARAMETER_ERROR = 0x6320      # enable refused: no controller set (0x2102 first)
     CAN_OVERRUN = 0x8110
     PDO_LENGTH = 0x8210           # RPDO not processed: shorter than its mapping
     PDO_LENGTH_EXCEEDED = 0x8220  # RPDO longer than its mapping
@@ -325,14 +326,6 @@ class InjectionPoint(enum.IntEnum):
 
     TORQUE = 0
     REFERENCE = 1
-
-
-class ControllerStructure(enum.IntEnum):
-    """0x2010:3 codes (the name string is 0x2010:8)."""
-
-    LPP = 1
-    PID = 2
-    SAC = 3
 
 
 # ----------------------------------------------------------- names of the objects

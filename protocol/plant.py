@@ -172,8 +172,13 @@ class PlantModel:
                 raise ModelError(f"D must be {n_out}x1, got {len(D)}x{len(D[0])}")
             for key, val in (("A", A), ("B", B), ("C", C), ("D", D)):
                 set_(self, key, val)
+        if not isinstance(self.input_unit, str):
+            raise ModelError(f"input_unit (={self.input_unit!r}) must be a string")
         out_units = tuple(self.output_units) if not isinstance(self.output_units, str) \
             else (self.output_units,)
+        for key, seq in (("output_units", out_units), ("output_names", self.output_names)):
+            if not isinstance(seq, str) and not all(isinstance(x, str) for x in seq):
+                raise ModelError(f"{key} (={list(seq)!r}) must be a list of strings")
         out_names = tuple(self.output_names) if not isinstance(self.output_names, str) \
             else (self.output_names,)
         if len(out_units) == 1 and n_out > 1:

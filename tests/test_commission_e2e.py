@@ -11,6 +11,7 @@ import os
 import pytest
 
 from protocol.catalog import get_model
+from protocol.paramset import ParamSet
 from tuner.cli import main
 from tuner.commissioning.design import design_lpp_pzc, design_pid_pzc
 from tuner.master.emulator import EmulatorProcess
@@ -26,9 +27,9 @@ def emulator(tmp_path_factory):
     cfg = {"interface": "udp_multicast", "channel": GROUP, "port": PORT,
            "mode": "lockstep", "cycle": "10ms",
            "nodes": [{"id": 5, "plant": "lens", "structure": "lpp", "store": "lens.json",
-                      "params": lens},
+                      "params": ParamSet.from_mapping("lpp", lens).to_dict()},
                      {"id": 6, "plant": "arm", "structure": "pid", "store": "arm.json",
-                      "params": arm}]}
+                      "params": ParamSet.from_mapping("pid", arm).to_dict()}]}
     tmp = tmp_path_factory.mktemp("e2e")
     with EmulatorProcess(cfg, tmp) as emu:
         yield emu, tmp

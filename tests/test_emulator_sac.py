@@ -52,7 +52,7 @@ def test_sac_parameter_set_is_validated_whole():
         d.apply_params(bad)
     with pytest.raises(UnknownNameError, match="bogus"):
         d.apply_params(dict(params, bogus=1.0))
-    assert d.active_params == params and d.staged_params is None
+    assert d.active_params == params
     assert "Gf_b2" in d.param_names()
 
 

@@ -272,7 +272,7 @@ def test_bad_parameter_sets_are_refused_and_nothing_is_half_applied():
     for params, exc, match in cases:
         with pytest.raises(exc, match=match):
             d.apply_params(params)
-        assert d.active_params == LPP6 and d.staged_params is None
+        assert d.active_params == LPP6
     with pytest.raises(UnknownNameError, match="nope"):
         d.apply_params(LPP6, structure="nope")
     with pytest.raises(ConfigError, match="alpha"):
@@ -287,15 +287,14 @@ def test_bad_parameter_sets_are_refused_and_nothing_is_half_applied():
     assert before["position"].size == 100
 
 
-def test_parameter_swap_happens_at_the_next_sample_boundary():
+def test_parameter_swap_between_two_samples_acts_from_the_next():
     d = ServoDrive(DriveConfig(plant="lens", structure="lpp", params=LPP6_NOFF))
     d.enable()
     d.step(1.0)
     a = d.advance(700)
     d.apply_params(LPP6)
-    assert d.active_params == LPP6_NOFF and d.staged_params == LPP6
+    assert d.active_params == LPP6          # no staged copy in the core: swapped at once
     b = d.advance(1300)
-    assert d.active_params == LPP6 and d.staged_params is None
     # reference: the per-sample path with the same swap
     e = ServoDrive(DriveConfig(plant="lens", structure="lpp", params=LPP6_NOFF,
                                fast_path=False))

@@ -16,7 +16,7 @@ from drive_emulator.node.drive_port import servo_drive_factory
 from drive_emulator.node.runner import NodeRunner
 from drive_emulator.node.store import MemoryStore
 from drive_emulator.sim.drive import DriveConfig
-from protocol import codecs
+from protocol import paramset
 from protocol.bus import BusConfig
 from protocol.catalog import get_model
 from protocol.errors import ConfigError, ProtocolError, ServotwinTimeoutError
@@ -103,7 +103,7 @@ def test_lens_declared_lpp_pzc_accepted_and_stored(bench_factory):
     assert 2.2314e-3 < info["tau"] < 2.4e-3
     # the active set is the committed one (id and CRC read back) and it was stored
     vals = res.design.values(res.loop.param_names)
-    assert res.active.crc32 == codecs.param_set_crc32(vals) == res.committed.crc32
+    assert res.active.crc32 == paramset.crc32(vals) == res.committed.crc32
     stored = b.nodes[5].store.load()
     assert stored["controller"]["values"] == list(vals)
     d = res.to_dict()
@@ -214,7 +214,7 @@ def test_five_percent_frame_loss_still_verifies(bench_factory, seed):
                                                  retries=8))
     assert res.status == "accepted", res.reason
     vals = res.design.values(res.loop.param_names)
-    assert node.values[(0x2103, 2)] == codecs.param_set_crc32(vals)
+    assert node.values[(0x2103, 2)] == paramset.crc32(vals)
     assert res.after.metrics.overshoot_pct < 0.5
     assert res.stats["sdo_transfer_retries"] + res.stats["syncs_resent"] + \
         res.stats["tpdos_lost"] > 0
@@ -292,9 +292,9 @@ def test_staged_write_failure_never_activates(bench_factory):
     cl = DriveClient(b.net, 5)
     old = cl.active_set()
     with pytest.raises(DriveAbortError, match="0x0607"):
-        cl.write_raw(0x2106, 0, codecs.pack_params(old.values[:3]))   # wrong length
+        cl.write_raw(0x2106, 0, paramset.pack(old.values[:3]))   # wrong length
     assert cl.active_set() == old
-    assert codecs.unpack_params(cl.read_raw(0x2106, 0)) == old.values
+    assert paramset.unpack(cl.read_raw(0x2106, 0)) == old.values
 
 
 def test_decode_state_and_onemass_reduction():

@@ -11,7 +11,7 @@ import pytest
 from canopen.profiles.p402 import BaseNode402
 
 from drive_emulator.node.store import FileStore
-from protocol import codecs
+from protocol import codecs, paramset
 from protocol.od import DEVICE_TYPE, PRODUCT_CODE, VENDOR_ID, SdoAbort
 from test_node_support import (lens_params, make_node, no_leaks, open_bus, served,  # noqa: F401
                                unique_channel)
@@ -96,38 +96,80 @@ def test_staged_set_commit_crc_and_refusals(rig):
     commit(drive, p, 7)
     vals = [p[n] for n in names]
     assert drive.sdo[0x2103][1].raw == 7
-    assert drive.sdo[0x2103][2].raw == codecs.param_set_crc32(vals)
+    assert drive.sdo[0x2103][2].raw == paramset.crc32(vals)
     assert [drive.sdo[0x2104][i].raw for i in range(1, len(vals) + 1)] == vals
     # the packed DOMAIN in one segmented transfer, then refusals leave the set untouched
     for bad, code in ((dict(p, az=float("nan")), SdoAbort.INVALID_VALUE),
                       (dict(p, Kpz=-1.0), SdoAbort.INVALID_VALUE),
                       (dict(p, Kpz=p["Kpz"] * 40.0), SdoAbort.CANNOT_STORE)):
-        drive.sdo[0x2106].raw = codecs.pack_params([bad[n] for n in names])
+        drive.sdo[0x2106].raw = paramset.pack([bad[n] for n in names])
         with pytest.raises(canopen.SdoAbortedError) as ei:
             drive.sdo[0x2102].raw = 8
         assert ei.value.code == code
         assert drive.sdo[0x2103][1].raw == 7
-        assert drive.sdo[0x2103][2].raw == codecs.param_set_crc32(vals)
+        assert drive.sdo[0x2103][2].raw == paramset.crc32(vals)
     with pytest.raises(canopen.SdoAbortedError) as ei:
         drive.sdo[0x2106].raw = b"\0" * 8
     assert ei.value.code == SdoAbort.LENGTH_TOO_LOW
     # the same set by SDO block download (canopen's BlockDownloadStream), then commit
-    blob = codecs.pack_params([p[n] for n in names])
+    blob = paramset.pack([p[n] for n in names])
     with drive.sdo.open(0x2106, 0, "wb", size=len(blob), block_transfer=True) as f:
         f.write(blob)
     drive.sdo[0x2102].raw = 9
     assert drive.sdo[0x2103][1].raw == 9
-    assert drive.sdo[0x2103][2].raw == codecs.param_set_crc32(vals)
+    assert drive.sdo[0x2103][2].raw == paramset.crc32(vals)
 
 
-def test_enable_needs_a_controller_set(rig):
+def _emcy_codes(net):
+    codes = []
+    net.subscribe(0x80 + NODE, lambda cid, data, ts: codes.append(
+        struct.unpack_from("<H", bytes(data))[0]))
+    return codes
+
+
+def _wait(cond, timeout=3.0):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and not cond():
+        time.sleep(0.01)
+    return cond()
+
+
+def test_enable_without_a_set_is_refused_visibly_by_sdo(rig):
     net, drive, node = rig
+    codes = _emcy_codes(net)
     drive.sdo[0x6040].raw = 0x06
     drive.sdo[0x6040].raw = 0x07
-    with pytest.raises(canopen.SdoAbortedError) as ei:
-        drive.sdo[0x6040].raw = 0x0F
-    assert ei.value.code == SdoAbort.DEVICE_STATE
-    assert drive.sdo[0x6041].raw & 0x6F == 0x23      # still switched on
+    drive.sdo[0x6040].raw = 0x0F                     # the write is taken, the step refused
+    sw = drive.sdo[0x6041].raw
+    assert sw & 0x6F == 0x23 and sw & 0x80            # still switched on, warning bit 7
+    assert drive.sdo[0x603F].raw == 0x6320            # CiA 301 "parameter error"
+    assert _wait(lambda: 0x6320 in codes)
+    drive.sdo[0x6040].raw = 0x0F                      # asked again: no second EMCY
+    commit(drive, lens_params(), 1)                   # a set clears the warning
+    assert not drive.sdo[0x6041].raw & 0x80 and drive.sdo[0x603F].raw == 0
+    assert _wait(lambda: codes[-1:] == [0x0000]) and codes.count(0x6320) == 1
+    drive.sdo[0x6040].raw = 0x0F
+    assert drive.sdo[0x6041].raw & 0x6F == 0x27       # now it enables
+
+
+def test_enable_without_a_set_is_refused_the_same_by_rpdo(rig):
+    """canopen's BaseNode402 sends the controlword by RPDO once the PDOs are set up."""
+    net, drive, node = rig
+    codes = _emcy_codes(net)
+    drive.sdo[0x1017].raw = 100
+    drive.nmt.wait_for_heartbeat(3.0)
+    drive.setup_402_state_machine()
+    drive.nmt.state = "OPERATIONAL"
+    net.sync.start(0.005)
+    drive.op_mode = "PROFILED POSITION"
+    drive.state = "SWITCHED ON"
+    drive.TIMEOUT_SWITCH_STATE_FINAL = 0.5
+    with pytest.raises(RuntimeError):
+        drive.state = "OPERATION ENABLED"
+    assert drive.state == "SWITCHED ON"
+    assert _wait(lambda: 0x6320 in codes)
+    net.sync.stop()                  # the SDO checks below need no SYNC traffic
+    assert drive.sdo[0x603F].raw == 0x6320 and drive.sdo[0x6041].raw & 0x80
 
 
 def _walk_to_operation_enabled(net, drive, mode: str) -> None:
@@ -284,7 +326,7 @@ def test_save_and_restore(rig):
     assert drive.sdo[0x1017].raw == 200
     assert drive.sdo[0x2103][1].raw == 42
     names = drive.sdo[0x2101].raw.split(",")
-    assert drive.sdo[0x2103][2].raw == codecs.param_set_crc32([p[n] for n in names])
+    assert drive.sdo[0x2103][2].raw == paramset.crc32([p[n] for n in names])
     drive.restore()                                   # 0x1011:1 'load': defaults at reset
     assert drive.sdo[0x6065].raw == 1234              # ... not before
     drive.nmt.state = "RESET"

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from drive_emulator.node.store import decode_store
-from protocol import codecs
+from protocol import paramset
 from protocol.errors import ConfigError
 from test_node_support import lens_params, no_leaks, open_bus, unique_group  # noqa: F401
 
@@ -96,7 +96,7 @@ def _master(group: str, port: int, *ids: int) -> tuple[canopen.Network, list]:
 
 def _commit(node: canopen.RemoteNode, params: dict[str, float], set_id: int) -> None:
     names = node.sdo[0x2101].raw.split(",")
-    node.sdo[0x2106].raw = codecs.pack_params([params[n] for n in names])
+    node.sdo[0x2106].raw = paramset.pack([params[n] for n in names])
     node.sdo[0x2102].raw = set_id
 
 
@@ -158,7 +158,7 @@ def test_restarted_drive_comes_back_with_what_was_saved(emulators, tmp_path):
         assert n.sdo[0x6065].raw == 777
         assert n.sdo[0x2103][1].raw == 5
         names = n.sdo[0x2101].raw.split(",")
-        assert n.sdo[0x2103][2].raw == codecs.param_set_crc32([p[k] for k in names])
+        assert n.sdo[0x2103][2].raw == paramset.crc32([p[k] for k in names])
     finally:
         net.disconnect()
 
@@ -187,7 +187,7 @@ def test_sigkill_during_save_leaves_old_or_new(emulators, tmp_path):
                 assert sid in saved and sid == back
                 names = body["controller"]["names"]
                 assert body["controller"]["values"] == [_set_for(sid)[k] for k in names]
-                assert body["controller"]["crc32"] == codecs.param_set_crc32(
+                assert body["controller"]["crc32"] == paramset.crc32(
                     body["controller"]["values"])
             _commit(n, _set_for(it), it)
             if it == 1:

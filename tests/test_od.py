@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from protocol import codecs
+from protocol import codecs, paramset
 from protocol.catalog import get_model
 from protocol.errors import ConfigError, ProtocolError
 from protocol.od import (
@@ -87,18 +87,18 @@ def test_value_codec_rejects():
 @given(st.lists(st.floats(allow_nan=False), max_size=40))
 @settings(max_examples=60, deadline=None)
 def test_param_set_round_trip_and_crc(values):
-    blob = codecs.pack_params(values)
+    blob = paramset.pack(values)
     assert len(blob) == 8 * len(values)
-    assert codecs.unpack_params(blob) == tuple(values)
-    assert codecs.param_set_crc32(values) == zlib.crc32(blob)
+    assert paramset.unpack(blob) == tuple(values)
+    assert paramset.crc32(values) == zlib.crc32(blob)
 
 
 def test_param_set_rejects():
     with pytest.raises(ProtocolError, match="multiple of 8"):
-        codecs.unpack_params(b"\0" * 9)
+        paramset.unpack(b"\0" * 9)
     with pytest.raises(ConfigError, match="az .=inf"):
-        codecs.check_finite(("Kpz", "az"), (1.0, math.inf))
-    assert struct.unpack("<d", codecs.pack_params([2.5]))[0] == 2.5
+        paramset.check_finite(("Kpz", "az"), (1.0, math.inf))
+    assert struct.unpack("<d", paramset.pack([2.5]))[0] == 2.5
 
 
 @given(st.integers(0, 50), st.lists(st.sampled_from(["reference", "position", "error",

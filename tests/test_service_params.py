@@ -3,7 +3,8 @@ without the transport), and the CRC check of the active set."""
 import pytest
 
 from drive_emulator.node.sdo import SdoAbortError
-from protocol import codecs
+from protocol import paramset
+from protocol.paramset import ParamSet, Structure
 from protocol.errors import ProtocolError
 from tuner.service.params import ActiveSet, read_active_set, read_params, read_tpdo_layout
 
@@ -28,10 +29,14 @@ def test_params_of_a_drive_with_a_controller_set():
     node = lens_node(params=p)
     node.power_on(0.0)
     rec = read_params(NodeUpload(node), "can0-5")
-    assert rec["schema"] == "servotwin.params/1" and rec["drive"] == "can0-5"
-    assert rec["active_set"]["params"] == pytest.approx(p)
+    assert rec["schema"] == "servotwin.drive-params/1" and rec["drive"] == "can0-5"
+    doc = rec["active_set"]["params"]
+    ps = ParamSet.from_dict(doc)          # the servotwin.params/1 contract, whole
+    assert ps.structure is Structure.LPP and ps.as_mapping() == pytest.approx(p)
     assert rec["active_set"]["crc_ok"] is True
-    assert rec["active_set"]["crc32"] == codecs.param_set_crc32(list(p.values()))
+    assert rec["active_set"]["crc32"] == doc["crc32"] == paramset.crc_text(
+        paramset.crc32(list(p.values())))
+    assert doc["provenance"] == {"drive": "can0-5", "set_id": 0}
     assert rec["declared_model"]["name"] == "lens"
     assert rec["loop"]["plant"] == "lens" and rec["loop"]["variant"] == ""
     assert rec["loop"]["structure_name"] == "lpp" and rec["loop"]["cycle_ratio"] == 10
@@ -41,7 +46,7 @@ def test_params_of_a_drive_with_a_controller_set():
 def test_active_set_crc_mismatch_is_visible():
     a = ActiveSet(1, 0x12345678, ("Kpz",), (1.0,))
     assert a.crc_ok is False
-    assert ActiveSet(1, codecs.param_set_crc32([1.0]), ("Kpz",), (1.0,)).crc_ok
+    assert ActiveSet(1, paramset.crc32([1.0]), ("Kpz",), (1.0,)).crc_ok
 
 
 def test_a_drive_without_a_set_reads_empty():

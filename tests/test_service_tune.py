@@ -69,8 +69,9 @@ def test_remote_tune_of_the_lens_returns_a_verified_result(servotwin_stack):
     committed = res["committed"]
     assert after["active_set"]["id"] == committed["set_id"] >= 1
     assert after["active_set"]["crc_ok"]
-    assert f"0x{after['active_set']['crc32']:08X}" == committed["crc32"]
-    assert list(after["active_set"]["params"].values()) == pytest.approx(committed["values"])
+    assert after["active_set"]["crc32"] == committed["crc32"]
+    assert list(after["active_set"]["params"]["values"].values()) == pytest.approx(
+        committed["values"])
     assert wait_until(lambda: st.service.monitor.state(5).active_set_id == committed["set_id"],
                       5)
 
@@ -164,7 +165,7 @@ def test_failed_verification_rolls_back_and_says_so(servotwin_stack):
     assert res["active"]["crc32"] == set1["crc32"] != res["committed"]["crc32"]
     assert wait_until(lambda: "rollback" in {e["kind"] for e in events}, 5)
     params = st.get_json("virtual-5", "params")
-    assert f"0x{params['active_set']['crc32']:08X}" == set1["crc32"]
+    assert params["active_set"]["crc32"] == set1["crc32"]
 
 
 def test_the_client_may_name_the_job(servotwin_stack):

@@ -23,11 +23,12 @@ from typing import Mapping
 
 import numpy as np
 
+from protocol.paramset import Structure as ParamStructure
 from drive_emulator.control.base import (LinearRealization, Structure, check_param_set,
                                          register_structure, require_param)
 from protocol.errors import ConfigError
 
-PARAM_NAMES: tuple[str, ...] = ("Kpz", "az", "bz", "cz", "dz", "ez")
+PARAM_NAMES: tuple[str, ...] = ParamStructure.LPP.param_names   # protocol.paramset
 COEF_LIMIT = 100.0  # |az|, |bz|, |cz|, |dz|, |ez| bound (a sanity range, not a design rule)
 KPZ_MAX = 1e9
 

@@ -19,10 +19,11 @@ from typing import Mapping
 
 import numpy as np
 
+from protocol.paramset import Structure as ParamStructure
 from drive_emulator.control.base import (LinearRealization, Structure, check_param_set,
                                          register_structure, require_param)
 
-PARAM_NAMES: tuple[str, ...] = ("Kp", "Ki", "Kd", "alpha", "beta")
+PARAM_NAMES: tuple[str, ...] = ParamStructure.PID.param_names   # protocol.paramset
 
 
 def validate(params: Mapping[str, float], Ts: float) -> None:

@@ -15,17 +15,13 @@ from __future__ import annotations
 
 from typing import Mapping
 
+from protocol.paramset import Structure as ParamStructure
 from drive_emulator.control.base import Structure, register_structure
 from drive_emulator.control.sac import SACLoop, SACParams
 
 N_M, N_F = 2, 3   # the paper's orders: Gm of Eq. 49, PFC of Eq. 46
 
-PARAM_NAMES: tuple[str, ...] = (
-    tuple(f"Gm_b{i}" for i in range(N_M)) + tuple(f"Gm_a{i}" for i in range(N_M))
-    + tuple(f"Gamma_P_{i}" for i in range(N_M + 2)) + tuple(f"Gamma_I_{i}" for i in range(N_M + 2))
-    + tuple(f"k_I0_{i}" for i in range(N_M + 2)) + ("sigma_1", "sigma_2")
-    + tuple(f"Gf_b{i}" for i in range(N_F)) + tuple(f"Gf_a{i}" for i in range(N_F))
-    + ("ref_scale",))
+PARAM_NAMES: tuple[str, ...] = ParamStructure.SAC.param_names   # protocol.paramset
 
 
 class SacController:

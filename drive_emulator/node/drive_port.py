@@ -161,8 +161,11 @@ class ServoDrivePort:
         self.recorder = _RecorderPort(drive)
         self.excitation = _ExcitationPort(drive)
         cfg = drive.config
-        self.plant_name = cfg.plant if isinstance(cfg.plant, str) else cfg.plant.name
-        self.plant_variant = cfg.variant or drive.plant_model.variant or ""
+        # what the drive declares: the catalog name, or the declared model's name
+        declared = cfg.nominal if cfg.nominal is not None else cfg.plant
+        self.plant_name = declared if isinstance(declared, str) else declared.name
+        self.plant_variant = cfg.variant or (declared.variant if isinstance(
+            declared, PlantModel) else drive.plant_model.variant) or ""
         params = dict(drive.plant_model.params)
         self.plant_param_names = tuple(params)
         self.plant_param_values = tuple(float(v) for v in params.values())
@@ -179,7 +182,7 @@ class ServoDrivePort:
 
     @property
     def has_params(self) -> bool:
-        return self.core.active_params is not None or self.core.staged_params is not None
+        return self.core.active_params is not None
 
     @property
     def enabled(self) -> bool:

@@ -36,7 +36,7 @@ from protocol.errors import ModelError, UnknownNameError
 from protocol.plant import PlantModel
 
 __all__ = ["DiscretePlant", "discretize_zoh", "plant_model", "plant_from_json",
-           "PLANT_NAMES"]
+           "check_emulatable", "PLANT_NAMES", "MAX_ORDER"]
 
 PLANT_NAMES: tuple[str, ...] = ("lens", "arm", "arm-exact", "paddle", "paddle-pd",
                                 "arm-onemass", "sec23")
@@ -152,6 +152,34 @@ def plant_model(name: str, variant: str | None = None,
     if name not in PLANT_NAMES:
         raise UnknownNameError(f"unknown plant {name!r}; allowed: {list(PLANT_NAMES)}")
     return get_model(name, variant, **ov)
+
+
+#: the highest plant order a drive runs (states of the true plant)
+MAX_ORDER = 12
+
+
+def check_emulatable(model: PlantModel) -> PlantModel:
+    """``model`` if a drive can run it as its plant: order <= :data:`MAX_ORDER`, units of
+    the input and of the feedback named (PlantModel itself checks schema, Ts > 0,
+    finite coefficients and properness).
+
+    Raises
+    ------
+    ModelError
+        Naming the field and what is allowed.
+    """
+    if model.order > MAX_ORDER:
+        raise ModelError(f"order {model.order} (len(den) - 1 or rows of A) must be <= "
+                         f"{MAX_ORDER}")
+    if model.order < 1:
+        raise ModelError("order 0 (a static gain) is not a plant a position loop can run: "
+                         "den needs degree >= 1")
+    if not model.input_unit:
+        raise ModelError("input_unit must name the unit of the command (A, N m, cmd, ...)")
+    if not model.output_units[0]:
+        raise ModelError("output_units[0] must name the unit of the feedback (um, mm, m, "
+                         "rad, ...)")
+    return model
 
 
 def plant_from_json(text: str | bytes) -> PlantModel:

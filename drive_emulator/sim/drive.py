@@ -14,12 +14,14 @@ Attributes
 ----------
 Ts : float                 servo sample period [s]
 cycle_ratio : int          servo samples per communication cycle (k)
-delay_samples : int        computation delay controller -> plant input [samples]
+delay_samples : int        declared computation delay controller -> plant input [samples]
+sim_delay_samples : int    the delay the simulated loop runs (declared + true plant's extra)
 structure : str            active controller structure ("lpp", "pid", "sac")
 nominal_model : PlantModel the model the drive declares (for the master to design with),
                            at the drive's Ts and delay; with ``minor_pd`` the paddle
                            model with the minor PD loop closed (input u_p)
-plant_model : PlantModel   the model actually simulated (may be perturbed)
+plant_model : PlantModel   the model actually simulated (the true plant: perturbed, or
+                           a --true-plant model)
 plant : DiscretePlant      its exact ZOH at Ts
 sample_index : int         servo samples run so far (= index of the next sample)
 enabled : bool             settable; False: command 0, controller reset, reference
@@ -27,7 +29,7 @@ enabled : bool             settable; False: command 0, controller reset, referen
 move_done : bool           the trajectory (move, quick stop, square cycles) has finished
 reference : float          the trajectory's reference at the next sample
 position_actual : float    last measured position
-active_params, staged_params : Mapping[str, float] | None
+active_params : Mapping[str, float] | None
 excitation : ExcitationGenerator   configure(kind="chirp"|"multisine", f0, f1, amplitude,
                                    point="torque"|"reference", duration_s, seed, sweep=
                                    "linear"|"log", phases="random"|"schroeder", period_s);
@@ -52,8 +54,8 @@ param_names(structure=None) -> tuple[str, ...]
 validate_params(params, structure=None) ConfigError / UnknownNameError naming the value,
                                         DesignError "closed loop unstable on the
                                         declared model: max |pole| = ..."
-apply_params(params, structure=None)    validated whole, staged, swapped in at the next
-                                        sample boundary (the next advance / enable)
+apply_params(params, structure=None)    validated whole, then swapped in at once (every
+                                        call happens between two samples)
 arm_recorder()                          arm at the next sample
 state_vector() -> ndarray               [plant states, delay line, controller states]
 
@@ -71,9 +73,10 @@ and each plant output by its PlantModel name (``lens_position``, ``motor_angle``
 ``arm_angle``, ``theta_1``, ``theta_2``, ...): true values, no noise, no quantisation.
 
 Timing and atomicity: every call happens between two samples. ``apply_params`` validates
-the whole set (finite, ranges, closed-loop stability with delay on the declared model)
-and stages it; it becomes active at the start of the next sample (the next
-``advance``), atomically. ``advance`` is deterministic for a given seed.
+the whole set once (finite, ranges, closed-loop stability with delay on the declared
+model) and swaps it in, atomically: the next sample (the next ``advance``) runs it. The
+drive holds no staged set of its own: staging is the CANopen node's (0x2100 / 0x2106,
+committed by 0x2102). ``advance`` is deterministic for a given seed.
 
 Saturation and anti-windup: ``command = clip(u, -torque_limit, torque_limit)``; the
 controller's integrator states are held in every saturated sample (integrator clamping,
@@ -98,6 +101,7 @@ from drive_emulator.control.excitation import ExcitationGenerator
 from drive_emulator.control.minor_pd import MinorPD, cascade, pd_realization
 from drive_emulator.control.trajectory import Hold, Stop, Trajectory, Trapezoid
 from drive_emulator.plants.discrete import DiscretePlant, discretize_zoh, plant_model
+from drive_emulator.plants.perturb import Perturbation
 from drive_emulator.sim.kernel import (KernelFlags, LiftedLoop, build_kernel, closed_loop,
                                        zero_realization)
 from drive_emulator.sim.recorder import Recorder
@@ -145,7 +149,13 @@ class DriveConfig:
     seed : int
         Seed of the noise generator (numpy ``default_rng``).
     nominal : PlantModel, optional
-        The declared model; default: the catalog plant WITHOUT ``overrides``.
+        The declared model; default: the catalog plant WITHOUT ``overrides`` (or the
+        ``plant`` model itself). The loop's Ts and delay are the declared model's.
+    perturbation : Perturbation, optional
+        Applied to the simulated plant only (after ``overrides``): a model error the
+        drive does not declare (:mod:`drive_emulator.plants.perturb`). Its extra delay,
+        like a true plant whose ``delay_samples`` exceed the declared one, lengthens
+        the simulated delay line, not the declared delay.
     minor_pd : bool or MinorPD
         Paddle minor PD loop inside the drive (True: kp, kd of the plant's catalog
         parameters, tau = 1 ms).
@@ -168,6 +178,7 @@ class DriveConfig:
     noise_std: float = 0.0
     seed: int = 0
     nominal: PlantModel | None = None
+    perturbation: Perturbation | None = None
     minor_pd: bool | MinorPD = False
     fast_path: bool = True
 
@@ -183,6 +194,15 @@ class CycleResult:
     reference: float
     outputs: Mapping[str, float]      # true plant outputs by name
     move_done: bool
+
+
+def _check_same_units(true: PlantModel, declared: PlantModel) -> None:
+    """The true and the declared plant must agree on the units of input and feedback."""
+    for what, a, b in (("input_unit", true.input_unit, declared.input_unit),
+                       ("output_units[0]", true.output_units[0], declared.output_units[0])):
+        if a and b and a != b:
+            raise ConfigError(f"true plant {what} (={a!r}) must equal the declared plant's "
+                              f"(={b!r})")
 
 
 def _int_in(name: str, v: Any, lo: int, hi: int) -> int:
@@ -209,18 +229,29 @@ class ServoDrive:
             model = plant_model(cfg.plant, cfg.variant, cfg.overrides)
             nominal = cfg.nominal if cfg.nominal is not None else \
                 plant_model(cfg.plant, cfg.variant, {})
-        Ts = model.Ts if cfg.Ts is None else require_positive("Ts", cfg.Ts)
+        if cfg.perturbation is not None:
+            model = cfg.perturbation.apply(model)
+        _check_same_units(model, nominal)
+        # the loop (Ts, delay) is the declared one; the true plant's delay beyond the
+        # declared model's is extra delay the drive does not know of
+        Ts = nominal.Ts if cfg.Ts is None else require_positive("Ts", cfg.Ts)
         if not 1e-6 <= Ts <= 1.0:
             raise ConfigError(f"Ts (={Ts!r}) must be in [1e-06, 1] s")
-        n = model.delay_samples if cfg.delay_samples is None else \
+        n = nominal.delay_samples if cfg.delay_samples is None else \
             _int_in("delay_samples", cfg.delay_samples, 0, 1000)
+        n_sim = n + model.delay_samples - nominal.delay_samples
+        if n_sim < 0:
+            raise ConfigError(f"the true plant's delay_samples (={model.delay_samples}) "
+                              f"leaves a negative loop delay with the declared "
+                              f"{nominal.delay_samples}")
         self.config = cfg
         self.Ts = Ts
         self.delay_samples = n
+        self.sim_delay_samples = n_sim
         self.cycle_ratio = _int_in("cycle_ratio", cfg.cycle_ratio, 1, 1_000_000)
         self.plant_model = model
         self.plant: DiscretePlant = discretize_zoh(model, Ts)
-        if n == 0 and self.plant.Dd[0, 0] != 0.0:
+        if min(n, n_sim) == 0 and self.plant.Dd[0, 0] != 0.0:
             raise ConfigError("a plant with direct feedthrough (D != 0) needs delay_samples "
                               ">= 1 (otherwise the loop is algebraic)")
         self._nominal_torque = nominal.with_timing(Ts=Ts, delay_samples=n)
@@ -250,7 +281,9 @@ class ServoDrive:
         # minor PD
         self._pd: MinorPD | None
         if cfg.minor_pd is True:
-            pp = model.params
+            # the PD gains are the drive's: the simulated plant's (0x2001 may change
+            # them), else the declared model's (a true plant file need not carry them)
+            pp = model.params if {"kp", "kd"} <= set(model.params) else nominal.params
             if not {"kp", "kd"} <= set(pp):
                 raise ConfigError("minor_pd=True needs a plant with catalog kp, kd (paddle); "
                                   "pass a MinorPD(kp, kd, tau)")
@@ -265,7 +298,7 @@ class ServoDrive:
         # state
         self.sample_index = 0
         self._xp = np.zeros(self.plant.n_states)
-        self._dl = np.zeros(n)
+        self._dl = np.zeros(n_sim)
         self._xc = np.zeros(0)
         self._enabled = False
         self._dist = 0.0
@@ -284,15 +317,12 @@ class ServoDrive:
         # controller
         self.structure = ""
         self.active_params: Mapping[str, float] | None = None
-        self.staged_params: Mapping[str, float] | None = None
-        self._staged: tuple[str, Mapping[str, float], Any] | None = None
         self._ctrl: Any = None            # LinearRealization or per-sample law
         self._real: LinearRealization = zero_realization()
         self._compiled: dict[Any, Any] = {}
         self._set_structure_only(cfg.structure)
         if cfg.params is not None:
             self.apply_params(cfg.params, cfg.structure)
-            self._swap()
         y = self.plant.Cd @ self._xp
         self._last = {"position": float(self._measure_scalar(y[0])), "reference": 0.0,
                       "error": 0.0, "command": 0.0}
@@ -351,20 +381,13 @@ class ServoDrive:
 
     def apply_params(self, params: Mapping[str, float], structure: str | None = None
                      ) -> None:
-        """Validate the whole set and stage it; it is swapped in, atomically, at the next
-        sample boundary. Nothing changes when validation fails."""
+        """Validate the whole set (once) and swap it in, atomically: the next sample runs
+        it. Nothing changes when validation fails."""
         st = structure or self.structure
         ctrl = self._build(params, st)   # raises before anything is touched
-        frozen = {str(k): float(v) for k, v in params.items()}
-        self._staged = (st, frozen, ctrl)
-        self.staged_params = dict(frozen)
+        self._activate(st, {str(k): float(v) for k, v in params.items()}, ctrl)
 
-    def _swap(self) -> None:
-        if self._staged is None:
-            return
-        st, params, ctrl = self._staged
-        self._staged = None
-        self.staged_params = None
+    def _activate(self, st: str, params: Mapping[str, float], ctrl: Any) -> None:
         same = st == self.structure and self.active_params is not None
         self.structure = st
         self.active_params = params
@@ -408,8 +431,7 @@ class ServoDrive:
         """
         if self._enabled:
             return
-        self._swap()
-        if self.active_params is None and self._staged is None:
+        if self.active_params is None:
             raise ConfigError("cannot enable: no controller parameter set applied")
         self._xc = self._bumpless_state(self._real, self._last["position"])
         if self._ctrl is not None and not isinstance(self._ctrl, LinearRealization) and \
@@ -511,21 +533,21 @@ class ServoDrive:
         key = ("k", flags, self._enabled)
         if key not in self._compiled:
             real = self._real if self._enabled else zero_realization()
-            self._compiled[key] = build_kernel(self.plant, real, self.delay_samples, flags)
+            self._compiled[key] = build_kernel(self.plant, real, self.sim_delay_samples,
+                                               flags)
         return self._compiled[key]
 
     def _lifted(self) -> LiftedLoop:
         key = ("lifted", self._enabled)
         if key not in self._compiled:
             real = self._real if self._enabled else zero_realization()
-            A, B, C, D = closed_loop(self.plant, real, self.delay_samples)
+            A, B, C, D = closed_loop(self.plant, real, self.sim_delay_samples)
             self._compiled[key] = LiftedLoop(A, B, C, D)
         return self._compiled[key]
 
     def advance(self, n: int) -> dict[str, np.ndarray]:
         """Run ``n`` servo samples; return every signal (see :attr:`signal_names`)."""
         n = _int_in("n", n, 0, 100_000_000)
-        self._swap()
         k0 = self.sample_index
         on = self._enabled
         if on:
@@ -566,7 +588,7 @@ class ServoDrive:
         return sig
 
     def _split(self, x: np.ndarray) -> None:
-        npl, n = self.plant.n_states, self.delay_samples
+        npl, n = self.plant.n_states, self.sim_delay_samples
         x = np.asarray(x, dtype=float)
         self._xp = x[:npl].copy()
         self._dl = x[npl:npl + n].copy()

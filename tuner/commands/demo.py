@@ -181,6 +181,7 @@ def commissioning(port: int | None = None, progress: Any = None) -> list[Any]:
     from protocol.bus import BusConfig
     from protocol.od import DEFAULT_UDP_GROUP, DEFAULT_UDP_PORT
     from tuner.master.bus import close_network, open_network
+    from protocol.paramset import ParamSet
     from tuner.commissioning.options import CommissionOptions
     from tuner.master.commission import commission
     from tuner.master.emulator import EmulatorProcess
@@ -190,9 +191,9 @@ def commissioning(port: int | None = None, progress: Any = None) -> list[Any]:
     cfg = {"interface": "udp_multicast", "channel": DEFAULT_UDP_GROUP, "port": port,
            "mode": "lockstep", "cycle": "10ms",
            "nodes": [{"id": LENS_NODE, "plant": "lens", "structure": "lpp",
-                      "store": "lens.json", "params": lens},
+                      "store": "lens.json", "params": ParamSet.from_mapping("lpp", lens).to_dict()},
                      {"id": ARM_NODE, "plant": "arm", "structure": "pid",
-                      "store": "arm.json", "params": arm}]}
+                      "store": "arm.json", "params": ParamSet.from_mapping("pid", arm).to_dict()}]}
     with tempfile.TemporaryDirectory(prefix="servotwin-demo-") as tmp:
         with EmulatorProcess(cfg, tmp):
             net = open_network(BusConfig("udp_multicast", DEFAULT_UDP_GROUP, port))

@@ -103,3 +103,21 @@ def fmt_c(z: complex, digits: int = 4) -> str:
 
 def fmt_list(zs: Any, digits: int = 4) -> str:
     return ", ".join(fmt_c(z, digits) for z in np.asarray(zs).ravel())
+
+
+def design_params(result: dict[str, Any], structure: str, method: str, model: PlantModel,
+                  tau: float | None = None, names: Any = None) -> dict[str, Any]:
+    """The ``params`` object of a design result: the designed set as a
+    ``servotwin.params/1`` document (what ``tuner write`` and ``drive-emulator
+    --params`` take), values picked from ``result`` by the structure's names (or from
+    ``names``, a mapping name -> value), with its provenance: method, plant, tau, the
+    result's margins, the time it was made.
+    """
+    from protocol.paramset import ParamSet, Structure
+    from tuner.commands._common import utc_now
+
+    st = Structure.from_name(structure)
+    values = names if names is not None else {n: result[n] for n in st.param_names}
+    return ParamSet.from_mapping(st, values, {
+        "method": method, "plant": plant_info(model), "tau": tau,
+        "margins": result.get("margins"), "created": utc_now()}).to_dict()

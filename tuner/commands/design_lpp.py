@@ -12,8 +12,8 @@ import numpy as np
 
 from protocol.errors import ConfigError, DesignError
 from tuner.commands._common import emit
-from tuner.commands.design_common import (add_plant_arguments, fmt_list, load_plant,
-                                          parse_gamma, plant_info)
+from tuner.commands.design_common import (add_plant_arguments, design_params, fmt_list,
+                                          load_plant, parse_gamma, plant_info)
 
 
 def register(subparsers: Any, group: str) -> None:
@@ -118,6 +118,9 @@ def run(args: argparse.Namespace) -> int:
     gamma = parse_gamma(args.gamma)
     tau = args.tau if (args.tau is not None or args.stability_bound) else 0.006
     r = compute(model, tau, gamma, args.stability_bound, args.radius)
+    if "Kpz" in r:                       # the loop without feedforward: dz = ez = 0
+        r["params"] = design_params(r, "lpp", "lpp", model, tau, names={
+            **{n: r[n] for n in ("Kpz", "az", "bz", "cz")}, "dz": 0.0, "ez": 0.0})
     if args.plot is not None:
         r["plot"] = str(plot_locus(args.plot, model, gamma, tau, args.radius))
     emit(r, args.json, human)

@@ -15,6 +15,7 @@ from protocol.catalog import get_model
 from protocol.errors import ConfigError
 from protocol.plant import PlantModel
 from tuner.commands._common import emit
+from tuner.commands.design_common import design_params
 
 
 def register(subparsers: Any, group: str) -> None:
@@ -100,6 +101,7 @@ def run(args: argparse.Namespace) -> int:
     scale = offset_ref_scale(gp[0], gp[1], res.num, res.den) if args.compensate_offset else 1.0
     # the SAC set of Eqs. 49-52 around this PFC, as a drive stages it
     out["sac"] = sac_parameter_set(res.num, res.den, ref_scale=scale)
+    out["params"] = design_params(out, "sac", "pfc-sac", model, names=out["sac"])
     if args.plot is not None:
         from tuner.report.pfc_plots import plot_pfc
 

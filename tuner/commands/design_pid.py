@@ -20,8 +20,8 @@ from protocol.catalog import get_model
 from protocol.errors import ConfigError
 from tuner.commands._common import emit
 from tuner.commands.design_common import (add_plant_arguments, allow_negative_lists,
-                                          fmt_c, fmt_list, load_plant, parse_pair,
-                                          plant_info)
+                                          design_params, fmt_c, fmt_list, load_plant,
+                                          parse_pair, plant_info)
 
 #: the move of the plots and the residual-vibration figure: 0.5 rad, 5 rad/s, 100 rad/s^2
 MOVE = (0.5, 5.0, 100.0)
@@ -224,6 +224,9 @@ def run(args: argparse.Namespace) -> int:
     model = load_plant(args)
     r, data = compute(model, args.pole, parse_pair("--zeros", args.zeros), args.digital,
                       args.ts, args.delay, args.cancel_on)
+    # the continuous design's gains run on the drive's digital PID (its Ts, sec. 4.2)
+    r["params"] = design_params(r, "pid", "pid-digital" if args.digital else "pid-direct",
+                                model)
     if args.plot is not None:
         resp = move_responses(data)
         if resp["multiple"].y.shape[0] > 1:

@@ -14,8 +14,8 @@ import numpy as np
 
 from tuner.commands._common import emit
 from tuner.commands.design_common import (add_plant_arguments, allow_negative_lists,
-                                          fmt_list, load_plant, metrics_dict,
-                                          parse_gamma, parse_pair)
+                                          design_params, fmt_list, load_plant,
+                                          metrics_dict, parse_gamma, parse_pair)
 from tuner.commands.design_lpp import human as lpp_human
 from tuner.commands.design_lpp import lens_dict
 
@@ -98,6 +98,7 @@ def run(args: argparse.Namespace) -> int:
     model = load_plant(args)
     r, resp = compute(model, args.tau, parse_gamma(args.gamma),
                       parse_pair("--zeros", args.zeros), args.duration)
+    r["params"] = design_params(r, "lpp", "pzc", model, args.tau)
     if args.plot is not None:
         r["plot"] = str(plot(args.plot, resp, f"Reference step, tau = {args.tau * 1e3:g} ms "
                                               "(Fig. 9)"))

@@ -10,6 +10,7 @@ import argparse
 from typing import Any
 
 from tuner.commands._common import emit
+from tuner.commands.design_common import design_params
 from tuner.commands.design_common import (add_plant_arguments, fmt_list, load_plant,
                                           metrics_dict, parse_gamma)
 
@@ -74,6 +75,7 @@ def human(r: dict[str, Any]) -> str:
 def run(args: argparse.Namespace) -> int:
     model = load_plant(args)
     r, resp = compute(model, args.tau, parse_gamma(args.gamma), args.duration)
+    r["params"] = design_params(r, "lpp", "tustin", model, args.tau)
     if args.plot is not None:
         from tuner.report.design_plots import plot_responses
 

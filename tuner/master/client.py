@@ -8,7 +8,7 @@ the drive's CiA 301 code and reason. After the last retry :class:`ServotwinTimeo
 
 The controller set is written as one packed DOMAIN (0x2106), read back and compared
 byte for byte, and only then committed (0x2102); the active set's id and CRC-32 (0x2103)
-are read back and compared with :func:`protocol.codecs.param_set_crc32`. The commit is
+are read back and compared with :func:`protocol.paramset.crc32`. The commit is
 the only switch: a failed or partial write never changes the active set.
 
 A boot-up frame (0x700 + id, data 0) seen after :meth:`DriveClient.watch` marks the
@@ -30,7 +30,7 @@ from typing import Any, Callable, Sequence, TypeVar
 import canopen
 from canopen.sdo.exceptions import SdoAbortedError, SdoCommunicationError
 
-from protocol import codecs
+from protocol import codecs, paramset
 from protocol.codecs import RecorderData
 from protocol.errors import ConfigError, ProtocolError, ServotwinTimeoutError
 from protocol.od import (
@@ -380,12 +380,12 @@ class DriveClient:
         ProtocolError
             The read-back differs from what was written (nothing is committed).
         """
-        data = codecs.pack_params(values)
+        data = paramset.pack(values)
         self.write_raw(0x2106, 0, data)
         back = self.read_raw(0x2106, 0)
         if back != data:
             raise ProtocolError(f"drive {self.node_id}: staged set read back "
-                                f"{codecs.unpack_params(back)} != written {tuple(values)}")
+                                f"{paramset.unpack(back)} != written {tuple(values)}")
 
     def commit(self, set_id: int, values: Sequence[float]) -> ParamSet:
         """Commit the staged set as ``set_id`` (0x2102) and verify id and CRC (0x2103).
@@ -400,7 +400,7 @@ class DriveClient:
         """
         self.write(0x2102, 0, int(set_id))
         sid, crc = self.read(0x2103, 1), self.read(0x2103, 2)
-        want = codecs.param_set_crc32(values)
+        want = paramset.crc32(values)
         if sid != set_id or crc != want:
             raise ProtocolError(f"drive {self.node_id}: active set after commit is id {sid} "
                                 f"CRC 0x{crc:08X}, expected id {set_id} CRC 0x{want:08X}")

@@ -3,7 +3,10 @@
 :func:`read_params` does the SDO uploads through any object with
 ``upload(index, subindex) -> bytes`` (a ``canopen`` SDO client, the master's DriveClient
 ``sdo``); :func:`params_record` is the pure part that turns the raw bytes into the JSON
-record ``servotwin.params/1``.
+record ``servotwin.drive-params/1``. Its ``active_set.params`` is the active set as a
+:class:`protocol.paramset.ParamSet` document (``servotwin.params/1``, the same a
+``tuner read`` writes), ``null`` when the drive has none; CRCs are in the one text form
+of :func:`protocol.paramset.crc_text`.
 """
 from __future__ import annotations
 
@@ -12,14 +15,15 @@ import struct
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Mapping, Protocol
 
-from protocol import codecs
+from protocol import codecs, paramset
 from protocol.errors import ProtocolError, ServotwinError
-from protocol.od import ControllerStructure, SdoAbort
+from protocol.od import SdoAbort
+from protocol.paramset import ParamSet, Structure
 
 if TYPE_CHECKING:  # pragma: no cover
     from tuner.service.decode import TpdoLayout
 
-PARAMS_SCHEMA = "servotwin.params/1"
+PARAMS_SCHEMA = "servotwin.drive-params/1"
 _U8, _U16, _U32 = struct.Struct("<B"), struct.Struct("<H"), struct.Struct("<I")
 _R64 = struct.Struct("<d")
 
@@ -40,7 +44,7 @@ class ActiveSet:
     @property
     def crc_ok(self) -> bool:
         """The CRC-32 the drive reports matches the values read back."""
-        return codecs.param_set_crc32(self.values) == self.crc32
+        return paramset.crc32(self.values) == self.crc32
 
 
 def _u(fmt: struct.Struct, raw: bytes, what: str) -> int:
@@ -121,20 +125,23 @@ def read_params(sdo: SdoUpload, drive: str) -> dict[str, Any]:
 
 def params_record(drive: str, active: ActiveSet, model_blob: bytes, **loop: Any
                   ) -> dict[str, Any]:
-    """The ``servotwin.params/1`` record (pure)."""
+    """The ``servotwin.drive-params/1`` record (pure)."""
     try:
         model: Any = json.loads(bytes(model_blob)) if model_blob else None
     except (json.JSONDecodeError, UnicodeDecodeError):
         model = None
-    structure = loop.get("structure")
     try:
-        loop["structure_name"] = ControllerStructure(structure).name.lower()
-    except (ValueError, TypeError):
-        loop["structure_name"] = None
+        structure: Structure | None = Structure.from_code(loop.get("structure"))
+    except ProtocolError:
+        structure = None
+    loop["structure_name"] = structure.label if structure is not None else None
+    doc = None
+    if structure is not None and active.values:
+        doc = ParamSet(structure, active.values,
+                       {"drive": drive, "set_id": active.set_id}).to_dict()
     return {"schema": PARAMS_SCHEMA, "drive": drive,
-            "active_set": {"id": active.set_id, "crc32": active.crc32,
-                           "crc_ok": active.crc_ok,
-                           "params": dict(zip(active.names, active.values))},
+            "active_set": {"id": active.set_id, "crc32": paramset.crc_text(active.crc32),
+                           "crc_ok": active.crc_ok, "params": doc},
             "declared_model": model, "loop": dict(loop)}
 
 

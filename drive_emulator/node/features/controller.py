@@ -1,9 +1,11 @@
 """The controller set: staged (0x2100, 0x2106), names (0x2101), commit (0x2102) and the
 active set (0x2103, 0x2104).
 
-A set is written entry by entry into 0x2100 (or at once as packed REAL64 into 0x2106),
-then committed: the whole staged set is validated by the drive (finite, in range, closed
-loop stable on the declared model) and swapped in between two samples, all or nothing.
+A set is written entry by entry into 0x2100 (or at once as packed REAL64 into 0x2106):
+these cells are the only staged copy. A commit takes the whole staged set as one
+:class:`protocol.paramset.ParamSet` (count and finiteness checked), hands it to the
+drive, which validates it once (ranges, closed loop stable on the declared model) and
+swaps it in between two samples, all or nothing.
 """
 from __future__ import annotations
 
@@ -12,9 +14,10 @@ from typing import TYPE_CHECKING, Any, Mapping, Sequence
 from drive_emulator.node import cia402
 from drive_emulator.node.features.base import Feature, Key, Stored, abort
 from drive_emulator.node.frame import Frame
-from protocol import codecs
+from protocol import paramset
 from protocol.errors import ConfigError, DesignError, ServotwinError
 from protocol.od import MAX_PARAMS, ActiveSetSub, Entry, Index, SdoAbort, State402
+from protocol.paramset import ParamSet, Structure
 
 if TYPE_CHECKING:
     from drive_emulator.node.device import DriveNode
@@ -25,21 +28,25 @@ class ControllerSet(Feature):
 
     def __init__(self, node: "DriveNode") -> None:
         super().__init__(node)
-        self.names: tuple[str, ...] = ()
+        self.structure = Structure.LPP
         node.add_write_callback(Index.STAGED_SET, self._write_staged, range_check=False)
         node.add_write_callback(Index.STAGED_SET_PACKED, self._write_packed)
         node.add_read_callback(Index.STAGED_SET_PACKED, self._read_packed)
         node.add_write_callback(Index.COMMIT, self._write_commit)
 
+    @property
+    def names(self) -> tuple[str, ...]:
+        return self.structure.param_names
+
     # ------------------------------------------------------------ life cycle
     def drive_built(self) -> None:
         d = self.node.drive
         v = self.node.values
-        names = tuple(d.param_names())
+        self.structure = Structure.from_name(d.structure)
+        names = self.names
         if len(names) > MAX_PARAMS:
             raise ConfigError(f"structure {d.structure!r} has {len(names)} parameters, "
                               f"the object dictionary holds at most {MAX_PARAMS}")
-        self.names = names
         v[(Index.PARAMETER_NAMES, 0)] = ",".join(names)
         v[(Index.STAGED_SET, 0)] = len(names)
         v[(Index.ACTIVE_SET, 0)] = len(names)
@@ -48,17 +55,15 @@ class ControllerSet(Feature):
 
     def drive_rebuilt(self, saved: Mapping[Key, Any]) -> None:
         # keep the active set when it is still valid on the new declared model
-        old_names = str(saved[(Index.PARAMETER_NAMES, 0)]).split(",")
+        old_names = tuple(str(saved[(Index.PARAMETER_NAMES, 0)]).split(","))
         n = int(saved[(Index.ACTIVE_SET_ID, ActiveSetSub.COUNT)])
-        active = dict(zip(old_names, (saved[(Index.ACTIVE_SET, i)] for i in range(1, n + 1))))
+        values = [saved[(Index.ACTIVE_SET, i)] for i in range(1, n + 1)]
         set_id = saved[(Index.ACTIVE_SET_ID, ActiveSetSub.SET_ID)]
-        try:
-            if active and tuple(active) == self.names:
-                self.node.drive.validate_params(active)
-                self.node.drive.apply_params(active)
-                self._set_active(set_id, list(active.values()))
-        except ServotwinError:
-            pass
+        if values and old_names == self.names:
+            try:
+                self._activate(set_id, ParamSet(self.structure, tuple(values)))
+            except ServotwinError:
+                pass
         self._stage_from_active()
 
     def reset_application(self, stored: Stored) -> None:
@@ -69,7 +74,7 @@ class ControllerSet(Feature):
         values = self.active_values()
         if values:
             body["controller"] = {
-                "structure": self.node.drive.structure,
+                "structure": self.structure.label,
                 "set_id": int(self.node.values[(Index.ACTIVE_SET_ID, ActiveSetSub.SET_ID)]),
                 "crc32": int(self.node.values[(Index.ACTIVE_SET_ID, ActiveSetSub.CRC32)]),
                 "names": list(self.names), "values": values}
@@ -78,11 +83,17 @@ class ControllerSet(Feature):
     def _set_active(self, set_id: int, values: Sequence[float]) -> None:
         v = self.node.values
         v[(Index.ACTIVE_SET_ID, ActiveSetSub.SET_ID)] = int(set_id)
-        v[(Index.ACTIVE_SET_ID, ActiveSetSub.CRC32)] = codecs.param_set_crc32(values)
+        v[(Index.ACTIVE_SET_ID, ActiveSetSub.CRC32)] = paramset.crc32(values)
         v[(Index.ACTIVE_SET_ID, ActiveSetSub.COUNT)] = len(values)
         v[(Index.COMMIT, 0)] = int(set_id)
         for i in range(1, MAX_PARAMS + 1):
             v[(Index.ACTIVE_SET, i)] = float(values[i - 1]) if i <= len(values) else 0.0
+
+    def _activate(self, set_id: int, ps: ParamSet) -> None:
+        """The drive validates and swaps ``ps`` in (raises, changing nothing, if it
+        refuses), then 0x2103 / 0x2104 show it."""
+        self.node.drive.apply_params(ps.as_mapping())
+        self._set_active(set_id, ps.values)
 
     def _stage_from_active(self) -> None:
         v = self.node.values
@@ -96,23 +107,28 @@ class ControllerSet(Feature):
 
     def _restore(self, stored: Stored) -> None:
         ctl = (stored or {}).get("controller")
-        d = self.node.drive
-        if not isinstance(ctl, dict) or ctl.get("structure") != d.structure:
+        if not isinstance(ctl, dict) or ctl.get("structure") != self.structure.label:
             return
         values = ctl.get("values")
-        if not isinstance(values, list) or len(values) != len(self.names):
+        if not isinstance(values, list):
             return
         try:
-            vals = [float(x) for x in values]
-            params = dict(zip(self.names, vals))
-            d.validate_params(params)
-            d.apply_params(params)
+            self._activate(int(ctl.get("set_id", 0)) & 0xFFFFFFFF,
+                           ParamSet(self.structure, tuple(values)))
         except (ServotwinError, TypeError, ValueError):
             return                                    # stored set refused: keep defaults
-        self._set_active(int(ctl.get("set_id", 0)) & 0xFFFFFFFF, vals)
 
-    def commit(self, set_id: int) -> None:
+    def staged(self) -> ParamSet:
+        """The staged cells as one set (ConfigError for a non-finite value)."""
+        v = self.node.values
+        return ParamSet(self.structure, tuple(float(v[(Index.STAGED_SET, i)])
+                                              for i in range(1, len(self.names) + 1)))
+
+    def commit(self, set_id: int) -> list[Frame]:
         """Validate the whole staged set and swap it in (0x2102); all or nothing.
+
+        Returns the frames the commit causes (the EMCY error reset when the drive had
+        refused to enable for want of a set).
 
         Raises
         ------
@@ -126,18 +142,13 @@ class ControllerSet(Feature):
         if state is State402.FAULT_REACTION_ACTIVE or (
                 state in cia402.ENABLED_STATES and not d.move_done):
             raise abort(SdoAbort.DEVICE_STATE, "a move is running")
-        n = len(self.names)
-        vals = [float(self.node.values[(Index.STAGED_SET, i)]) for i in range(1, n + 1)]
-        params = dict(zip(self.names, vals))
         try:
-            codecs.check_finite(self.names, vals)
-            d.validate_params(params)
-            d.apply_params(params)
+            self._activate(set_id, self.staged())
         except DesignError as err:
             raise abort(SdoAbort.CANNOT_STORE, str(err)) from err
         except ConfigError as err:
             raise abort(SdoAbort.INVALID_VALUE, str(err)) from err
-        self._set_active(set_id, vals)
+        return self.node.control.set_available()
 
     # -------------------------------------------------------------- objects
     def _write_staged(self, e: Entry, value: Any) -> Sequence[Frame]:
@@ -151,15 +162,13 @@ class ControllerSet(Feature):
         if len(value) != 8 * n:
             raise abort(SdoAbort.LENGTH_TOO_HIGH if len(value) > 8 * n
                         else SdoAbort.LENGTH_TOO_LOW, f"need {8 * n} bytes")
-        for i, x in enumerate(codecs.unpack_params(value), 1):
+        for i, x in enumerate(paramset.unpack(value), 1):
             self.node.values[(Index.STAGED_SET, i)] = x
         return []
 
     def _read_packed(self, e: Entry) -> bytes:
         v = self.node.values
-        return codecs.pack_params([v[(Index.STAGED_SET, i)]
-                                   for i in range(1, len(self.names) + 1)])
+        return paramset.pack([v[(Index.STAGED_SET, i)] for i in range(1, len(self.names) + 1)])
 
     def _write_commit(self, e: Entry, value: Any) -> Sequence[Frame]:
-        self.commit(int(value))
-        return []
+        return self.commit(int(value))

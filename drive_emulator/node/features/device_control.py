@@ -63,6 +63,7 @@ class DeviceControl(Feature):
         self._cw_prev = 0
         self._fe_time = 0.0
         self._fe_flag = False
+        self._no_set = False            # enable refused for want of a controller set
         self._pos_prev: float | None = None
         node.add_write_callback(Index.CONTROLWORD, self._write_controlword)
         node.add_write_callback(Index.MODES_OF_OPERATION, self._write_mode)
@@ -96,6 +97,7 @@ class DeviceControl(Feature):
         self._cw_prev = 0
         self._fe_time = 0.0
         self._fe_flag = False
+        self._no_set = False
         for m in self.modes.values():
             m.power_on()
         self.node.drive.enabled = False
@@ -149,12 +151,16 @@ class DeviceControl(Feature):
         cmd = cia402.decode_command(cw, prev)
         new, taken = cia402.step(self.state, cmd,
                                  int(self.node.values[(Index.QUICK_STOP_OPTION, 0)]))
+        self.node.values[(Index.CONTROLWORD, 0)] = cw
         if new in cia402.ENABLED_STATES and not self.enabled \
                 and not self.node.drive.has_params:
-            self._cw_prev = prev
-            raise abort(SdoAbort.DEVICE_STATE, "no controller set: commit one (0x2102) "
-                                               "before enabling operation")
-        self.node.values[(Index.CONTROLWORD, 0)] = cw
+            # refused, visibly and the same by SDO or RPDO: the state stays, 0x603F
+            # and the EMCY say why, the statusword warning bit stays on until a commit
+            out.extend(self._refuse_without_set())
+            for m in self.modes.values():
+                m.controlword(cw, prev)
+            self.update_statusword()
+            return out
         if taken:
             if _FAULT_RESET in taken:
                 self.node.values[(Index.ERROR_CODE, 0)] = 0
@@ -165,6 +171,27 @@ class DeviceControl(Feature):
             m.controlword(cw, prev)
         self.update_statusword()
         return out
+
+    def _refuse_without_set(self) -> list[Frame]:
+        """Enable operation asked for, but no controller set is active: the drive stays
+        where it is, 0x603F = 0x6320 (parameter error), EMCY 0x6320 once (until a
+        commit clears it), statusword bit 7 (warning) through 0x1001."""
+        if self._no_set:
+            return []
+        self._no_set = True
+        self.node.values[(Index.ERROR_CODE, 0)] = int(EmcyCode.PARAMETER_ERROR)
+        return [self.node.emcy(EmcyCode.PARAMETER_ERROR, ErrorRegister.GENERIC)]
+
+    def set_available(self) -> list[Frame]:
+        """A controller set was committed: clear the 'no set' warning (EMCY error reset)."""
+        if not self._no_set:
+            return []
+        self._no_set = False
+        if self.state is not S.FAULT:
+            self.node.values[(Index.ERROR_CODE, 0)] = 0
+        frame = self.node.emcy(EmcyCode.ERROR_RESET, 0)
+        self.update_statusword()
+        return [frame]
 
     def _write_mode(self, e: Entry, value: Any) -> list[Frame]:
         code = int(value)

@@ -10,17 +10,11 @@ from drive_emulator.node.features.base import Feature, abort
 from drive_emulator.node.frame import Frame
 from protocol import codecs
 from protocol.errors import ConfigError
-from protocol.od import (
-    MAX_PLANT_PARAMS, ControllerStructure, Entry, Index, LoopSub, PlantSub, SdoAbort,
-    State402,
-)
+from protocol.od import MAX_PLANT_PARAMS, Entry, Index, LoopSub, PlantSub, SdoAbort, State402
+from protocol.paramset import Structure
 
 if TYPE_CHECKING:
     from drive_emulator.node.device import DriveNode
-
-_STRUCT_CODES = {"lpp": ControllerStructure.LPP, "pid": ControllerStructure.PID,
-                 "sac": ControllerStructure.SAC}
-
 
 class Plant(Feature):
     """What the drive declares about its plant and loop; perturbation of the plant."""
@@ -46,7 +40,7 @@ class Plant(Feature):
         loop = Index.LOOP
         v[(loop, LoopSub.SAMPLE_PERIOD)] = d.Ts
         v[(loop, LoopSub.DELAY)] = d.delay_samples
-        v[(loop, LoopSub.STRUCTURE)] = int(_STRUCT_CODES.get(d.structure, 0))
+        v[(loop, LoopSub.STRUCTURE)] = int(Structure.from_name(d.structure))
         v[(loop, LoopSub.CYCLE_RATIO)] = d.cycle_ratio
         v[(loop, LoopSub.CYCLE)] = d.Ts * d.cycle_ratio
         v[(loop, LoopSub.MODE)] = 1 if self.node.config.realtime else 0
