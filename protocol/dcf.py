@@ -3,7 +3,8 @@
 A DCF is the drive's EDS (:func:`protocol.od.generate_eds`) with a ``ParameterValue``
 in the section of every object it configures and a ``[DeviceComissioning]`` section
 (node id, name, bit rate). ``tuner backup`` writes one, ``tuner restore`` reads it back
-with canopen's ``import_od`` (:func:`read_dcf`).
+with canopen's ``import_od`` (:func:`tuner.master.configuration.read_dcf`: this package
+imports no bus library).
 
 What a DCF holds (:func:`backup_entries`):
 
@@ -20,7 +21,6 @@ so that a DCF restores onto another node id; every other value is absolute.
 """
 from __future__ import annotations
 
-import io
 from typing import Any, Iterable, Mapping
 
 from protocol.errors import ConfigError
@@ -156,56 +156,3 @@ def _section_key(name: str, od: ObjectDictionary) -> Key | None:
     if o is None or (not sub and o.object_type is not ObjectType.VAR):
         return None
     return index, subindex
-
-
-def read_dcf(text: str, node_id: int | None = None, od: ObjectDictionary = OD
-             ) -> dict[Key, Any]:
-    """The ``ParameterValue`` entries of a DCF, parsed by canopen's ``import_od``.
-
-    Parameters
-    ----------
-    node_id : int, optional
-        The node the DCF is restored to (``$NODEID``); default its
-        ``[DeviceComissioning] NodeID``.
-
-    Raises
-    ------
-    ConfigError
-        Not a DCF canopen can read, or an object this drive does not have.
-    """
-    import canopen
-
-    src = io.StringIO(text)
-    src.name = "restore.dcf"           # import_od picks the format by the name's suffix
-    try:
-        cod = canopen.import_od(src, node_id)
-    except Exception as err:  # noqa: BLE001 - configparser / canopen raise several types
-        raise ConfigError(f"not a readable DCF: {type(err).__name__}: {err}") from err
-    out: dict[Key, Any] = {}
-    for obj in cod.values():
-        members = [obj] if isinstance(obj, canopen.objectdictionary.ODVariable) \
-            else list(obj.values())
-        for var in members:
-            if getattr(var, "value", None) is None:
-                continue
-            e = od.entry(var.index, var.subindex)
-            if e is None:
-                raise ConfigError(f"the DCF configures 0x{var.index:04X}:{var.subindex}, "
-                                  "which this drive does not have")
-            v = var.value
-            if e.data_type in (DataType.REAL32, DataType.REAL64):
-                v = float(v)
-            out[(var.index, var.subindex)] = v
-    return out
-
-
-def dcf_node_id(text: str) -> int | None:
-    """``[DeviceComissioning] NodeID`` of a DCF (None when absent)."""
-    import configparser
-
-    cp = configparser.RawConfigParser()
-    try:
-        cp.read_string(text)
-        return int(cp.get("DeviceComissioning", "NodeID"), 0)
-    except (configparser.Error, ValueError):
-        return None

@@ -7,7 +7,8 @@ import time
 import canopen
 import pytest
 
-from protocol.dcf import backup_entries, dcf_node_id, read_dcf
+from protocol.dcf import backup_entries
+from tuner.master.configuration import dcf_node_id, read_dcf
 from protocol.od import LOAD_SIGNATURE, OD, CobId
 from protocol.paramset import ParamSet
 from tuner.cli import main

@@ -88,7 +88,7 @@ def _human_restore(r: dict[str, Any]) -> str:
 
 
 def run_restore(args: argparse.Namespace) -> int:
-    from protocol.dcf import read_dcf
+    from tuner.master.configuration import read_dcf
     from tuner.master.configuration import restore
 
     try:

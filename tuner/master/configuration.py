@@ -21,6 +21,7 @@ report lists each difference (none after a good restore).
 """
 from __future__ import annotations
 
+import io
 import time
 from dataclasses import dataclass, field
 from typing import Any, Callable, Mapping, Sequence
@@ -28,6 +29,7 @@ from typing import Any, Callable, Mapping, Sequence
 from protocol import paramset
 from protocol.dcf import ACTIVE_SET_KEYS, IDENTITY, backup_entries, writable_config
 from protocol.errors import ConfigError, ProtocolError
+from protocol.od import DataType
 from protocol.od import (
     OD, PDO_COUNT, ActiveSetSub, CobId, Entry, Index, LoopSub, PdoComm, SdoAbort, State402,
 )
@@ -256,3 +258,57 @@ def restore(client: Any, target: Mapping[Key, Any], store: bool = False,
                                                  after.get(k)))
     report.wall_s = time.monotonic() - t0
     return report
+
+
+# ---------------------------------------------------------------------- DCF files
+def read_dcf(text: str, node_id: int | None = None, od: Any = OD
+             ) -> dict[Key, Any]:
+    """The ``ParameterValue`` entries of a DCF, parsed by canopen's ``import_od``.
+
+    Parameters
+    ----------
+    node_id : int, optional
+        The node the DCF is restored to (``$NODEID``); default its
+        ``[DeviceComissioning] NodeID``.
+
+    Raises
+    ------
+    ConfigError
+        Not a DCF canopen can read, or an object this drive does not have.
+    """
+    import canopen
+
+    src = io.StringIO(text)
+    src.name = "restore.dcf"           # import_od picks the format by the name's suffix
+    try:
+        cod = canopen.import_od(src, node_id)
+    except Exception as err:  # noqa: BLE001 - configparser / canopen raise several types
+        raise ConfigError(f"not a readable DCF: {type(err).__name__}: {err}") from err
+    out: dict[Key, Any] = {}
+    for obj in cod.values():
+        members = [obj] if isinstance(obj, canopen.objectdictionary.ODVariable) \
+            else list(obj.values())
+        for var in members:
+            if getattr(var, "value", None) is None:
+                continue
+            e = od.entry(var.index, var.subindex)
+            if e is None:
+                raise ConfigError(f"the DCF configures 0x{var.index:04X}:{var.subindex}, "
+                                  "which this drive does not have")
+            v = var.value
+            if e.data_type in (DataType.REAL32, DataType.REAL64):
+                v = float(v)
+            out[(var.index, var.subindex)] = v
+    return out
+
+
+def dcf_node_id(text: str) -> int | None:
+    """``[DeviceComissioning] NodeID`` of a DCF (None when absent)."""
+    import configparser
+
+    cp = configparser.RawConfigParser()
+    try:
+        cp.read_string(text)
+        return int(cp.get("DeviceComissioning", "NodeID"), 0)
+    except (configparser.Error, ValueError):
+        return None
