@@ -1,6 +1,10 @@
 """Payload schemas of the Zenoh face (issue 6): records, encoders and validating decoders.
 
 Every payload is a JSON object with an explicit ``schema`` string ``servotwin.<kind>/<v>``.
+A CRC-32 (the identity of a controller set, 0x2103:2) is written the same way in every
+payload: a string ``"0x"`` + 8 upper-case hex digits (:func:`protocol.paramset.crc_text`),
+e.g. ``active_set_crc`` of a state, ``crc32`` of a params document, of a tune result's
+``committed`` / ``active`` / ``previous`` set, of the ``params`` reply.
 High-rate telemetry can also travel as CBOR (same structure). Decoders check every field
 and raise :class:`SchemaError` naming the field, so that a service can answer a malformed
 request with an error reply that says what to fix.
@@ -78,6 +82,15 @@ def _str(d: Mapping[str, Any], name: str, choices: tuple[str, ...] | None = None
     if choices is not None and v not in choices:
         raise SchemaError(name, f"(={v!r}) must be one of {list(choices)}")
     return v
+
+
+def _crc(d: Mapping[str, Any], name: str) -> str:
+    from protocol.paramset import crc_text, parse_crc
+
+    try:
+        return crc_text(parse_crc(d.get(name), name))
+    except ConfigError as err:
+        raise SchemaError(name, str(err).split(") ", 1)[-1]) from err
 
 
 def _no_extra(d: Mapping[str, Any], allowed: set[str]) -> None:
@@ -173,7 +186,7 @@ class DriveState:
     cia402: str                  # e.g. OPERATION ENABLED, FAULT
     mode: int                    # 0x6061 modes of operation display
     active_set_id: int
-    active_set_crc: int
+    active_set_crc: str          # CRC-32 text form "0x1A2B3C4D" (protocol.paramset)
     time: float                  # drive time [s]
 
     def to_dict(self) -> dict[str, Any]:
@@ -187,7 +200,7 @@ class DriveState:
         return cls(drive=_str(d, "drive"), nmt=_str(d, "nmt"), cia402=_str(d, "cia402"),
                    mode=_num(d, "mode", lo=-128, hi=127, integer=True),
                    active_set_id=_num(d, "active_set_id", lo=0, integer=True),
-                   active_set_crc=_num(d, "active_set_crc", lo=0, hi=2**32 - 1, integer=True),
+                   active_set_crc=_crc(d, "active_set_crc"),
                    time=_num(d, "time", lo=0))
 
 

@@ -32,7 +32,7 @@ def test_telemetry_rejects_ragged_and_foreign():
 
 
 def test_state_and_event_round_trip():
-    s = DriveState("can0-5", "OPERATIONAL", "OPERATION ENABLED", 1, 3, 0xDEADBEEF, 1.5)
+    s = DriveState("can0-5", "OPERATIONAL", "OPERATION ENABLED", 1, 3, "0xDEADBEEF", 1.5)
     assert DriveState.from_dict(json.loads(json.dumps(s.to_dict()))) == s
     e = DriveEvent("can0-5", "emcy", 2.0, "following error", {"code": 0x8611})
     assert DriveEvent.from_dict(json.loads(json.dumps(e.to_dict()))) == e

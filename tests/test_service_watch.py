@@ -51,7 +51,7 @@ def test_view_keeps_the_window_and_renders():
     assert v.summary()["samples"] == 200
     ts = [p.t for p in v.points]
     assert ts[-1] - ts[0] <= 0.1 + 1e-9 and len(ts) == 101
-    v.add_state(DriveState("can0-5", "OPERATIONAL", "OPERATION ENABLED", 1, 3, 0xABCD, 0.2))
+    v.add_state(DriveState("can0-5", "OPERATIONAL", "OPERATION ENABLED", 1, 3, "0x0000ABCD", 0.2))
     v.add_event(DriveEvent("can0-5", "commit", 1.0, "set 3 committed"))
     text = v.render()
     assert "OPERATION ENABLED" in text and "0x0000ABCD" in text and "[commit]" in text

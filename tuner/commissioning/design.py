@@ -22,6 +22,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from protocol.errors import ConfigError, DesignError
+from protocol.paramset import ParamSet
 from protocol.plant import PlantModel
 from tuner.design import analysis as an
 from tuner.design.cdm import DEFAULT_GAMMA
@@ -56,6 +57,15 @@ class Design:
     info: Mapping[str, Any]
     poles: np.ndarray = field(repr=False)
     zeros: np.ndarray = field(repr=False)
+
+    def param_set(self, plant: str | None = None) -> ParamSet:
+        """The set as the one contract (``servotwin.params/1``): structure, values,
+        provenance (method, plant, tau, the design's gain and phase margins)."""
+        margins = {k: self.info[k] for k in ("gain_margin_db", "phase_margin_deg")
+                   if k in self.info}
+        return ParamSet.from_mapping(self.structure, self.params, {
+            "method": self.method, "plant": plant, "tau": self.info.get("tau"),
+            "margins": margins or None})
 
     def values(self, names: Sequence[str]) -> tuple[float, ...]:
         """The set in the drive's order ``names``.

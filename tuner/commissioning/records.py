@@ -9,6 +9,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field
 from typing import Any, Mapping
 
+from protocol.paramset import crc_text
 from protocol.plant import PlantModel
 from tuner.commissioning.checks import Check
 from tuner.commissioning.design import Design
@@ -68,7 +69,7 @@ class LoopConfig:
 
 
 @dataclass(frozen=True)
-class ParamSet:
+class ActiveSet:
     """The active controller set (0x2103 / 0x2104)."""
 
     set_id: int
@@ -115,7 +116,7 @@ class CommissionResult:
     model, plan, frf, fit : PlantModel, ExcitationPlan, FrfEstimate, ModelFit
         The design model; the identification's plan, FRF and fit when identified.
     design : Design
-    previous, committed, active : ParamSet
+    previous, committed, active : ActiveSet
         The active set found, the set written, the set active at the end.
     before, after : MoveRecord
         The move with the previous and the new set (move methods).
@@ -146,9 +147,9 @@ class CommissionResult:
     frf: FrfEstimate | None = None
     fit: ModelFit | None = None
     design: Design | None = None
-    previous: ParamSet | None = None
-    committed: ParamSet | None = None
-    active: ParamSet | None = None
+    previous: ActiveSet | None = None
+    committed: ActiveSet | None = None
+    active: ActiveSet | None = None
     before: MoveRecord | None = None
     after: MoveRecord | None = None
     predicted_after: MoveMetrics | None = None
@@ -166,8 +167,8 @@ class CommissionResult:
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-able summary (no sample arrays)."""
-        def pset(p: ParamSet | None) -> Any:
-            return None if p is None else {"set_id": p.set_id, "crc32": f"0x{p.crc32:08X}",
+        def pset(p: ActiveSet | None) -> Any:
+            return None if p is None else {"set_id": p.set_id, "crc32": crc_text(p.crc32),
                                            "values": list(p.values)}
 
         def mv(m: MoveRecord | None) -> Any:
@@ -199,7 +200,9 @@ class CommissionResult:
                 "plan": None if self.plan is None else self.plan.to_dict(),
                 "design": None if self.design is None else {
                     "method": self.design.method, "structure": self.design.structure,
-                    "params": dict(self.design.params), **dict(self.design.info)},
+                    "params": dict(self.design.params), **dict(self.design.info),
+                    "set": self.design.param_set(
+                        None if self.model is None else self.model.name).to_dict()},
                 "previous": pset(self.previous), "committed": pset(self.committed),
                 "active": pset(self.active), "before": mv(self.before),
                 "after": mv(self.after),

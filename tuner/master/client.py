@@ -38,7 +38,7 @@ from protocol.od import (
     SdoAbort, State402, Statusword, decode_value, encode_value, state_from_statusword,
 )
 from protocol.plant import PlantModel
-from tuner.commissioning.records import Identity, LoopConfig, ParamSet
+from tuner.commissioning.records import ActiveSet, Identity, LoopConfig
 
 EDS_PATH = Path(__file__).resolve().parents[2] / "protocol" / "servotwin.eds"
 
@@ -366,11 +366,11 @@ class DriveClient:
                           increments_per_unit=self.read(0x2010, 7),
                           param_names=codecs.split_names(self.read(0x2101)))
 
-    def active_set(self) -> ParamSet:
+    def active_set(self) -> ActiveSet:
         """Id, CRC-32 and values of the active controller set."""
         sid, crc, n = self.read(0x2103, 1), self.read(0x2103, 2), self.read(0x2103, 3)
         vals = tuple(float(self.read(0x2104, i)) for i in range(1, n + 1))
-        return ParamSet(sid, crc, vals)
+        return ActiveSet(sid, crc, vals)
 
     def write_staged(self, values: Sequence[float]) -> None:
         """Write the whole staged set (0x2106, one segmented transfer) and read it back.
@@ -387,7 +387,7 @@ class DriveClient:
             raise ProtocolError(f"drive {self.node_id}: staged set read back "
                                 f"{paramset.unpack(back)} != written {tuple(values)}")
 
-    def commit(self, set_id: int, values: Sequence[float]) -> ParamSet:
+    def commit(self, set_id: int, values: Sequence[float]) -> ActiveSet:
         """Commit the staged set as ``set_id`` (0x2102) and verify id and CRC (0x2103).
 
         Raises
@@ -404,9 +404,9 @@ class DriveClient:
         if sid != set_id or crc != want:
             raise ProtocolError(f"drive {self.node_id}: active set after commit is id {sid} "
                                 f"CRC 0x{crc:08X}, expected id {set_id} CRC 0x{want:08X}")
-        return ParamSet(sid, crc, tuple(float(v) for v in values))
+        return ActiveSet(sid, crc, tuple(float(v) for v in values))
 
-    def apply_set(self, set_id: int, values: Sequence[float]) -> ParamSet:
+    def apply_set(self, set_id: int, values: Sequence[float]) -> ActiveSet:
         """:meth:`write_staged` then :meth:`commit` (the commit is the only switch)."""
         self.write_staged(values)
         return self.commit(set_id, values)

@@ -44,13 +44,14 @@ from protocol.errors import ConfigError, DesignError, ProtocolError, ServotwinEr
     ServotwinTimeoutError
 from protocol.od import (DEVICE_TYPE, ExcitationKind, InjectionPoint, ModeOfOperation,
                          RecorderState, RecorderTrigger, State402)
+from protocol.paramset import crc_text
 from protocol.plant import PlantModel
 from tuner.commissioning.design import STRUCTURE_OF, Design, bootstrap_design, \
     design_lpp_pzc, design_pid_pzc
 from tuner.commissioning.move import MoveRecord, move_record, predicted_move, verdict
 from tuner.commissioning.options import CommissionOptions, default_move, default_settle, \
     default_thresholds
-from tuner.commissioning.records import CommissionResult, LoopConfig, ParamSet, StepRecord
+from tuner.commissioning.records import ActiveSet, CommissionResult, LoopConfig, StepRecord
 from tuner.commissioning.sac import SquareRun, check_sac_override, design_pfc_sac, \
     predict_pfc_sac, sac_verdict, square_run, square_wave, vibration_band, \
     zero_antiresonance
@@ -104,7 +105,7 @@ class _Session:
         return self.result.design
 
     @property
-    def previous(self) -> ParamSet:
+    def previous(self) -> ActiveSet:
         assert self.result.previous is not None, "discover runs first"
         return self.result.previous
 
@@ -182,7 +183,7 @@ class _Session:
         return {"device_type": f"0x{ident.device_type:08X}", "plant": c.plant_name(),
                 "nmt_state": c.nmt_state, "heartbeat_ms": hb_ms,
                 "structure": loop.structure, "Ts": loop.Ts, "cycle_ratio": loop.cycle_ratio,
-                "previous_set_id": prev.set_id, "previous_crc32": f"0x{prev.crc32:08X}"}
+                "previous_set_id": prev.set_id, "previous_crc32": crc_text(prev.crc32)}
 
     def model_step(self) -> Detail:
         res, src = self.result, self.opts.model
@@ -277,7 +278,7 @@ class _Session:
         self.new_id = prev.set_id + 1 if prev.set_id < U32_MAX else 1
         p = self.client.apply_set(self.new_id, vals)
         self.result.committed = p
-        return {"set_id": p.set_id, "crc32": f"0x{p.crc32:08X}"}
+        return {"set_id": p.set_id, "crc32": crc_text(p.crc32)}
 
     def accept_step(self) -> Detail:
         self.client.disable()

@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 from typing import Iterable, Mapping, Sequence, Union
 
 from protocol.errors import ConfigError
+from protocol.paramset import crc_text
 from protocol.keys import drive_id
 from protocol.od import (
     OD, DataType, EmcyCode, ErrorRegister, FunctionCode, NmtState, ObjectDictionary,
@@ -499,7 +500,7 @@ class BusMonitor:
         cia = state402_name(state402(d.statusword)) if d.statusword is not None \
             else "UNKNOWN"
         return DriveState(drive=d.name, nmt=nmt_name(d.nmt), cia402=cia, mode=d.mode,
-                          active_set_id=d.set_id, active_set_crc=d.set_crc,
+                          active_set_id=d.set_id, active_set_crc=crc_text(d.set_crc),
                           time=self.time())
 
     # ------------------------------------------------------------ internals

@@ -95,7 +95,7 @@ class WatchView:
                  f"{'yes' if self.alive else 'no' if self.alive is False else '?'}"]
         if st is not None:
             lines.append(f"NMT {st.nmt:<16} CiA 402 {st.cia402:<22} mode {st.mode}")
-            lines.append(f"active set id {st.active_set_id}  CRC 0x{st.active_set_crc:08X}")
+            lines.append(f"active set id {st.active_set_id}  CRC {st.active_set_crc}")
         last = s["last"]
         if last is not None:
             lines.append(f"t {last['t']:10.3f} s   position {last['position']:12.0f} inc   "
