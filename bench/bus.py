@@ -32,7 +32,8 @@ import canopen
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-from drive_emulator.node.runner import tune_udp_socket  # noqa: E402
+from protocol.bus import BusConfig  # noqa: E402
+from tuner.master.bus import open_bus  # noqa: E402
 
 EDS = str(ROOT / "protocol" / "servotwin.eds")
 EXE = Path(sys.executable).with_name("drive-emulator")
@@ -109,8 +110,7 @@ class Emu:
         self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                      text=True)
         json.loads(_wait_line(self.proc))
-        bus = can.Bus(interface="udp_multicast", channel=self.group, port=self.port, fd=False)
-        tune_udp_socket(bus)
+        bus = open_bus(BusConfig("udp_multicast", self.group, self.port))
         self.net = canopen.Network(bus)
         self.net.connect()
         self.nodes = []

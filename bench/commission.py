@@ -16,6 +16,7 @@ import os
 import tempfile
 import time
 
+from protocol.launcher import EmulatorProcess
 from protocol.bus import BusConfig
 from protocol.catalog import get_model
 from protocol.paramset import ParamSet
@@ -23,7 +24,6 @@ from tuner.master.bus import close_network, open_network
 from tuner.commissioning.design import design_lpp_pzc
 from tuner.commissioning.options import CommissionOptions
 from tuner.master.commission import commission
-from tuner.master.emulator import EmulatorProcess
 
 GROUP = f"239.74.201.{1 + os.getpid() % 250}"
 PORT = 45000 + os.getpid() % 4000
@@ -35,7 +35,7 @@ def run(cycle: str, model: str) -> tuple[object, float]:
     cfg = {"interface": "udp_multicast", "channel": GROUP, "port": PORT,
            "mode": "lockstep", "cycle": cycle,
            "nodes": [{"id": 5, "plant": "lens", "structure": "lpp", "params": ParamSet.from_mapping("lpp", lens).to_dict()}]}
-    with tempfile.TemporaryDirectory() as tmp, EmulatorProcess(cfg, tmp):
+    with tempfile.TemporaryDirectory() as tmp, EmulatorProcess(config=cfg, workdir=tmp):
         net = open_network(BusConfig("udp_multicast", GROUP, PORT))
         try:
             t0 = time.perf_counter()

@@ -38,11 +38,11 @@ import can  # noqa: E402
 import zenoh  # noqa: E402
 
 from drive_emulator.testing import (  # noqa: E402
-    emulator_command, free_udp_bus, open_router, start_virtual_drives, wait_until,
+    free_udp_bus, open_router, start_virtual_drives, wait_until,
 )
 from protocol.bus import BusConfig  # noqa: E402
-from tuner.service.link import SyncSettings  # noqa: E402
-from tuner.service.service import ServiceConfig, TunerService, decode_telemetry  # noqa: E402
+from protocol.launcher import EmulatorProcess  # noqa: E402
+from tuner.service import ServiceConfig, SyncSettings, TunerService, decode_telemetry  # noqa: E402
 from tuner.service.telemetry import GapDetector, Sample, TelemetryBatcher  # noqa: E402
 
 
@@ -171,14 +171,9 @@ def throughput_raw(router, seconds: float) -> dict:
 
 
 def latency_service(router, seconds: float) -> dict:
-    import subprocess
-
     group, port = free_udp_bus()
-    emu = subprocess.Popen(emulator_command() + ["--node", "5:lens", "--interface",
-                                                 "udp_multicast", "--channel", group,
-                                                 "--port", str(port), "--mode", "realtime"],
-                           stdout=subprocess.PIPE, text=True)
-    emu.stdout.readline()
+    emu = EmulatorProcess(["--node", "5:lens", "--interface", "udp_multicast", "--channel",
+                           group, "--port", str(port), "--mode", "realtime"]).start()
     cfg = ServiceConfig(bus=BusConfig("udp_multicast", group, port),
                         sync=SyncSettings("realtime", cycle=1e-3),
                         zenoh=router.client_settings(), batch_size=1)
@@ -223,8 +218,7 @@ def latency_service(router, seconds: float) -> dict:
             late = svc.loop.late_cycles
     finally:
         client.close()
-        emu.terminate()
-        emu.wait(10)
+        emu.stop(grace=10.0)
     return {"samples": len(lat), "median_us": statistics.median(lat) * 1e6,
             "p99_us": pct(lat, 0.99) * 1e6, "late_sync_cycles": late,
             "lost_samples": gap.lost_samples,

@@ -35,7 +35,8 @@ the config file's folder.
 
 The process prints one JSON line ``{"event": "ready", ...}`` on stdout when the nodes
 are on the bus, serves until SIGINT/SIGTERM, closes the bus and exits 0.
-Exit codes: 0 clean stop, 2 bad configuration, 1 runtime failure.
+Exit codes: 0 clean stop, 2 bad configuration (a bus that cannot be opened too), 1
+runtime failure; ``--debug`` shows the traceback instead of the one-line error.
 """
 from __future__ import annotations
 
@@ -58,7 +59,7 @@ from drive_emulator.plants.discrete import (PLANT_NAMES, check_emulatable, plant
                                             plant_model)
 from drive_emulator.plants.perturb import Perturbation
 from drive_emulator.sim.drive import DriveConfig
-from protocol.errors import ConfigError, ServotwinError, UnknownNameError
+from protocol.errors import ConfigError, ServotwinError, UnknownNameError, exit_status
 from protocol.od import DEFAULT_UDP_GROUP, DEFAULT_UDP_PORT
 from protocol.paramset import ParamSet
 from protocol.plant import PlantModel
@@ -214,6 +215,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="|torque command| limit [plant input unit] (default none)")
     p.add_argument("--seed", type=int, default=None, help="noise seed (default 0)")
     p.add_argument("--config", default=None, help="JSON config file (see module doc)")
+    p.add_argument("--debug", action="store_true", help="show tracebacks on errors")
     return p
 
 
@@ -421,19 +423,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         cfg = config_from_args(args)
         nodes = [build_node(s, cfg.cycle, cfg.realtime) for s in cfg.nodes]
-    except ServotwinError as err:
-        print(f"drive-emulator: error: {err}", file=sys.stderr)
-        return 2
-    try:
         bus = open_bus(cfg.bus)
-    except Exception as err:  # python-can raises several types here
-        print(f"drive-emulator: error: cannot open {cfg.bus.interface} "
-              f"{cfg.bus.channel!r}: {err}", file=sys.stderr)
-        return 2
+    except ServotwinError as err:
+        if args.debug:
+            raise
+        print(f"drive-emulator: error: {err}", file=sys.stderr)
+        return exit_status(err)
     runner = NodeRunner(bus, nodes, realtime=cfg.realtime, echoes=cfg.bus.echoes)
 
     def _stop(signum: int, frame: Any) -> None:
-        runner._stop.set()
+        runner.request_stop()
 
     old = {s: signal.signal(s, _stop) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
@@ -453,7 +452,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         runner.run()
     except KeyboardInterrupt:
         pass
-    except Exception as err:
+    except Exception as err:            # a runtime failure, whatever its type
+        if args.debug:
+            raise
         print(f"drive-emulator: error: {type(err).__name__}: {err}", file=sys.stderr)
         return 1
     finally:

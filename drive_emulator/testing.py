@@ -42,17 +42,14 @@ import json
 import os
 import queue
 import random
-import signal
 import socket
-import subprocess
-import sys
-import threading
 import time
-from dataclasses import dataclass, field
-from pathlib import Path
+from dataclasses import dataclass
 from typing import Any, Callable, Iterator, Sequence
 
 import pytest
+
+from protocol.launcher import EmulatorProcess
 
 READY_TIMEOUT = 20.0
 
@@ -147,15 +144,13 @@ def node_spec(text: str) -> Any:
 def start_virtual_drives(*specs: str, channel: str | None = None,
                          cycle: float = 1e-3) -> VirtualDrives:
     """Start ``ID:PLANT[:VARIANT]`` drives (lockstep) on a fresh virtual channel."""
-    import can
-
     from drive_emulator.cli import build_node
-    from drive_emulator.node.runner import NodeRunner
+    from drive_emulator.node.runner import NodeRunner, open_bus
     from protocol.bus import BusConfig
 
     cfg = BusConfig("virtual", channel or f"servotwin-{os.getpid()}-{free_port()}")
     nodes = [build_node(node_spec(s), cycle, False) for s in specs or ("5:lens",)]
-    bus = can.Bus(**cfg.can_kwargs())
+    bus = open_bus(cfg)
     runner = NodeRunner(bus, nodes).start_thread()
     return VirtualDrives(cfg, runner, nodes, bus)
 
@@ -177,61 +172,6 @@ def servotwin_virtual_drives() -> Iterator[Callable[..., VirtualDrives]]:
 
 
 # ------------------------------------------------------------- udp emulator
-@dataclass
-class EmulatorProcess:
-    """``drive-emulator`` in a subprocess on udp_multicast."""
-
-    args: list[str]
-    bus_config: Any
-    proc: subprocess.Popen | None = None
-    ready: dict[str, Any] = field(default_factory=dict)
-
-    def start(self) -> "EmulatorProcess":
-        self.proc = subprocess.Popen(self.args, stdout=subprocess.PIPE,
-                                     stderr=subprocess.PIPE, text=True)
-        lines: queue.Queue[str] = queue.Queue()
-        out = self.proc.stdout
-        assert out is not None
-        threading.Thread(target=lambda: lines.put(out.readline()), daemon=True).start()
-        try:
-            line = lines.get(timeout=READY_TIMEOUT)
-        except queue.Empty:
-            self.kill()
-            raise RuntimeError(f"drive-emulator not ready within {READY_TIMEOUT} s")
-        if not line:
-            err = self.proc.stderr.read() if self.proc.stderr else ""
-            raise RuntimeError(f"drive-emulator exited: {err.strip()}")
-        self.ready = json.loads(line)
-        return self
-
-    def kill(self) -> None:
-        """SIGKILL: the drives vanish without a word (no NMT, no more heartbeats)."""
-        if self.proc is not None and self.proc.poll() is None:
-            self.proc.kill()
-            self.proc.wait(5)
-
-    def stop(self) -> None:
-        if self.proc is not None and self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-            try:
-                self.proc.wait(5)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(5)
-        for f in (self.proc.stdout, self.proc.stderr) if self.proc else ():
-            if f:
-                f.close()
-
-    def restart(self) -> "EmulatorProcess":
-        self.stop()
-        return self.start()
-
-
-def emulator_command() -> list[str]:
-    exe = Path(sys.executable).with_name("drive-emulator")
-    return [str(exe)] if exe.exists() else [sys.executable, "-m", "drive_emulator.cli"]
-
-
 @pytest.fixture
 def servotwin_udp_drives() -> Iterator[Callable[..., EmulatorProcess]]:
     from protocol.bus import BusConfig
@@ -241,12 +181,13 @@ def servotwin_udp_drives() -> Iterator[Callable[..., EmulatorProcess]]:
     def make(*specs: str, mode: str = "lockstep", extra: Sequence[str] = ()
              ) -> EmulatorProcess:
         group, port = free_udp_bus()
-        args = emulator_command()
+        args: list[str] = []
         for s in specs or ("5:lens",):
             args += ["--node", s]
         args += ["--interface", "udp_multicast", "--channel", group, "--port", str(port),
                  "--mode", mode, *extra]
-        e = EmulatorProcess(args, BusConfig("udp_multicast", group, port))
+        e = EmulatorProcess(args, bus_config=BusConfig("udp_multicast", group, port),
+                            ready_timeout=READY_TIMEOUT)
         made.append(e)
         return e.start()
 

@@ -1,12 +1,18 @@
-"""Which CAN bus to use: one frozen record shared by the drive emulator and the tuner.
+"""Which CAN bus to use and how to tune it: one frozen record shared by the drive emulator
+and the tuner.
 
-Pure: :meth:`BusConfig.can_kwargs` gives the keyword arguments of ``can.Bus``; each side
-opens the bus itself at its I/O edge. Default: ``udp_multicast`` on the project's fixed
-loopback group, so two processes on one machine share a bus with no kernel module.
+Pure: :meth:`BusConfig.can_kwargs` gives the keyword arguments of ``can.Bus`` and
+:meth:`BusConfig.socket_options` the socket options of a ``udp_multicast`` bus. Each side
+has one opener at its I/O edge that applies both (the emulator's
+:func:`drive_emulator.node.runner.open_bus`, the tuner's :func:`tuner.master.bus.open_bus`;
+the two packages never import each other, and this one opens nothing). Default:
+``udp_multicast`` on the project's fixed loopback group, so two processes on one machine
+share a bus with no kernel module.
 """
 from __future__ import annotations
 
 import ipaddress
+import socket
 from dataclasses import dataclass
 from typing import Any
 
@@ -14,6 +20,11 @@ from protocol.errors import ConfigError
 from protocol.od import DEFAULT_UDP_GROUP, DEFAULT_UDP_PORT
 
 INTERFACES = ("udp_multicast", "virtual", "socketcan")
+#: receive buffer of a udp_multicast socket [bytes]: a block of 127 SDO segments or a
+#: train of SYNCs and TPDOs is not dropped by the kernel
+UDP_RECEIVE_BUFFER = 1 << 22
+#: Linux IP_MULTICAST_ALL (the socket module names it from Python 3.12 on)
+_IP_MULTICAST_ALL = getattr(socket, "IP_MULTICAST_ALL", 49)
 
 
 @dataclass(frozen=True)
@@ -78,3 +89,16 @@ class BusConfig:
         if self.interface == "virtual":
             return {"interface": "virtual", "channel": self.channel}
         return {"interface": "socketcan", "channel": self.channel}
+
+    def socket_options(self, family: int = socket.AF_INET) -> tuple[tuple[int, int, int], ...]:
+        """``(level, option, value)`` to set, best effort, on the socket of this bus (of
+        address ``family``): for ``udp_multicast`` a larger receive buffer
+        (:data:`UDP_RECEIVE_BUFFER`) and, for IPv4, ``IP_MULTICAST_ALL = 0`` so that the
+        socket only receives the group it joined, not every group another socket of the
+        host joined on the same port; nothing for the other interfaces."""
+        if self.interface != "udp_multicast":
+            return ()
+        opts = [(socket.SOL_SOCKET, socket.SO_RCVBUF, UDP_RECEIVE_BUFFER)]
+        if family == socket.AF_INET:
+            opts.append((socket.IPPROTO_IP, _IP_MULTICAST_ALL, 0))
+        return tuple(opts)

@@ -21,3 +21,47 @@ def test_bad_bus_configs(kw, match):
 
 def test_socketcan_name():
     assert BusConfig(interface="socketcan", channel="vcan0").name == "vcan0"
+
+
+def test_socket_options_of_a_udp_bus_only():
+    import socket
+
+    from protocol.bus import UDP_RECEIVE_BUFFER
+
+    udp = BusConfig().socket_options(socket.AF_INET)
+    assert (socket.SOL_SOCKET, socket.SO_RCVBUF, UDP_RECEIVE_BUFFER) in udp
+    assert len(udp) == 2 and udp[1][0] == socket.IPPROTO_IP and udp[1][2] == 0
+    assert len(BusConfig().socket_options(socket.AF_INET6)) == 1   # no IPv4 option
+    assert BusConfig("virtual", "x").socket_options() == ()
+
+
+def test_both_openers_tune_the_udp_socket():
+    """The emulator's and the tuner's opener apply the same description."""
+    import socket
+
+    from drive_emulator.node.runner import open_bus as emulator_open
+    from drive_emulator.testing import free_udp_bus
+    from tuner.master.bus import open_bus as tuner_open
+
+    group, port = free_udp_bus()
+    cfg = BusConfig("udp_multicast", group, port)
+    for opener in (emulator_open, tuner_open):
+        bus = opener(cfg)
+        try:
+            sock = bus._multicast._socket
+            # Linux doubles the value it is given (bookkeeping), capped by rmem_max
+            assert sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF) > 212992 or \
+                int(open("/proc/sys/net/core/rmem_max").read()) <= 212992
+            assert sock.getsockopt(socket.IPPROTO_IP, 49) == 0      # IP_MULTICAST_ALL off
+        finally:
+            bus.shutdown()
+
+
+def test_an_unopenable_bus_is_a_config_error_on_both_sides():
+    from drive_emulator.node.runner import open_bus as emulator_open
+    from tuner.master.bus import open_bus as tuner_open
+
+    cfg = BusConfig("socketcan", "nosuchcan0")
+    for opener in (emulator_open, tuner_open):
+        with pytest.raises(ConfigError, match="cannot open socketcan bus 'nosuchcan0'"):
+            opener(cfg)

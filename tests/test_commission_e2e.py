@@ -11,10 +11,10 @@ import os
 import pytest
 
 from protocol.catalog import get_model
+from protocol.launcher import EmulatorProcess
 from protocol.paramset import ParamSet
 from tuner.cli import main
 from tuner.commissioning.design import design_lpp_pzc, design_pid_pzc
-from tuner.master.emulator import EmulatorProcess
 
 GROUP = f"239.74.{100 + os.getpid() % 100}.{1 + os.getpid() % 250}"
 PORT = 41000 + os.getpid() % 4000
@@ -31,7 +31,7 @@ def emulator(tmp_path_factory):
                      {"id": 6, "plant": "arm", "structure": "pid", "store": "arm.json",
                       "params": ParamSet.from_mapping("pid", arm).to_dict()}]}
     tmp = tmp_path_factory.mktemp("e2e")
-    with EmulatorProcess(cfg, tmp) as emu:
+    with EmulatorProcess(config=cfg, workdir=tmp) as emu:
         yield emu, tmp
     assert emu.proc is None                      # stopped, nothing left behind
 

@@ -19,10 +19,10 @@ from drive_emulator.sim.drive import DriveConfig
 from protocol import paramset
 from protocol.bus import BusConfig
 from protocol.catalog import get_model
-from protocol.errors import ConfigError, ProtocolError, ServotwinTimeoutError
+from protocol.errors import ConfigError, ProtocolError, SdoAbortError, ServotwinTimeoutError
 from protocol.schemas import VerifyThresholds
 from tuner.master.bus import LossyBus, close_network, open_network
-from tuner.master.client import (DriveAbortError, DriveClient, DriveRebootedError,
+from tuner.master.client import (DriveClient, DriveRebootedError,
                                  decode_state)
 from tuner.commissioning.design import design_lpp_pzc, design_pid_pzc, onemass_reduction
 from tuner.commissioning.move import MoveSpec
@@ -278,9 +278,9 @@ def test_client_typed_access_scan_and_aborts(bench_factory):
     loop = cl.loop_config()
     assert loop.param_names == ("Kpz", "az", "bz", "cz", "dz", "ez")
     assert cl.declared_model().name == "lens"
-    with pytest.raises(DriveAbortError, match="0x06010002"):
+    with pytest.raises(SdoAbortError, match="0x06010002"):
         cl.write(0x1000, 0, 1)                               # read-only
-    with pytest.raises(DriveAbortError, match="0x06090030"):   # NaN staged -> commit refused
+    with pytest.raises(SdoAbortError, match="0x06090030"):   # NaN staged -> commit refused
         cl.apply_set(9, [float("nan")] + list(cl.active_set().values[1:]))
     assert cl.active_set().set_id == 0
     with pytest.raises(ServotwinTimeoutError):
@@ -291,7 +291,7 @@ def test_staged_write_failure_never_activates(bench_factory):
     b = bench_factory([lens_node()])
     cl = DriveClient(b.net, 5)
     old = cl.active_set()
-    with pytest.raises(DriveAbortError, match="0x0607"):
+    with pytest.raises(SdoAbortError, match="0x0607"):
         cl.write_raw(0x2106, 0, paramset.pack(old.values[:3]))   # wrong length
     assert cl.active_set() == old
     assert paramset.unpack(cl.read_raw(0x2106, 0)) == old.values

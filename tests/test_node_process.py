@@ -8,8 +8,6 @@ import random
 import signal
 import struct
 import subprocess
-import sys
-import threading
 import time
 from pathlib import Path
 
@@ -20,58 +18,22 @@ import pytest
 from drive_emulator.node.store import decode_store
 from protocol import paramset
 from protocol.errors import ConfigError
+from protocol.launcher import EmulatorProcess, emulator_command
 from test_node_support import lens_params, no_leaks, open_bus, unique_group  # noqa: F401
 
 EDS = str(Path(__file__).resolve().parents[1] / "protocol" / "servotwin.eds")
-EXE = Path(sys.executable).with_name("drive-emulator")
 
 
-def _command() -> list[str]:
-    return [str(EXE)] if EXE.exists() else [sys.executable, "-m", "drive_emulator.cli"]
-
-
-class Emulator:
-    """A `drive-emulator` process; always reaped."""
-
-    def __init__(self, *args: str) -> None:
-        self.proc = subprocess.Popen(_command() + list(args), stdout=subprocess.PIPE,
-                                     stderr=subprocess.PIPE, text=True)
-        self.ready = self._read_ready(30.0)
-
-    def _read_ready(self, timeout: float) -> dict:
-        box: list[str] = []
-        t = threading.Thread(target=lambda: box.append(self.proc.stdout.readline()),
-                             daemon=True)
-        t.start()
-        t.join(timeout)
-        if not box or not box[0]:
-            self.kill()
-            err = self.proc.stderr.read() if self.proc.stderr else ""
-            raise AssertionError(f"drive-emulator did not get ready: {err}")
-        return json.loads(box[0])
-
-    def kill(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.kill()
-        self.proc.wait(10)
-        for f in (self.proc.stdout, self.proc.stderr):
-            if f:
-                f.close()
-
-    def stop(self, sig: int = signal.SIGINT) -> int:
-        self.proc.send_signal(sig)
-        try:
-            rc = self.proc.wait(10)
-        finally:
-            self.kill()
-        return rc
+def start_emulator(*args: str) -> EmulatorProcess:
+    """A started `drive-emulator` process (the fixture below reaps it)."""
+    return EmulatorProcess(args, ready_timeout=30.0).start()
 
 
 @pytest.fixture
 def emulators(no_leaks):  # noqa: F811
     import psutil
 
-    started: list[Emulator] = []
+    started: list[EmulatorProcess] = []
     yield started
     for e in started:
         e.kill()
@@ -82,8 +44,7 @@ def emulators(no_leaks):  # noqa: F811
 
 
 def _master(group: str, port: int, *ids: int) -> tuple[canopen.Network, list]:
-    net = canopen.Network(open_bus(interface="udp_multicast", channel=group, port=port,
-                                   fd=False))
+    net = canopen.Network(open_bus(interface="udp_multicast", channel=group, port=port))
     net.connect()
     nodes = []
     for i in ids:
@@ -102,7 +63,7 @@ def _commit(node: canopen.RemoteNode, params: dict[str, float], set_id: int) -> 
 
 def test_two_drives_in_a_process_echo_frames_ignored(emulators, tmp_path):
     group, port = unique_group()
-    emu = Emulator("--node", "5", "--node", "6:lens", "--channel", group, "--port", str(port),
+    emu = start_emulator("--node", "5", "--node", "6:lens", "--channel", group, "--port", str(port),
                    "--store", str(tmp_path / "s.json"))
     emulators.append(emu)
     assert [n["id"] for n in emu.ready["nodes"]] == [5, 6]
@@ -137,14 +98,14 @@ def test_two_drives_in_a_process_echo_frames_ignored(emulators, tmp_path):
         assert n5.sdo[0x2103][1].raw == 11
     finally:
         net.disconnect()
-    assert emu.stop(signal.SIGINT) == 0                  # Ctrl-C stops it cleanly
+    assert emu.stop(signal.SIGINT, grace=10.0) == 0                  # Ctrl-C stops it cleanly
 
 
 def test_restarted_drive_comes_back_with_what_was_saved(emulators, tmp_path):
     group, port = unique_group()
     store = tmp_path / "drive.json"
     args = ("--node", "7", "--channel", group, "--port", str(port), "--store", str(store))
-    emu = Emulator(*args)
+    emu = start_emulator(*args)
     emulators.append(emu)
     net, (n,) = _master(group, port, 7)
     try:
@@ -152,8 +113,8 @@ def test_restarted_drive_comes_back_with_what_was_saved(emulators, tmp_path):
         _commit(n, p, 5)
         n.sdo[0x6065].raw = 777
         n.store()
-        assert emu.stop(signal.SIGTERM) == 0
-        emu2 = Emulator(*args)
+        assert emu.stop(signal.SIGTERM, grace=10.0) == 0
+        emu2 = start_emulator(*args)
         emulators.append(emu2)
         assert n.sdo[0x6065].raw == 777
         assert n.sdo[0x2103][1].raw == 5
@@ -178,7 +139,7 @@ def test_sigkill_during_save_leaves_old_or_new(emulators, tmp_path):
     net, (n,) = _master(group, port, 9)
     try:
         for it in range(1, 5):
-            emu = Emulator(*args)
+            emu = start_emulator(*args)
             emulators.append(emu)
             back = n.sdo[0x2103][1].raw
             if store.exists():
@@ -203,7 +164,7 @@ def test_sigkill_during_save_leaves_old_or_new(emulators, tmp_path):
             emu.kill()
         leftovers = [p.name for p in tmp_path.iterdir() if p.name != store.name]
         assert all(name.endswith(".tmp") for name in leftovers)   # only killed saves
-        emu = Emulator(*args)                                     # the restart cleans up
+        emu = start_emulator(*args)                                     # the restart cleans up
         emulators.append(emu)
         sid = decode_store(store.read_bytes())["controller"]["set_id"]
         assert n.sdo[0x2103][1].raw == sid and sid in saved
@@ -214,7 +175,7 @@ def test_sigkill_during_save_leaves_old_or_new(emulators, tmp_path):
 
 def test_realtime_mode_runs_without_sync(emulators):
     group, port = unique_group()
-    emu = Emulator("--node", "8", "--mode", "realtime", "--cycle", "2ms", "--channel", group,
+    emu = start_emulator("--node", "8", "--mode", "realtime", "--cycle", "2ms", "--channel", group,
                    "--port", str(port))
     emulators.append(emu)
     assert emu.ready["mode"] == "realtime" and emu.ready["nodes"][0]["cycle_ratio"] == 20
@@ -230,7 +191,7 @@ def test_realtime_mode_runs_without_sync(emulators):
         assert ov >= 0
     finally:
         net.disconnect()
-    assert emu.stop(signal.SIGTERM) == 0
+    assert emu.stop(signal.SIGTERM, grace=10.0) == 0
 
 
 def test_config_file_and_precedence(tmp_path):
@@ -255,12 +216,16 @@ def test_config_file_and_precedence(tmp_path):
 
 
 def test_bad_arguments_exit_2():
-    r = subprocess.run(_command() + ["--node", "300"], capture_output=True, text=True,
+    r = subprocess.run(emulator_command() + ["--node", "300"], capture_output=True, text=True,
                        timeout=60)
     assert r.returncode == 2 and "node_id" in r.stderr
-    r = subprocess.run(_command() + ["--node", "5", "--cycle", "0.15ms"],
+    r = subprocess.run(emulator_command() + ["--node", "5", "--cycle", "0.15ms"],
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "whole multiple" in r.stderr
+    assert r.stderr.count("\n") == 1 and "Traceback" not in r.stderr
+    r = subprocess.run(emulator_command() + ["--node", "5", "--cycle", "0.15ms", "--debug"],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode != 0 and "Traceback" in r.stderr and "ConfigError" in r.stderr
 
 
 def test_measurement_options_reach_the_drive(tmp_path):

@@ -6,8 +6,9 @@ import struct
 
 import pytest
 
-from drive_emulator.node.sdo import SdoAbortError, SdoServer, abort_frame
+from drive_emulator.node.sdo import SdoServer, abort_frame
 from protocol.od import SdoAbort
+from protocol.errors import SdoAbortError
 
 
 class DictAccess:

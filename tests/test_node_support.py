@@ -12,20 +12,22 @@ import pytest
 
 from drive_emulator.node.device import DriveNode, NodeConfig
 from drive_emulator.node.drive_port import servo_drive_factory
-from drive_emulator.node.runner import NodeRunner, tune_udp_socket
+from drive_emulator.node.runner import NodeRunner
+from drive_emulator.node.runner import open_bus as open_config_bus
 from drive_emulator.sim.drive import DriveConfig
+from protocol.bus import BusConfig
 from protocol.catalog import get_model
+from protocol.od import DEFAULT_UDP_PORT
 
 _OPEN: list[can.BusABC] = []
 _PORTS = itertools.count(45000 + (os.getpid() % 500) * 20)
 
 
-def open_bus(**kw: object) -> can.BusABC:
-    """A python-can bus registered with the leak check."""
-    bus = can.Bus(**kw)
+def open_bus(interface: str, channel: str, port: int = DEFAULT_UDP_PORT) -> can.BusABC:
+    """A bus opened as the emulator opens its own (tuned), registered with the leak
+    check."""
+    bus = open_config_bus(BusConfig(interface, channel, port))
     _OPEN.append(bus)
-    if kw.get("interface") == "udp_multicast":
-        tune_udp_socket(bus)
     return bus
 
 
@@ -87,8 +89,8 @@ def test_unique_groups_differ():
 def test_sockets_hear_only_their_own_group(no_leaks):
     """Two groups on one port: with IP_MULTICAST_ALL off each bus hears its own only."""
     (g1, port), (g2, _) = unique_group(), unique_group()
-    a = open_bus(interface="udp_multicast", channel=g1, port=port, fd=False)
-    b = open_bus(interface="udp_multicast", channel=g2, port=port, fd=False)
+    a = open_bus(interface="udp_multicast", channel=g1, port=port)
+    b = open_bus(interface="udp_multicast", channel=g2, port=port)
     try:
         a.send(can.Message(arbitration_id=0x123, data=b"a", is_extended_id=False))
         got_a = a.recv(1.0)                      # its own echo

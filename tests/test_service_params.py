@@ -2,10 +2,9 @@
 without the transport), and the CRC check of the active set."""
 import pytest
 
-from drive_emulator.node.sdo import SdoAbortError
 from protocol import paramset
+from protocol.errors import ProtocolError, SdoAbortError
 from protocol.paramset import ParamSet, Structure
-from protocol.errors import ProtocolError
 from tuner.service.params import ActiveSet, read_active_set, read_params, read_tpdo_layout
 
 from test_service_decode import lens_node, lens_params

@@ -1,8 +1,10 @@
 """tuner: design, commissioning and the Zenoh service.
 
 Errors raised on purpose (:class:`protocol.errors.ServotwinError`) end the command with
-one line naming the value and what is allowed, exit status 2; ``--debug`` shows the
-traceback instead.
+one line naming the value and what is allowed: exit status 2 for bad input (a
+:class:`~protocol.errors.ConfigError` or a design the data cannot give), 1 for a failure
+at run time (a timeout, an SDO abort, a busy drive); ``--debug`` shows the traceback
+instead.
 """
 from __future__ import annotations
 
@@ -12,7 +14,7 @@ import pkgutil
 import sys
 from typing import Sequence
 
-from protocol.errors import ServotwinError
+from protocol.errors import ServotwinError, exit_status
 
 
 def _command_modules() -> list:
@@ -54,7 +56,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.debug:
             raise
         print(f"tuner: error: {err}", file=sys.stderr)
-        return 2
+        return exit_status(err)
     except KeyboardInterrupt:
         print("tuner: interrupted", file=sys.stderr)
         return 130

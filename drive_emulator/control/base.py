@@ -1,7 +1,7 @@
 """Controller structures: the linear realisation every loop compiles to, the registry,
 and the closed-loop stability check on the declared model.
 
-A *structure* (``"lpp"``, ``"pid"``, later ``"sac"``) turns a validated parameter set into
+A *structure* (``"lpp"``, ``"pid"``, ``"sac"``) turns a validated parameter set into
 a controller. Two kinds exist:
 
 * linear structures return a :class:`LinearRealization` (a discrete state space with

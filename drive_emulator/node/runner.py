@@ -15,7 +15,6 @@ schedule restarts from now (cycles are skipped, never run in a burst).
 from __future__ import annotations
 
 import collections
-import threading
 import time
 from typing import Any, Callable, Iterable, Sequence
 
@@ -24,37 +23,31 @@ import can
 from drive_emulator.node.device import DriveNode, Frame
 from protocol.bus import BusConfig
 from protocol.errors import ConfigError
+from protocol.threads import StoppableLoop
 
 def open_bus(config: BusConfig) -> can.BusABC:
-    """Open the bus of ``config`` (the caller closes it with ``shutdown()``); a
-    ``udp_multicast`` socket is tuned by :func:`tune_udp_socket`."""
-    bus = can.Bus(**config.can_kwargs())
-    if config.interface == "udp_multicast":
-        tune_udp_socket(bus)
-    return bus
+    """The emulator's one opener of a bus: ``can.Bus`` of ``config`` with the socket
+    options of :meth:`protocol.bus.BusConfig.socket_options` applied (best effort). The
+    caller closes it with ``shutdown()``.
 
-
-def tune_udp_socket(bus: can.BusABC, nbytes: int = 1 << 22) -> bool:
-    """Best effort, for a ``udp_multicast`` bus: a larger receive buffer (a block of 127
-    SDO segments or a SYNC train is not dropped by the kernel) and, on Linux,
-    ``IP_MULTICAST_ALL = 0`` so that the socket only receives the group it joined, not
-    every group another socket of the host joined on the same port. Returns False when
-    the bus has no such socket."""
-    import socket
-
-    sock = getattr(getattr(bus, "_multicast", None), "_socket", None)
-    if sock is None:
-        return False
+    Raises
+    ------
+    ConfigError
+        The bus cannot be opened (names interface and channel).
+    """
     try:
-        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, nbytes)
-    except OSError:
-        pass
-    if sock.family == socket.AF_INET:
-        try:
-            sock.setsockopt(socket.IPPROTO_IP, getattr(socket, "IP_MULTICAST_ALL", 49), 0)
-        except OSError:
-            pass
-    return True
+        bus = can.Bus(**config.can_kwargs())
+    except Exception as err:  # python-can raises several types here
+        raise ConfigError(f"cannot open {config.interface} bus {config.channel!r}: "
+                          f"{err}") from err
+    sock = getattr(getattr(bus, "_multicast", None), "_socket", None)
+    if sock is not None:
+        for level, option, value in config.socket_options(sock.family):
+            try:
+                sock.setsockopt(level, option, value)
+            except OSError:
+                pass
+    return bus
 
 
 class EchoFilter:
@@ -89,7 +82,7 @@ class EchoFilter:
         return False
 
 
-class NodeRunner:
+class NodeRunner(StoppableLoop):
     """Runs nodes on a bus until stopped.
 
     Parameters
@@ -105,19 +98,19 @@ class NodeRunner:
         Monotonic time source [s].
     """
 
+    thread_name = "drive-node-runner"
+
     def __init__(self, bus: can.BusABC, nodes: Sequence[DriveNode], realtime: bool = False,
                  echoes: bool = False, clock: Callable[[], float] = time.monotonic) -> None:
         ids = [n.node_id for n in nodes]
         if len(set(ids)) != len(ids):
             raise ConfigError(f"node ids must be unique on one bus, got {ids}")
+        super().__init__()
         self.bus = bus
         self.nodes = list(nodes)
         self.realtime = realtime
         self.clock = clock
         self.echo = EchoFilter() if echoes else None
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
-        self.error: BaseException | None = None
         self._next_cycle = 0.0
         self._next_tick = 0.0
         #: heartbeat, SDO timeout and event-TPDO checks run at most this often [s]
@@ -191,35 +184,17 @@ class NodeRunner:
             t = min(t, self._next_cycle)
         return max(0.0, t - now)
 
-    def run(self) -> None:
-        """Serve until :meth:`stop` (or an error, kept in :attr:`error`)."""
-        try:
-            while not self._stop.is_set():
-                self.poll(min(self._timeout(), 0.05))
-        except BaseException as err:  # noqa: BLE001 - reported to the owner thread
-            self.error = err
-            raise
+    def serve(self) -> None:
+        """Poll until :meth:`stop` (:meth:`run` keeps the error in :attr:`error`)."""
+        while not self.stopping:
+            self.poll(min(self._timeout(), 0.05))
 
     # -------------------------------------------------------------- thread
     def start_thread(self) -> "NodeRunner":
         """Power on and serve in a daemon thread (tests, embedding)."""
         self.start()
-        self._thread = threading.Thread(target=self._run_quiet, name="drive-node-runner",
-                                        daemon=True)
-        self._thread.start()
+        self.run_in_thread()
         return self
-
-    def _run_quiet(self) -> None:
-        try:
-            self.run()
-        except BaseException:  # noqa: BLE001 - kept in self.error
-            pass
-
-    def stop(self, timeout: float = 2.0) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout)
-            self._thread = None
 
     def __enter__(self) -> "NodeRunner":
         return self

@@ -24,24 +24,12 @@ import enum
 import struct
 from typing import Callable, Protocol
 
-from protocol.errors import ProtocolError, ServotwinError
+from protocol.errors import SdoAbortError, ServotwinError
 from protocol.od import SdoAbort
 
 _HDR = struct.Struct("<BHB")
 _ABORT = struct.Struct("<BHBI")
 _U32 = struct.Struct("<I")
-
-
-class SdoAbortError(ProtocolError):
-    """An SDO access failed with a CiA 301 abort code."""
-
-    def __init__(self, code: int, message: str = "") -> None:
-        self.code = int(code)
-        try:
-            label = SdoAbort(self.code).name
-        except ValueError:
-            label = "?"
-        super().__init__(f"SDO abort 0x{self.code:08X} ({label}){': ' + message if message else ''}")
 
 
 class ObjectAccess(Protocol):

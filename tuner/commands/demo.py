@@ -184,7 +184,7 @@ def commissioning(port: int | None = None, progress: Any = None) -> list[Any]:
     from protocol.paramset import ParamSet
     from tuner.commissioning.options import CommissionOptions
     from tuner.master.commission import commission
-    from tuner.master.emulator import EmulatorProcess
+    from protocol.launcher import EmulatorProcess
 
     lens, arm = factory_sets()
     port = port or DEFAULT_UDP_PORT
@@ -195,7 +195,7 @@ def commissioning(port: int | None = None, progress: Any = None) -> list[Any]:
                      {"id": ARM_NODE, "plant": "arm", "structure": "pid",
                       "store": "arm.json", "params": ParamSet.from_mapping("pid", arm).to_dict()}]}
     with tempfile.TemporaryDirectory(prefix="servotwin-demo-") as tmp:
-        with EmulatorProcess(cfg, tmp):
+        with EmulatorProcess(config=cfg, workdir=tmp):
             net = open_network(BusConfig("udp_multicast", DEFAULT_UDP_GROUP, port))
             try:
                 r1 = commission(net, LENS_NODE, CommissionOptions(model="identify"),

@@ -23,7 +23,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from protocol.errors import ConfigError, ProtocolError, ServotwinTimeoutError
+from protocol.errors import ConfigError, ProtocolError, SdoAbortError, ServotwinTimeoutError
 from protocol.paramset import ParamSet, Structure, crc_text
 from tuner.commands._common import drive_client, emit, failure_exit, utc_now
 from tuner.commands.commission import add_bus_arguments
@@ -76,13 +76,11 @@ def write_set(client: Any, ps: ParamSet, set_id: int | None = None, store: bool 
     ------
     ConfigError
         The drive runs another structure (nothing written).
-    DriveAbortError
+    SdoAbortError
         The drive refused the set; the previous set is active.
     ProtocolError
         The read-back or the committed id / CRC differ.
     """
-    from tuner.master.client import DriveAbortError
-
     t0 = time.monotonic()
     loop = client.loop_config()
     if loop.structure != ps.structure.label:
@@ -98,7 +96,7 @@ def write_set(client: Any, ps: ParamSet, set_id: int | None = None, store: bool 
     client.write_staged(ps.values)
     try:
         active = client.commit(sid, ps.values)
-    except DriveAbortError as err:
+    except SdoAbortError as err:
         now = client.active_set()
         err.args = (f"{err}; the previous set (id {now.set_id} CRC "
                     f"{crc_text(now.crc32)}) stays active",)

@@ -17,7 +17,6 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 
@@ -541,8 +540,3 @@ def residual_vibration(t: np.ndarray, y: np.ndarray, target: float, t_after: flo
         raise ConfigError(f"t_after (={t_after!r}) is past the end of the record")
     e = np.asarray(y)[sel] - target
     return float(np.max(e) - np.min(e))
-
-
-def as_pairs(x: Sequence[complex]) -> list[list[float]]:
-    """Complex numbers as [re, im] lists (JSON)."""
-    return [[float(np.real(v)), float(np.imag(v))] for v in x]

@@ -13,7 +13,6 @@ are computed once per gamma, which keeps a design free of polynomial root findin
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from functools import lru_cache
 from typing import Sequence
 
@@ -151,44 +150,3 @@ def least_damped_pair(poles: np.ndarray, Ts: float | None = None) -> complex:
         return -s.real / abs(s)
 
     return min(cands, key=zeta)
-
-
-@dataclass(frozen=True)
-class CdmTarget:
-    """A CDM target: coefficients, continuous poles and their z-plane images.
-
-    Attributes
-    ----------
-    tau : float
-        Equivalent time constant [s].
-    gamma : tuple of float
-        Stability indices.
-    coefficients : numpy.ndarray
-        a_0 .. a_n, ascending powers of s.
-    s_poles : numpy.ndarray
-        Continuous poles [rad/s].
-    z_poles : numpy.ndarray or None
-        exp(s Ts) when a sample period was given.
-    Ts : float or None
-        Sample period [s].
-    """
-
-    tau: float
-    gamma: tuple[float, ...]
-    coefficients: np.ndarray
-    s_poles: np.ndarray
-    z_poles: np.ndarray | None
-    Ts: float | None
-
-
-def cdm_target(tau: float, gamma: Sequence[float] = DEFAULT_GAMMA,
-               Ts: float | None = None) -> CdmTarget:
-    """CDM target polynomial and poles, mapped to z = exp(s Ts) when ``Ts`` is given."""
-    g = check_gamma(gamma)
-    s = cdm_poles(tau, g)
-    if Ts is not None:
-        if not math.isfinite(Ts) or Ts <= 0:
-            raise ConfigError(f"Ts (={Ts!r}) must be a finite sample period > 0 s")
-    return CdmTarget(tau=float(tau), gamma=g, coefficients=cdm_coefficients(tau, g),
-                     s_poles=s, z_poles=None if Ts is None else to_z(s, Ts),
-                     Ts=None if Ts is None else float(Ts))

@@ -578,14 +578,6 @@ def pid_from_beta(beta: np.ndarray, Ts: float) -> tuple[float, float, float]:
     return Kp, b1 / (Kp * Ts), b0m * Ts / Kp
 
 
-def pid_reference_numerator(Ki: float, Kd: float, alpha: float, beta: float, Ts: float
-                            ) -> np.ndarray:
-    """2T/Kp x the reference path numerator over z(z-1), descending:
-    Ki T^2 z(z+1) + 2T(1-alpha) z(z-1) + 2 Kd (1-beta)(z-1)^2."""
-    c, A, B = Ki * Ts * Ts, 2.0 * Ts * (1.0 - alpha), 2.0 * Kd * (1.0 - beta)
-    return np.array([c + A + B, c - A - 2.0 * B, B])
-
-
 def digital_pid_alpha_beta(Ki: float, Kd: float, Ts: float,
                            zeros_z: Sequence[complex] | complex) -> tuple[float, float]:
     """alpha, beta putting the digital reference zeros at a z-plane pair (PZC).

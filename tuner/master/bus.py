@@ -1,9 +1,11 @@
 """Opening the CAN bus and the CANopen network, and a loss-injecting bus for tests.
 
-The only place of the tuner that creates a python-can bus: :func:`open_network` takes a
-:class:`protocol.bus.BusConfig`, opens ``can.Bus(**cfg.can_kwargs())`` (optionally
-wrapped, e.g. in :class:`LossyBus`) and starts a ``canopen.Network`` on it. The caller
-closes it with :func:`close_network` (or ``network.disconnect()``).
+The only place of the tuner that creates a python-can bus (the master and the service
+both open theirs here): :func:`open_bus` takes a :class:`protocol.bus.BusConfig`, opens
+``can.Bus(**cfg.can_kwargs())``, applies :meth:`~protocol.bus.BusConfig.socket_options`
+and optionally wraps it (e.g. in :class:`LossyBus`); :func:`open_network` starts a
+``canopen.Network`` on it. The caller closes it with :func:`close_network` (or
+``network.disconnect()``).
 """
 from __future__ import annotations
 
@@ -93,6 +95,13 @@ def open_bus(cfg: BusConfig, wrap: BusWrapper | None = None) -> can.BusABC:
         bus = can.Bus(**cfg.can_kwargs())
     except Exception as err:  # python-can raises several types here
         raise ConfigError(f"cannot open {cfg.interface} bus {cfg.channel!r}: {err}") from err
+    sock = getattr(getattr(bus, "_multicast", None), "_socket", None)
+    if sock is not None:
+        for level, option, value in cfg.socket_options(sock.family):
+            try:
+                sock.setsockopt(level, option, value)
+            except OSError:
+                pass
     return wrap(bus) if wrap is not None else bus
 
 

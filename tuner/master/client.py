@@ -3,7 +3,7 @@
 Every SDO transfer goes through :meth:`DriveClient._transfer`: canopen's ``SdoClient``
 with a response timeout and its own request retries, wrapped in bounded whole-transfer
 retries for the failures a lost frame causes (no response, toggle / sequence / CRC /
-command-specifier aborts). Any other abort stops with :class:`DriveAbortError` carrying
+command-specifier aborts). Any other abort stops with :class:`~protocol.errors.SdoAbortError` carrying
 the drive's CiA 301 code and reason. After the last retry :class:`ServotwinTimeoutError`.
 
 The controller set is written as one packed DOMAIN (0x2106), read back and compared
@@ -32,7 +32,7 @@ from canopen.sdo.exceptions import SdoAbortedError, SdoCommunicationError
 
 from protocol import codecs, paramset
 from protocol.codecs import RecorderData
-from protocol.errors import ConfigError, ProtocolError, ServotwinTimeoutError
+from protocol.errors import ConfigError, ProtocolError, SdoAbortError, ServotwinTimeoutError
 from protocol.od import (
     OD, SAVE_SIGNATURE, Controlword, DataType, ModeOfOperation, NmtState, RecorderState,
     SdoAbort, State402, Statusword, decode_value, encode_value, state_from_statusword,
@@ -47,20 +47,6 @@ TRANSIENT_ABORTS = frozenset({SdoAbort.TOGGLE_BIT, SdoAbort.TIMEOUT,
                               SdoAbort.COMMAND_SPECIFIER, SdoAbort.INVALID_BLOCK_SIZE,
                               SdoAbort.INVALID_SEQUENCE, SdoAbort.CRC_ERROR})
 T = TypeVar("T")
-
-
-class DriveAbortError(ProtocolError):
-    """The drive refused an SDO access (CiA 301 abort code and the drive's reason)."""
-
-    def __init__(self, node_id: int, index: int, subindex: int, code: int,
-                 what: str = "") -> None:
-        self.node_id, self.index, self.subindex, self.code = node_id, index, subindex, code
-        try:
-            self.label = SdoAbort(code).name
-        except ValueError:
-            self.label = "unknown"
-        super().__init__(f"drive {node_id} refused {what or 'access to'} "
-                         f"0x{index:04X}:{subindex}: SDO abort 0x{code:08X} ({self.label})")
 
 
 class DriveRebootedError(ProtocolError):
@@ -114,7 +100,6 @@ class DriveClient:
         self._mon = _Monitor()
         self._watch_boots = 0
         self._lock = threading.Lock()
-        self._cw = 0
         network.subscribe(0x700 + node_id, self._on_heartbeat)
 
     def close(self) -> None:
@@ -189,7 +174,8 @@ class DriveClient:
                 last = err
             except SdoAbortedError as err:
                 if err.code not in TRANSIENT_ABORTS:
-                    raise DriveAbortError(self.node_id, index, sub, err.code, what) from err
+                    raise SdoAbortError(err.code, node_id=self.node_id, index=index, subindex=sub,
+                                        what=what) from err
                 last = err
             self.check_alive(what)
         raise ServotwinTimeoutError(
@@ -392,7 +378,7 @@ class DriveClient:
 
         Raises
         ------
-        DriveAbortError
+        SdoAbortError
             The drive refused the set (0x06090030 range, 0x08000020 unstable or
             rejected, 0x08000022 device state); the active set is unchanged.
         ProtocolError
@@ -425,7 +411,6 @@ class DriveClient:
 
     def _controlword(self, cw: int) -> None:
         self.write(0x6040, 0, cw)
-        self._cw = cw
 
     def enable(self, mode: ModeOfOperation = ModeOfOperation.PROFILE_POSITION) -> None:
         """Fault reset if needed, shutdown, switch on, enable operation in ``mode``.

@@ -40,8 +40,8 @@ from typing import Any, Callable, Mapping
 
 import canopen
 
-from protocol.errors import ConfigError, DesignError, ProtocolError, ServotwinError, \
-    ServotwinTimeoutError
+from protocol.errors import ConfigError, DesignError, ProtocolError, SdoAbortError, \
+    ServotwinError, ServotwinTimeoutError
 from protocol.od import (DEVICE_TYPE, ExcitationKind, InjectionPoint, ModeOfOperation,
                          RecorderState, RecorderTrigger, State402)
 from protocol.paramset import crc_text
@@ -57,7 +57,7 @@ from tuner.commissioning.sac import SquareRun, check_sac_override, design_pfc_sa
     zero_antiresonance
 from tuner.design.excitation_plan import plan_excitation
 from tuner.design.ident import antiresonances, estimate_frf, fit_plant_model, resonances
-from tuner.master.client import DriveAbortError, DriveClient, DriveRebootedError
+from tuner.master.client import DriveClient, DriveRebootedError
 from tuner.master.sync import SyncProducer
 
 Progress = Callable[[str, str], None]
@@ -152,7 +152,7 @@ class _Session:
         loop = c.loop_config()
         try:
             declared = c.declared_model()
-        except (ProtocolError, DriveAbortError):
+        except ProtocolError:                   # an abort too: no declared model
             declared = None
         prev = c.active_set()
         res.identity, res.loop, res.declared, res.previous = ident, loop, declared, prev
@@ -321,7 +321,7 @@ class _Session:
                 self.step("baseline", flow.baseline)
             try:
                 self.step("write", self.write_step)
-            except DriveAbortError as err:
+            except SdoAbortError as err:
                 res.status = "rejected"
                 res.reason = f"the drive refused the new set: {err}; the previous " \
                              "set stays active"

@@ -28,7 +28,7 @@ from typing import Any, Callable, Mapping, Sequence
 
 from protocol import paramset
 from protocol.dcf import ACTIVE_SET_KEYS, IDENTITY, backup_entries, writable_config
-from protocol.errors import ConfigError, ProtocolError
+from protocol.errors import ConfigError, ProtocolError, SdoAbortError
 from protocol.od import DataType
 from protocol.od import (
     OD, PDO_COUNT, ActiveSetSub, CobId, Entry, Index, LoopSub, PdoComm, SdoAbort, State402,
@@ -91,13 +91,11 @@ class RestoreReport:
 # ---------------------------------------------------------------------- reading
 def read_values(client: Any, entries: Sequence[Entry]) -> dict[Key, Any]:
     """Read ``entries`` (an empty VISIBLE_STRING, aborted with 0x08000024, reads "")."""
-    from tuner.master.client import DriveAbortError
-
     out: dict[Key, Any] = {}
     for e in entries:
         try:
             out[(e.index, e.subindex)] = client.read(e.index, e.subindex)
-        except DriveAbortError as err:
+        except SdoAbortError as err:
             if err.code != SdoAbort.NO_DATA:
                 raise
             out[(e.index, e.subindex)] = ""
@@ -218,8 +216,6 @@ def restore(client: Any, target: Mapping[Key, Any], store: bool = False,
     ProtocolError
         The drive is operation enabled, or refused a write (the entry is named).
     """
-    from tuner.master.client import DriveAbortError
-
     say = progress or (lambda step, msg: None)
     t0 = time.monotonic()
     report = RestoreReport(client.node_id, len(target))
@@ -236,7 +232,7 @@ def restore(client: Any, target: Mapping[Key, Any], store: bool = False,
     for k, value in plan:
         try:
             client.write(k[0], k[1], value)
-        except DriveAbortError as err:
+        except SdoAbortError as err:
             raise ProtocolError(f"restore stopped at {_key_name(k)} = {value!r}: SDO abort "
                                 f"0x{err.code:08X} ({err.label}); {len(report.written)} of "
                                 f"{len(plan)} writes done, the store is untouched") from err

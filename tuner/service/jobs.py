@@ -12,7 +12,7 @@ import threading
 from dataclasses import dataclass, field
 from typing import Any, Callable, Mapping, Protocol
 
-from protocol.errors import ConfigError
+from protocol.errors import ServotwinError
 from protocol.keys import job_key
 from protocol.schemas import TuneRequest
 
@@ -21,8 +21,9 @@ RESULT_SCHEMA = "servotwin.tune-result/1"
 JOB_STATES = ("accepted", "running", "done", "failed")
 
 
-class Busy(ConfigError):
-    """The drive already runs a commissioning job."""
+class Busy(ServotwinError):
+    """The drive already runs a commissioning job (a state of the service, not a bad
+    value: ask again when the job is done)."""
 
     def __init__(self, drive: str, job_id: str) -> None:
         super().__init__(f"drive {drive} is being tuned by job {job_id}; "

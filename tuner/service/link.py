@@ -37,6 +37,8 @@ import canopen
 from protocol.bus import BusConfig
 from protocol.errors import ConfigError
 from protocol.od import NmtCommand
+from protocol.threads import StoppableLoop
+from tuner.master.bus import open_bus
 from tuner.service.decode import SYNC_ID, BusMonitor, Output, StartNode
 
 SYNC_MODES = ("lockstep", "realtime", "off")
@@ -95,7 +97,7 @@ class _Network(canopen.Network):
         super().send_message(can_id, data, remote)
 
 
-class BusLoop:
+class BusLoop(StoppableLoop):
     """Reader loop + SYNC producer on one bus.
 
     Parameters
@@ -110,11 +112,14 @@ class BusLoop:
         The bus returns our own frames (udp_multicast); SYNC/NMT echoes are ignored.
     """
 
+    thread_name = "tuner-bus-loop"
+
     def __init__(self, bus: can.BusABC, monitor: BusMonitor,
                  sink: Callable[[Sequence[Output]], None], sync: SyncSettings = SyncSettings(),
                  echoes: bool = False, owns_bus: bool = True,
                  clock: Callable[[], float] = time.monotonic,
                  wall: Callable[[], float] = time.time) -> None:
+        super().__init__()
         self.bus = bus
         self.monitor = monitor
         self.sink = sink
@@ -126,10 +131,7 @@ class BusLoop:
         self.network = _Network(self, bus)      # fed by notify() from this loop
         self._send_lock = self.network.send_lock
         self._mon_lock = threading.RLock()      # monitor + sink: one thread at a time
-        self._stop = threading.Event()
         self._hold = threading.Event()
-        self._thread: threading.Thread | None = None
-        self.error: BaseException | None = None
         self.sync_sent = 0
         self.late_cycles = 0
         self.frames_in = 0
@@ -143,13 +145,9 @@ class BusLoop:
     def open(cls, config: BusConfig, monitor: BusMonitor,
              sink: Callable[[Sequence[Output]], None], sync: SyncSettings = SyncSettings()
              ) -> "BusLoop":
-        """Open the bus of ``config`` and build the loop on it."""
-        try:
-            bus = can.Bus(**config.can_kwargs())
-        except Exception as err:  # python-can raises several types here
-            raise ConfigError(f"cannot open CAN bus {config.interface} {config.channel!r}: "
-                              f"{err}") from err
-        return cls(bus, monitor, sink, sync, echoes=config.echoes)
+        """Open the bus of ``config`` (:func:`tuner.master.bus.open_bus`) and build the
+        loop on it."""
+        return cls(open_bus(config), monitor, sink, sync, echoes=config.echoes)
 
     # ----------------------------------------------------------------- send
     def send(self, can_id: int, data: bytes) -> None:
@@ -231,8 +229,9 @@ class BusLoop:
         return s.mode != "off" and not self._hold.is_set() and \
             (s.max_cycles is None or self.sync_sent < s.max_cycles)
 
-    def run(self) -> None:
-        """Serve until :meth:`stop`; errors are kept in :attr:`error` and re-raised."""
+    def serve(self) -> None:
+        """Read, dispatch and produce SYNC until :meth:`stop` (:meth:`run` keeps the error
+        in :attr:`error`)."""
         s = self.sync
         period = s.cycle if s.speed is None else s.cycle / s.speed
         if s.mode == "realtime":
@@ -240,82 +239,65 @@ class BusLoop:
         next_sync = self.clock()
         sent_at = -1.0
         next_check = self.clock()
-        try:
-            while not self._stop.is_set():
-                now = self.clock()
-                if now >= next_check:
-                    with self._mon_lock:
-                        self._run_calls()
-                        out = self.monitor.check(self.wall())
-                        if out:
-                            self._emit(out)
-                        if self.on_tick is not None:
-                            self.on_tick(self.wall())
-                    next_check = now + 0.05
-                if self._sync_due():
-                    if s.mode == "lockstep":
-                        waiting = sent_at >= 0 and not self.monitor.cycle_complete()
-                        if waiting and now - sent_at > s.lockstep_timeout:
-                            self.late_cycles += 1
-                            waiting = False
-                        # no SYNC before a drive is operational: lockstep drives only
-                        # advance when their TPDOs will be taken
-                        if not waiting and self._operational() and \
-                                (s.speed is None or now >= next_sync):
-                            self._send_sync()
-                            sent_at = now
-                            next_sync = max(next_sync + period, now) if s.speed else now
-                            continue
-                    elif now >= next_sync:
+        while not self.stopping:
+            now = self.clock()
+            if now >= next_check:
+                with self._mon_lock:
+                    self._run_calls()
+                    out = self.monitor.check(self.wall())
+                    if out:
+                        self._emit(out)
+                    if self.on_tick is not None:
+                        self.on_tick(self.wall())
+                next_check = now + 0.05
+            if self._sync_due():
+                if s.mode == "lockstep":
+                    waiting = sent_at >= 0 and not self.monitor.cycle_complete()
+                    if waiting and now - sent_at > s.lockstep_timeout:
+                        self.late_cycles += 1
+                        waiting = False
+                    # no SYNC before a drive is operational: lockstep drives only
+                    # advance when their TPDOs will be taken
+                    if not waiting and self._operational() and \
+                            (s.speed is None or now >= next_sync):
                         self._send_sync()
-                        next_sync += period
-                        if next_sync < now:         # overrun: restart the schedule
-                            self.late_cycles += 1
-                            next_sync = now + period
+                        sent_at = now
+                        next_sync = max(next_sync + period, now) if s.speed else now
                         continue
-                    if s.mode == "lockstep" and (waiting or not self._operational()):
-                        timeout = 0.002 if waiting else 0.01
-                    else:
-                        timeout = next_sync - now
-                    timeout = max(0.0, min(timeout, next_check - now, 0.01))
+                elif now >= next_sync:
+                    self._send_sync()
+                    next_sync += period
+                    if next_sync < now:         # overrun: restart the schedule
+                        self.late_cycles += 1
+                        next_sync = now + period
+                    continue
+                if s.mode == "lockstep" and (waiting or not self._operational()):
+                    timeout = 0.002 if waiting else 0.01
                 else:
-                    timeout = max(0.0, min(next_check - now, 0.05))
-                    sent_at = -1.0
-                msg = self.bus.recv(timeout)
-                if msg is not None:
+                    timeout = next_sync - now
+                timeout = max(0.0, min(timeout, next_check - now, 0.01))
+            else:
+                timeout = max(0.0, min(next_check - now, 0.05))
+                sent_at = -1.0
+            msg = self.bus.recv(timeout)
+            if msg is not None:
+                self._dispatch(msg)
+                # drain what is already queued without waiting (bounded: SYNC and
+                # the heartbeat check keep their turn under a stream of frames)
+                for _ in range(64):
+                    msg = self.bus.recv(0.0)
+                    if msg is None:
+                        break
                     self._dispatch(msg)
-                    # drain what is already queued without waiting (bounded: SYNC and
-                    # the heartbeat check keep their turn under a stream of frames)
-                    for _ in range(64):
-                        msg = self.bus.recv(0.0)
-                        if msg is None:
-                            break
-                        self._dispatch(msg)
-        except BaseException as err:  # noqa: BLE001 - reported to the owner
-            self.error = err
-            raise
 
     def _operational(self) -> bool:
         return self.monitor.operational()
 
     # --------------------------------------------------------------- thread
     def start(self) -> "BusLoop":
-        self._thread = threading.Thread(target=self._run_quiet, name="tuner-bus-loop",
-                                        daemon=True)
-        self._thread.start()
+        """Serve in a daemon thread."""
+        self.run_in_thread()
         return self
-
-    def _run_quiet(self) -> None:
-        try:
-            self.run()
-        except BaseException:  # noqa: BLE001 - kept in self.error
-            pass
-
-    def stop(self, timeout: float = 2.0) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout)
-            self._thread = None
 
     def close(self) -> None:
         self.stop()

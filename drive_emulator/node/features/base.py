@@ -12,8 +12,8 @@ from __future__ import annotations
 from typing import TYPE_CHECKING, Any, Callable, Mapping, Sequence
 
 from drive_emulator.node.frame import Frame
-from drive_emulator.node.sdo import SdoAbortError
 from protocol.od import Entry, NmtState, SdoAbort
+from protocol.errors import SdoAbortError
 
 if TYPE_CHECKING:
     from drive_emulator.node.device import DriveNode

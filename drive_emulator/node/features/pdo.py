@@ -14,12 +14,11 @@ from typing import TYPE_CHECKING, Any, Sequence
 
 from drive_emulator.node.features.base import Feature, Stored, abort
 from drive_emulator.node.frame import Frame
-from protocol.errors import ConfigError
+from protocol.errors import ConfigError, SdoAbortError
 from protocol.od import (
     CAN_ID_MASK, PDO_COUNT, CobId, EmcyCode, Entry, ErrorRegister, Index, NmtState,
     PdoComm, SdoAbort, Statistic, decode_value, encode_value,
 )
-from drive_emulator.node.sdo import SdoAbortError
 
 if TYPE_CHECKING:
     from drive_emulator.node.device import DriveNode
