@@ -72,7 +72,8 @@ def naive_descriptor(gp, gr, gf0, max_iter: int = 60, margin: float = 1e-6):
         cf = cp.multiply(su.omega ** (np.arange(n) - n), xf[:n])
         ef = np.zeros(n)
         ef[-1] = 1.0
-        Mf = P_f @ np.eye(n, n, 1) - np.outer(P_f @ ef, np.ones(1)) @ cp.reshape(cf, (1, n), order="C")
+        Mf = P_f @ np.eye(n, n, 1) - np.outer(P_f @ ef, np.ones(1)) @ cp.reshape(
+            cf, (1, n), order="C")
         cons.append(-(Mf + Mf.T) >> margin * np.eye(n))
         cp.Problem(cp.Minimize(t), cons).solve(solver=cp.CLARABEL)
         x_new = Dg @ xv.value

@@ -146,7 +146,8 @@ def main(argv: list[str] | None = None) -> int:
               f"samples/s (fast_path=False, saturation armed)")
         print(f"  + quantisation, noise  {res['quantised_noisy_saturating_samples_per_s']:>12,.0f}"
               " samples/s (encoder 1e-3 um, noise 1e-3 um, limit 40 A)")
-        print(f"8 drives, bulk advance   {res['eight_drives_bulk_samples_per_s']:>12,.0f} samples/s")
+        bulk = res["eight_drives_bulk_samples_per_s"]
+        print(f"8 drives, bulk advance   {bulk:>12,.0f} samples/s")
         print(f"8 drives, 1 kHz lockstep {res['eight_drives_lockstep_samples_per_s']:>12,.0f} "
               f"samples/s ({res['eight_drives_lockstep_realtime_factor']:.1f}x real time)")
         print(f"RSS with 8 drives        {res['rss_mb_8_drives']:>12.1f} MB (recorders "

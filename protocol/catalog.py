@@ -219,7 +219,8 @@ def _lens(variant: str, ov: dict[str, float]) -> PlantModel:
                       description=f"spring-mass lens actuator, {p.f0:g} Hz, zeta {p.zeta:g}")
 
 
-def _onemass(name: str, default: OneMassParams) -> Callable[[str, dict], PlantModel]:
+def _onemass(name: str, default: OneMassParams
+             ) -> Callable[[str, dict[str, Any]], PlantModel]:
     def build(variant: str, ov: dict[str, float]) -> PlantModel:
         p = _override(default, ov)
         return PlantModel(name=name, Ts=5e-4, delay_samples=1, num=(p.Gp,),
@@ -280,7 +281,7 @@ def _paddle(variant: str, ov: dict[str, float]) -> PlantModel:
                                   f"{p.L * 1e3:.0f} mm")
 
 
-_REGISTRY: dict[str, tuple[Callable[[str, dict], PlantModel], tuple[str, ...]]] = {
+_REGISTRY: dict[str, tuple[Callable[[str, dict[str, Any]], PlantModel], tuple[str, ...]]] = {
     "lens": (_lens, ()),
     "arm-onemass": (_onemass("arm-onemass", OneMassParams()), ()),
     "sec23": (_onemass("sec23", OneMassParams(Gp=745.3, T0=0.2268)), ()),

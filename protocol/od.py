@@ -44,6 +44,7 @@ import struct
 from dataclasses import dataclass, field
 from typing import Any, Iterable, Iterator, Mapping
 
+from protocol import __version__
 from protocol.errors import ConfigError
 
 # ---------------------------------------------------------------- transport defaults
@@ -797,7 +798,7 @@ def _build() -> ObjectDictionary:
     add(_var(IX.HARDWARE_VERSION, "Manufacturer hardware version",
              T.VISIBLE_STRING, CONST, "emulated"))
     add(_var(IX.SOFTWARE_VERSION, "Manufacturer software version",
-             T.VISIBLE_STRING, CONST, "0.1.0"))
+             T.VISIBLE_STRING, CONST, __version__))
     add(_record(IX.STORE_PARAMETERS, "Store parameters", (
         _e(IX.STORE_PARAMETERS, 1, "Save all parameters", T.UNSIGNED32, RW, 1,
            doc="write 0x65766173 ('save') to store atomically; reads 1 (saves on command)"),

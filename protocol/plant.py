@@ -124,8 +124,9 @@ class PlantModel:
         if not math.isfinite(Ts) or Ts <= 0.0:
             raise ModelError(f"Ts (={self.Ts!r}) must be a finite sample period > 0 s")
         set_(self, "Ts", Ts)
-        if isinstance(self.delay_samples, bool) or not isinstance(self.delay_samples, (int, np.integer)):
-            if isinstance(self.delay_samples, float) and self.delay_samples.is_integer():
+        d: object = self.delay_samples
+        if isinstance(d, bool) or not isinstance(d, (int, np.integer)):
+            if isinstance(d, float) and d.is_integer():
                 set_(self, "delay_samples", int(self.delay_samples))
             else:
                 raise ModelError(
@@ -238,7 +239,11 @@ class PlantModel:
 
     @property
     def order(self) -> int:
-        return len(self.den) - 1 if self.is_tf else len(self.A)
+        if self.is_tf:
+            assert self.den is not None
+            return len(self.den) - 1
+        assert self.A is not None
+        return len(self.A)
 
     def with_timing(self, Ts: float | None = None, delay_samples: int | None = None
                     ) -> "PlantModel":

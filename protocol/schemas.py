@@ -156,7 +156,7 @@ class TelemetryBatch:
     def from_dict(cls, d: Any) -> "TelemetryBatch":
         d = _obj(d, TELEMETRY)
         _no_extra(d, {"drive", "seq", "first_sample", "t0", "dt", *TELEMETRY_FIELDS})
-        lists = {}
+        lists: dict[str, Any] = {}
         for f in TELEMETRY_FIELDS:
             v = d.get(f)
             if not isinstance(v, list):
@@ -359,7 +359,7 @@ def jsonable(obj: Any) -> Any:
     if isinstance(obj, np.ndarray):
         return [jsonable(v) for v in obj.tolist()]
     if isinstance(obj, (complex, np.complexfloating)):
-        return [_json_number(obj.real), _json_number(obj.imag)]
+        return [_json_number(float(obj.real)), _json_number(float(obj.imag))]
     if isinstance(obj, (np.floating, float)):
         return _json_number(float(obj))
     if isinstance(obj, (np.integer,)):

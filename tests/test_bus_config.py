@@ -35,6 +35,7 @@ def test_socket_options_of_a_udp_bus_only():
     assert BusConfig("virtual", "x").socket_options() == ()
 
 
+@pytest.mark.bus
 def test_both_openers_tune_the_udp_socket():
     """The emulator's and the tuner's opener apply the same description."""
     import socket

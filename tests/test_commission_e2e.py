@@ -16,6 +16,8 @@ from protocol.paramset import ParamSet
 from tuner.cli import main
 from tuner.commissioning.design import design_lpp_pzc, design_pid_pzc
 
+pytestmark = pytest.mark.bus
+
 GROUP = f"239.74.{100 + os.getpid() % 100}.{1 + os.getpid() % 250}"
 PORT = 41000 + os.getpid() % 4000
 
@@ -33,7 +35,7 @@ def emulator(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("e2e")
     with EmulatorProcess(config=cfg, workdir=tmp) as emu:
         yield emu, tmp
-    assert emu.proc is None                      # stopped, nothing left behind
+    assert not emu.running                       # stopped, nothing left behind
 
 
 def _bus_args() -> list[str]:

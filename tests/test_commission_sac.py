@@ -28,6 +28,8 @@ from tuner.master.client import DriveClient
 from tuner.commissioning.options import CommissionOptions
 from tuner.master.commission import commission
 
+pytestmark = pytest.mark.bus
+
 _chan = itertools.count()
 INC = 1e5                     # increments per rad
 K_CYCLE = 25                  # 50 ms communication cycle at Ts = 2 ms

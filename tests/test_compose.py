@@ -16,6 +16,8 @@ from drive_emulator.node.store import decode_store
 from drive_emulator.testing import free_port, free_udp_bus, wait_until
 from tuner.service.zconfig import ZenohSettings
 
+pytestmark = [pytest.mark.bus, pytest.mark.zenoh]
+
 ROOT = Path(__file__).resolve().parents[1]
 COMPOSE = yaml.safe_load((ROOT / "docker-compose.yml").read_text())
 SERVICES = COMPOSE["services"]

@@ -102,6 +102,7 @@ def test_step_metrics_bad_input():
         an.step_metrics([0, 1, 2], [0, 1])
 
 
+@pytest.mark.slow
 @pytest.mark.filterwarnings("ignore:stability_margins")
 def test_margins_match_python_control(lens_loop):
     control = pytest.importorskip("control")

@@ -152,6 +152,7 @@ def test_debug_shows_traceback():
         main(["--debug", "design", "lpp", "--tau", "0"])
 
 
+@pytest.mark.slow
 def test_demo_writes_report(capsys, tmp_path):
     out = tmp_path / "demo"
     assert main(["demo", "--report", str(out), "--json", "--design-only"]) == 0
@@ -168,6 +169,8 @@ def test_demo_writes_report(capsys, tmp_path):
     assert rv["pzc"] < rv["multiple"] / 3
 
 
+@pytest.mark.bus
+@pytest.mark.slow
 def test_full_demo_commissions_both_drives_over_can(capsys, tmp_path):
     """`make demo` end to end (drive-emulator subprocess, udp_multicast, lockstep), on a
     port of its own so that it never hears another test's bus."""

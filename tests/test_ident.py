@@ -304,6 +304,7 @@ def test_any_second_order_plant_is_recovered_exactly(f0, zeta, gain):
     assert fit.model.num[0] == pytest.approx(gain, rel=1e-6)
 
 
+@pytest.mark.slow
 def test_cross_check_against_scikit_rf_vector_fitting():
     """An independent implementation finds the same lens pole on clean data; being a
     continuous fit of sampled data, its model error is larger than ours (ZOH lag)."""
@@ -331,6 +332,7 @@ def test_cross_check_against_scikit_rf_vector_fitting():
 
 
 # ------------------------------------------------------------------ determinism, records
+@pytest.mark.slow
 def test_determinism_for_a_seed():
     a = lens_experiment(seed=9, phase="random")
     b = lens_experiment(seed=9, phase="random")

@@ -153,6 +153,7 @@ def test_thinned_grid_is_not_for_the_drive():
         drive_excitation_args(plan)
 
 
+@pytest.mark.slow
 def test_plot_writes_png(tmp_path):
     from tuner.report.ident_plots import plot_ident
 

@@ -30,6 +30,8 @@ from tuner.commissioning.options import CommissionOptions
 from tuner.master.commission import commission
 from tuner.master.scan import scan
 
+pytestmark = pytest.mark.bus
+
 _chan = itertools.count()
 LENS_BEFORE = design_lpp_pzc(get_model("lens"), tau=0.006, pzc=False).params
 ARM_BEFORE = design_pid_pzc(get_model("arm"), -200.0, pzc=False).params

@@ -60,6 +60,7 @@ def test_enable_from_ready_runs_3_then_4_and_quick_stop_option():
     assert cia402.step(S.QUICK_STOP_ACTIVE, C.ENABLE_OPERATION, 6) == (S.OPERATION_ENABLED, (16,))
 
 
+@pytest.mark.slow
 @given(st.lists(st.integers(0, 0xFFFF), max_size=40), st.sampled_from([2, 6]))
 @settings(max_examples=300, deadline=None)
 def test_random_controlwords_only_take_table_transitions(cws, option):

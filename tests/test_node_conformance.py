@@ -13,15 +13,16 @@ from canopen.profiles.p402 import BaseNode402
 from drive_emulator.node.store import FileStore
 from protocol import codecs, paramset
 from protocol.od import DEVICE_TYPE, PRODUCT_CODE, VENDOR_ID, SdoAbort
-from test_node_support import (lens_params, make_node, no_leaks, open_bus, served,  # noqa: F401
-                               unique_channel)
+from support import lens_params, make_node, open_bus, served, unique_channel
+
+pytestmark = pytest.mark.bus
 
 EDS = str(Path(__file__).resolve().parents[1] / "protocol" / "servotwin.eds")
 NODE = 5
 
 
 @pytest.fixture
-def rig(no_leaks, tmp_path):  # noqa: F811
+def rig(no_leaks, tmp_path):
     ch = unique_channel()
     node = make_node(NODE, store=FileStore(tmp_path / "store.json"))
     nbus = open_bus(interface="virtual", channel=ch)

@@ -15,8 +15,7 @@ from protocol.bus import BusConfig
 from protocol import codecs
 from protocol.errors import ConfigError
 from protocol.od import EmcyCode, NmtState, SdoAbort, State402
-from test_node_support import (lens_params, make_node, no_leaks, open_bus,  # noqa: F401
-                               unique_channel)
+from support import lens_params, make_node, open_bus, unique_channel
 
 N = 5
 
@@ -217,7 +216,8 @@ def test_echo_filter_consumes_each_echo_once():
     assert not f.is_echo(0x185, b"\x00")                        # expired (lost echo)
 
 
-def test_runner_handles_a_burst_without_losing_frames(no_leaks):  # noqa: F811
+@pytest.mark.bus
+def test_runner_handles_a_burst_without_losing_frames(no_leaks):
     ch = unique_channel()
     node = make_node(N, params=lens_params())
     nbus = open_bus(interface="virtual", channel=ch)
@@ -237,7 +237,8 @@ def test_runner_handles_a_burst_without_losing_frames(no_leaks):  # noqa: F811
     assert runner.error is None
 
 
-def test_realtime_pacer_runs_cycles_without_sync_and_counts_overruns(no_leaks):  # noqa: F811
+@pytest.mark.bus
+def test_realtime_pacer_runs_cycles_without_sync_and_counts_overruns(no_leaks):
     node = make_node(N, params=lens_params(), realtime=True)
     bus = open_bus(interface="virtual", channel=unique_channel())
     clock = [0.0]
@@ -267,7 +268,8 @@ def test_bus_config_rejects_unknown_interfaces():
 
 @pytest.mark.skipif(not os.path.exists("/sys/class/net/vcan0"),
                     reason="no vcan0 here (modprobe vcan; ip link add vcan0 type vcan)")
-def test_socketcan_vcan0(no_leaks):  # noqa: F811
+@pytest.mark.bus
+def test_socketcan_vcan0(no_leaks):
     bus = open_bus(**BusConfig(interface="socketcan", channel="vcan0").can_kwargs())
     master = can.Bus(interface="socketcan", channel="vcan0")
     node = make_node(N)

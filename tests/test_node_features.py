@@ -14,7 +14,7 @@ from drive_emulator.node.drive_port import servo_drive_factory
 from drive_emulator.node.features.profile_position import ProfilePosition
 from drive_emulator.sim.drive import DriveConfig
 from protocol.od import OD, SUPPORTED_MODES, Index, SdoAbort
-from test_node_support import lens_params, make_node
+from support import lens_params, make_node
 
 NODE_DIR = Path(__file__).resolve().parents[1] / "drive_emulator" / "node"
 

@@ -14,7 +14,7 @@ from hypothesis import HealthCheck, given, settings, strategies as st
 from drive_emulator.node.device import DriveNode, Frame
 from drive_emulator.node.store import FileStore, MemoryStore
 from protocol.od import OD, NmtState, SdoAbort, type_size
-from test_node_support import lens_params, make_node
+from support import lens_params, make_node
 
 NODE = 5
 ALL_CODES = {int(c) for c in SdoAbort}
@@ -60,9 +60,11 @@ def _expected_write_abort(index: int, sub: int, size: int | None) -> int | None:
 subindex = st.one_of(st.integers(0, 8), st.integers(0, 255))
 
 
+@pytest.mark.slow
 @given(index=st.sampled_from(INDICES), sub=subindex, n=st.integers(1, 4),
        payload=st.binary(min_size=4, max_size=4))
-@settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=400, deadline=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
 def test_random_expedited_downloads(node, index, sub, n, payload):
     if node.nmt_state is not NmtState.OPERATIONAL:
         node.handle(Frame(0, bytes([1, NODE])), 0.0)
@@ -82,9 +84,11 @@ def test_random_expedited_downloads(node, index, sub, n, payload):
         assert node.state402 == state
 
 
+@pytest.mark.slow
 @given(index=st.sampled_from(INDICES), sub=subindex,
        block=st.booleans(), blksize=st.integers(0, 130))
-@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=300, deadline=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
 def test_random_uploads(node, index, sub, block, blksize):
     if node.nmt_state is not NmtState.OPERATIONAL:
         node.handle(Frame(0, bytes([1, NODE])), 0.0)
@@ -106,6 +110,7 @@ def test_random_uploads(node, index, sub, block, blksize):
         assert code == SdoAbort.NO_DATA and index == 0x2201, hex(code)   # empty recorder
 
 
+@pytest.mark.slow
 @given(st.lists(st.tuples(st.integers(0, 0x7FF), st.binary(max_size=8)), max_size=30))
 @settings(max_examples=150, deadline=None)
 def test_random_frames_never_crash(frames):
@@ -153,7 +158,10 @@ def test_staged_sets_refused_with_the_right_code(mutate, code):
 
 def test_commit_refused_while_moving():
     node = _fresh()
-    sdo = lambda cmd, i, s, v: node.handle(Frame(0x605, struct.pack("<BHB", cmd, i, s) + v), 0)
+
+    def sdo(cmd, i, s, v):
+        return node.handle(Frame(0x605, struct.pack("<BHB", cmd, i, s) + v), 0)
+
     sdo(0x2F, 0x6060, 0, b"\x01\0\0\0")
     for cw in (6, 7, 0x0F):
         assert _abort_code(sdo(0x2B, 0x6040, 0, struct.pack("<HH", cw, 0))) is None

@@ -16,10 +16,13 @@ import numpy as np
 import pytest
 
 from drive_emulator.node.store import decode_store
+from drive_emulator.testing import wait_until
 from protocol import paramset
 from protocol.errors import ConfigError
 from protocol.launcher import EmulatorProcess, emulator_command
-from test_node_support import lens_params, no_leaks, open_bus, unique_group  # noqa: F401
+from support import lens_params, open_bus, unique_group
+
+pytestmark = pytest.mark.bus
 
 EDS = str(Path(__file__).resolve().parents[1] / "protocol" / "servotwin.eds")
 
@@ -30,7 +33,7 @@ def start_emulator(*args: str) -> EmulatorProcess:
 
 
 @pytest.fixture
-def emulators(no_leaks):  # noqa: F811
+def emulators(no_leaks):
     import psutil
 
     started: list[EmulatorProcess] = []
@@ -63,8 +66,8 @@ def _commit(node: canopen.RemoteNode, params: dict[str, float], set_id: int) -> 
 
 def test_two_drives_in_a_process_echo_frames_ignored(emulators, tmp_path):
     group, port = unique_group()
-    emu = start_emulator("--node", "5", "--node", "6:lens", "--channel", group, "--port", str(port),
-                   "--store", str(tmp_path / "s.json"))
+    emu = start_emulator("--node", "5", "--node", "6:lens", "--channel", group, "--port",
+                         str(port), "--store", str(tmp_path / "s.json"))
     emulators.append(emu)
     assert [n["id"] for n in emu.ready["nodes"]] == [5, 6]
     net, (n5, n6) = _master(group, port, 5, 6)
@@ -86,12 +89,11 @@ def test_two_drives_in_a_process_echo_frames_ignored(emulators, tmp_path):
         for k in range(n_sync):
             before = len(seen)
             net.sync.transmit()
-            deadline = time.monotonic() + 3
-            while len(seen) == before and time.monotonic() < deadline:
-                time.sleep(0.0005)
-        time.sleep(0.2)
-        assert len(seen) == n_sync
+            assert wait_until(lambda: len(seen) > before, 3.0, 0.0005)
+        # the SDO answer is a barrier: node 5 sends it after every TPDO of those SYNCs
+        # (one process, one socket, in order), so a duplicate would be in `seen` by now
         assert n5.sdo[0x2400][4].raw == n_sync          # each SYNC once, no echo
+        assert len(seen) == n_sync
         assert n5.sdo[0x2400][1].raw == n_sync          # one cycle per SYNC (lockstep)
         assert n6.sdo[0x2400][5].raw == n_sync          # node 5's TPDO heard once each
         assert n5.sdo[0x2400][6].raw == 3 * n_sync      # TPDO1-3, each SYNC
@@ -164,7 +166,7 @@ def test_sigkill_during_save_leaves_old_or_new(emulators, tmp_path):
             emu.kill()
         leftovers = [p.name for p in tmp_path.iterdir() if p.name != store.name]
         assert all(name.endswith(".tmp") for name in leftovers)   # only killed saves
-        emu = start_emulator(*args)                                     # the restart cleans up
+        emu = start_emulator(*args)                        # the restart cleans up
         emulators.append(emu)
         sid = decode_store(store.read_bytes())["controller"]["set_id"]
         assert n.sdo[0x2103][1].raw == sid and sid in saved
@@ -175,20 +177,23 @@ def test_sigkill_during_save_leaves_old_or_new(emulators, tmp_path):
 
 def test_realtime_mode_runs_without_sync(emulators):
     group, port = unique_group()
-    emu = start_emulator("--node", "8", "--mode", "realtime", "--cycle", "2ms", "--channel", group,
-                   "--port", str(port))
+    emu = start_emulator("--node", "8", "--mode", "realtime", "--cycle", "2ms", "--channel",
+                         group, "--port", str(port))
     emulators.append(emu)
     assert emu.ready["mode"] == "realtime" and emu.ready["nodes"][0]["cycle_ratio"] == 20
     net, (n,) = _master(group, port, 8)
     try:
+        t0 = time.monotonic()
         c0 = n.sdo[0x2400][1].raw
-        time.sleep(0.3)
+        assert wait_until(lambda: n.sdo[0x2400][1].raw > c0 + 50, 10.0)  # the pacer runs
         c1 = n.sdo[0x2400][1].raw
-        assert c1 > c0                                   # the pacer runs cycles
+        t1 = time.monotonic()
         assert n.sdo[0x2400][4].raw == 0                 # without any SYNC
         assert n.sdo[0x2010][6].raw == 1
-        ov = n.sdo[0x2400][2].raw                        # overruns are counted (readable)
-        assert ov >= 0
+        # a late cycle counts one overrun and the schedule restarts: never a burst, so
+        # no more cycles than periods of 2 ms went by, and no more overruns than cycles
+        assert c1 - c0 <= (t1 - t0) / 2e-3 + 2
+        assert n.sdo[0x2400][2].raw <= n.sdo[0x2400][1].raw
     finally:
         net.disconnect()
     assert emu.stop(signal.SIGTERM, grace=10.0) == 0

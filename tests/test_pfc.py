@@ -49,6 +49,7 @@ def test_fitting_rates_of_the_papers_pfcs(pfc, fit):
     assert fitting_rate(*GP, *pfc, *GR) == pytest.approx(fit, abs=0.05)
 
 
+@pytest.mark.slow
 def test_case1_conventional_reproduces_eq48():
     r = design("conventional", 6.371, max_iterations=10)
     assert r.status == "converged" and r.iterations <= 10
@@ -73,6 +74,7 @@ def test_case2_conventional_reproduces_eq48_on_its_flat_valley():
     assert r.certificate.holds
 
 
+@pytest.mark.slow
 def test_descriptor_converges_to_the_optimum(descriptor):
     r = descriptor
     assert r.status == "converged" and r.method == "descriptor"
@@ -148,6 +150,7 @@ def test_iteration_limit_status():
     assert r.certificate.holds                      # every iterate is certified
 
 
+@pytest.mark.slow
 def test_any_order_n4():
     b, a = paper_initial_pfc(20.0)
     num, den = np.polymul(b, [1, 30.0]), np.polymul(a, [1, 30.0])
@@ -189,6 +192,7 @@ def test_augmented_numerator_degree():
     assert len(na) - 1 == 3 + 4 - 1 and na[0] == pytest.approx(20.0)
 
 
+@pytest.mark.slow
 def test_cli_json_and_plot(tmp_path):
     from tuner.cli import main
 
@@ -277,7 +281,8 @@ def _check_witness(r, gp):
     assert np.max(np.linalg.eigvalsh(L)) < 0
     Pf = np.array(w.P_f)
     n = len(r.den) - 1
-    assert np.array(w.row_f) == pytest.approx(np.array(r.den[::-1][:n]) * w.omega ** (np.arange(n) - n))
+    assert np.array(w.row_f) == pytest.approx(
+        np.array(r.den[::-1][:n]) * w.omega ** (np.arange(n) - n))
     Af = np.eye(n, n, 1)
     Af[-1] = -np.array(w.row_f)
     assert np.all(np.linalg.eigvalsh(Pf) > 0)

@@ -27,6 +27,8 @@ from tuner.master.bus import close_network, open_network
 from tuner.master.client import DriveClient
 from tuner.master.sync import SyncProducer
 
+pytestmark = pytest.mark.bus
+
 _chan = itertools.count()
 INC = 1e5                 # increments per rad
 K_CYCLE = 25              # 50 ms communication cycle at Ts = 2 ms

@@ -104,6 +104,7 @@ def test_square_wave():
     assert square_wave(np.array([0.0, 24.99, 25.0, 49.99, 50.0])).tolist() == [1, 1, -1, -1, 1]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("variant, factor", [("P2", 5.0), ("P1", 5.0), ("P3", 3.0)])
 def test_vibratory_input_suppressed(params, low_gain, variant, factor):
     plant = PADDLE_VARIANTS[variant]
@@ -117,6 +118,7 @@ def test_vibratory_input_suppressed(params, low_gain, variant, factor):
     assert abs(good.e_a[-1]) < 1e-2 and abs(bad.e_a[-1]) < 1e-2
 
 
+@pytest.mark.slow
 def test_discrete_matches_continuous(params, low_gain):
     plant = PADDLE_VARIANTS["P2"]
     w = antiresonance(plant.J2, plant.K)
@@ -168,6 +170,7 @@ def test_loop_rejects_bad_ts(params):
         SACLoop(params, 0.0)
 
 
+@pytest.mark.slow
 def test_ideal_derivative_is_close_to_the_filtered_one(params):
     # tau = 0: the PD loop of Eq. 41's model (ideal derivative); tau = 1 ms barely differs
     plant = PADDLE_VARIANTS["P2"]

@@ -75,6 +75,8 @@ def test_cycle_parsing():
         cfg("--cycle", "10s")
 
 
+@pytest.mark.bus
+@pytest.mark.zenoh
 def test_serve_process_ready_then_stops_on_sigterm():
     port = free_port()
     p = subprocess.Popen([TUNER, "serve", "--interface", "virtual", "--channel",
@@ -100,6 +102,7 @@ def test_bad_flag_value_is_one_line():
     assert p.stderr.strip() == "tuner: error: zenoh mode 'client' needs --connect ENDPOINT"
 
 
+@pytest.mark.zenoh
 def test_no_router_to_connect_to_is_one_line():
     p = subprocess.run([TUNER, "serve", "--interface", "virtual", "--connect",
                         f"tcp/127.0.0.1:{free_port()}"], capture_output=True, text=True,

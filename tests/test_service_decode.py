@@ -5,27 +5,15 @@ import struct
 import pytest
 from hypothesis import given, strategies as st
 
-from drive_emulator.cli import NodeSpec, build_node
 from drive_emulator.node.device import Frame
 from protocol.errors import ConfigError
 from protocol.od import STATE_BITS, EmcyCode, NmtState, State402
 from protocol.schemas import DriveEvent, DriveState
+from support import lens_node, lens_pzc_params
 from tuner.service.decode import (
     BusMonitor, DriveSample, HeartbeatConsumer, Liveliness, StartNode, TpdoLayout, classify,
     decode_emcy, outputs_of, state402,
 )
-
-
-def lens_params():
-    """An LPP set for the drive's declared lens model (the master's design step)."""
-    from drive_emulator.plants.discrete import plant_model
-    from tuner.commissioning.design import design_lpp_pzc
-
-    return dict(design_lpp_pzc(plant_model("lens", None), tau=6e-3).params)
-
-
-def lens_node(node_id=5, params=None):
-    return build_node(NodeSpec(node_id, "lens", params=params), 1e-3, False)
 
 
 class Wire:
@@ -125,7 +113,7 @@ def test_bootup_declares_liveliness_and_starts_the_node():
 
 def test_samples_match_the_drives_objects_cycle_by_cycle():
     w = Wire()
-    w.node = lens_node(params=lens_params())
+    w.node = lens_node(params=lens_pzc_params())
     w.deliver(w.node.power_on(w.t))
     w.take(DriveSample)
     # enable the drive and start a profile move so that positions change

@@ -9,6 +9,8 @@ import zenoh
 
 from drive_emulator.testing import wait_until
 
+pytestmark = [pytest.mark.bus, pytest.mark.zenoh]
+
 
 @pytest.mark.timeout(60)
 def test_alive_token_follows_the_drive_process(servotwin_udp_drives, servotwin_service,

@@ -7,7 +7,7 @@ from protocol.errors import ProtocolError, SdoAbortError
 from protocol.paramset import ParamSet, Structure
 from tuner.service.params import ActiveSet, read_active_set, read_params, read_tpdo_layout
 
-from test_service_decode import lens_node, lens_params
+from support import lens_node, lens_pzc_params
 
 
 class NodeUpload:
@@ -24,7 +24,7 @@ class NodeUpload:
 
 
 def test_params_of_a_drive_with_a_controller_set():
-    p = lens_params()
+    p = lens_pzc_params()
     node = lens_node(params=p)
     node.power_on(0.0)
     rec = read_params(NodeUpload(node), "can0-5")
@@ -59,7 +59,7 @@ def test_tpdo_layout_read_back_follows_a_remapped_drive():
     from drive_emulator.node.device import Frame
     from tuner.service.decode import BusMonitor, DriveSample, TpdoLayout, outputs_of
 
-    node = lens_node(params=lens_params())
+    node = lens_node(params=lens_pzc_params())
     node.power_on(0.0)
     up = NodeUpload(node)
     assert read_tpdo_layout(up, 5) == TpdoLayout.from_od_defaults(5)

@@ -1,7 +1,10 @@
 """The pytest plugin as a user sees it: the example of docs/testing.md, run for real."""
+import pytest
 import zenoh
 
 from drive_emulator.testing import wait_until
+
+pytestmark = [pytest.mark.bus, pytest.mark.zenoh]
 
 
 def test_lens_tunes_and_streams(servotwin_stack):

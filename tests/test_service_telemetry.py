@@ -15,6 +15,8 @@ from protocol.schemas import TelemetryBatch
 from tuner.service.service import decode_telemetry
 from tuner.service.telemetry import GapDetector
 
+pytestmark = [pytest.mark.bus, pytest.mark.zenoh]
+
 N_CYCLES = 60_000
 
 

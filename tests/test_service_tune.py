@@ -11,6 +11,8 @@ from drive_emulator.testing import wait_until
 from protocol.schemas import TuneRequest, VerifyThresholds
 from tuner.service.backend import options_from_request
 
+pytestmark = [pytest.mark.bus, pytest.mark.zenoh]
+
 CLIENT = r"""
 import json, sys, zenoh
 from tuner.service.zconfig import ZenohSettings

@@ -14,6 +14,8 @@ from tuner.service.watch import WatchView, plot_window
 TUNER = str(Path(sys.executable).with_name("tuner"))
 
 
+@pytest.mark.bus
+@pytest.mark.zenoh
 def test_watch_process_follows_the_drive(servotwin_stack, tmp_path):
     st = servotwin_stack
     png = tmp_path / "watch.png"
@@ -32,6 +34,7 @@ def test_watch_process_follows_the_drive(servotwin_stack, tmp_path):
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+@pytest.mark.zenoh
 def test_watch_without_a_router_says_so(tmp_path):
     from drive_emulator.testing import free_port
 

@@ -3,33 +3,19 @@
 Only the authenticated operator reaches ``tune``; the monitor reads telemetry and params;
 nobody but the service publishes into a drive's keys; no credentials, no connection.
 """
-import socket
-import time
 from pathlib import Path
 
 import pytest
 import zenoh
 
+from drive_emulator.testing import free_port, wait_until
 from protocol.keys import key
-from tuner.service.zconfig import ZenohSettings
+from tuner.service import ZenohSettings
+
+pytestmark = pytest.mark.zenoh
 
 DEPLOY = Path(__file__).resolve().parents[1] / "deploy" / "zenoh"
 USERS = dict(line.split(":", 1) for line in (DEPLOY / "users.txt").read_text().split())
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def wait_until(pred, timeout=5.0):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if pred():
-            return True
-        time.sleep(0.02)
-    return pred()
 
 
 @pytest.fixture
@@ -87,7 +73,10 @@ def test_monitor_reads_telemetry_but_cannot_publish(deployment):
     seen.clear()
     mon.put(key(drive, "telemetry"), b"forged")
     mon.put(key(drive, "tune"), b"forged")
-    time.sleep(0.5)  # a negative: give a forged sample time to (not) arrive
+    # a barrier instead of a wait: the monitor's query follows its puts through the same
+    # router to the same service session, so a forwarded put would be seen before the
+    # query is answered
+    assert replies(mon, key(drive, "params")) == [b"{}"]
     assert b"forged" not in seen
 
 

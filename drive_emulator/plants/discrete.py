@@ -82,6 +82,11 @@ class DiscretePlant:
         return num / den[0], np.asarray(den, dtype=float) / den[0]
 
 
+
+def _rows(m: np.ndarray) -> tuple[tuple[float, ...], ...]:
+    """A matrix as the rows :class:`~protocol.plant.PlantModel` stores."""
+    return tuple(tuple(float(x) for x in row) for row in np.atleast_2d(m))
+
 def discretize_zoh(model: PlantModel, Ts: float | None = None) -> DiscretePlant:
     """Exact zero-order-hold discretisation of ``model`` at ``Ts`` (default ``model.Ts``).
 
@@ -119,7 +124,8 @@ def _paddle_torque(variant: str | None, overrides: Mapping[str, float]) -> Plant
     p = PaddleParams(**pd.params)
     A, B, C, D = p.ss_open()
     return PlantModel(name="paddle", variant=pd.variant, Ts=pd.Ts, delay_samples=0,
-                      A=A, B=B, C=C, D=D, input_unit="N m", output_units=("rad", "rad"),
+                      A=_rows(A), B=_rows(B), C=_rows(C), D=_rows(D), input_unit="N m",
+                      output_units=("rad", "rad"),
                       output_names=("theta_1", "theta_2"), params=pd.params,
                       description=f"two-mass paddle, torque input, L = {p.L * 1e3:.0f} mm")
 

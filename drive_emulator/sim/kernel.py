@@ -35,7 +35,8 @@ from drive_emulator.control.base import LinearRealization
 from drive_emulator.plants.discrete import DiscretePlant
 from protocol.errors import ConfigError
 
-__all__ = ["closed_loop", "LiftedLoop", "build_kernel", "KernelFlags", "zero_realization", "N_INPUTS"]
+__all__ = ["closed_loop", "LiftedLoop", "build_kernel", "KernelFlags", "zero_realization",
+           "N_INPUTS"]
 
 N_INPUTS = 4  # r, exc, noise, d
 
@@ -274,5 +275,5 @@ def build_kernel(plant: DiscretePlant, ctrl: LinearRealization, delay: int,
     ns: dict[str, Any] = {"floor": __import__("math").floor}
     exec(compile(src, "<servo-kernel>", "exec"), ns)  # generated from the matrices above
     fn = ns["kernel"]
-    fn.source = src  # type: ignore[attr-defined]
+    fn.source = src
     return fn

@@ -181,7 +181,9 @@ def run(args: argparse.Namespace) -> int:
                           "connect": list(cfg.zenoh.connect)},
                 "remote_tuning": cfg.enable_remote_tuning}), flush=True)
             svc.run_forever(stop)
-            summary = {"event": "stopped", "sync_sent": svc.loop.sync_sent,
+            assert svc.loop is not None, "the service is entered"
+            summary: dict[str, Any] = {
+                       "event": "stopped", "sync_sent": svc.loop.sync_sent,
                        "late_cycles": svc.loop.late_cycles,
                        "published_batches": svc.published_batches,
                        "published_samples": svc.published_samples,

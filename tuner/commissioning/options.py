@@ -150,7 +150,7 @@ def options_from_request(req: TuneRequest) -> CommissionOptions:
     verification thresholds, store and the pfc-sac square wave."""
     model: str | PlantModel = req.model if isinstance(req.model, str) else \
         PlantModel.from_dict(req.model)
-    sq = {} if req.square is None else {
+    sq: dict[str, Any] = {} if req.square is None else {
         "sac_amplitude": req.square.amplitude, "sac_half_period_s": req.square.half_period_s,
         "sac_half_periods": req.square.half_periods}
     return CommissionOptions(method=req.method, model=model, tau=req.tau,

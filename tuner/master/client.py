@@ -3,8 +3,9 @@
 Every SDO transfer goes through :meth:`DriveClient._transfer`: canopen's ``SdoClient``
 with a response timeout and its own request retries, wrapped in bounded whole-transfer
 retries for the failures a lost frame causes (no response, toggle / sequence / CRC /
-command-specifier aborts). Any other abort stops with :class:`~protocol.errors.SdoAbortError` carrying
-the drive's CiA 301 code and reason. After the last retry :class:`ServotwinTimeoutError`.
+command-specifier aborts). Any other abort stops with
+:class:`~protocol.errors.SdoAbortError` carrying the drive's CiA 301 code and reason.
+After the last retry :class:`ServotwinTimeoutError`.
 
 The controller set is written as one packed DOMAIN (0x2106), read back and compared
 byte for byte, and only then committed (0x2102); the active set's id and CRC-32 (0x2103)
@@ -145,7 +146,8 @@ class DriveClient:
             boots, seen = self._mon.boots, self._mon.last_seen
         if boots > self._watch_boots:
             raise DriveRebootedError(
-                f"drive {self.node_id} rebooted (boot-up frame received){' during ' + what if what else ''}"
+                f"drive {self.node_id} rebooted (boot-up frame received)"
+                f"{' during ' + what if what else ''}"
                 ": commissioning stopped; the drive restarts with its stored set")
         if self.heartbeat_timeout is not None and \
                 time.monotonic() - seen > self.heartbeat_timeout:

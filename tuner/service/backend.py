@@ -3,10 +3,11 @@
 :func:`options_from_request` maps a :class:`~protocol.schemas.TuneRequest` onto
 :class:`tuner.commissioning.options.CommissionOptions`; :func:`result_record` turns a
 :class:`~tuner.commissioning.records.CommissionResult` into the reply body with
-``verified`` and the ``events`` (commit, rollback, store) the service publishes; :func:`master_backend`
-runs :func:`tuner.master.commission.commission` on the service's ``canopen.Network``,
-with the service's own SYNC producer held in lockstep mode (the workflow's lockstep
-handshake drives the cycles; the service counts those SYNCs for telemetry time).
+``verified`` and the ``events`` (commit, rollback, store) the service publishes;
+:func:`master_backend` runs :func:`tuner.master.commission.commission` on the service's
+``canopen.Network``, with the service's own SYNC producer held in lockstep mode (the
+workflow's lockstep handshake drives the cycles; the service counts those SYNCs for
+telemetry time).
 """
 from __future__ import annotations
 

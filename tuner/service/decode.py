@@ -217,7 +217,7 @@ class TpdoLayout:
         cyclic = set()
         for n, spec in tpdos.items():
             cob, words = int(spec[0]), spec[1]
-            trans = int(spec[2]) if len(spec) > 2 else 1    # type: ignore[misc]
+            trans = int(spec[2]) if len(spec) > 2 else 1
             if cob & 0x80000000 or not words:
                 continue
             entries = []

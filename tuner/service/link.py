@@ -199,7 +199,7 @@ class BusLoop(StoppableLoop):
         t = msg.timestamp or self.wall()
         for fn in self._taps:
             fn(cid, data, t)
-        self.network.notify(cid, data, t)
+        self.network.notify(cid, msg.data, t)     # canopen takes python-can's bytearray
         with self._mon_lock:
             out = self.monitor.notify(cid, data, t)
             if out:

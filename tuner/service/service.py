@@ -380,10 +380,12 @@ class TunerService:
         commissioning job's) replaced it in ``network.nodes`` (canopen detaches the old)."""
         from tuner.master.client import DriveClient
 
+        assert self.loop is not None, "the service is entered"
+        net = self.loop.network
         with self._lock:
             c = self._clients.get(node)
-            if c is None or self.loop.network.nodes.get(node) is not c.node:
-                c = self._clients[node] = DriveClient(self.loop.network, node)
+            if c is None or net.nodes.get(node) is not c.node:
+                c = self._clients[node] = DriveClient(net, node)
             return c
 
     def _upload(self, node: int) -> Any:
@@ -412,6 +414,7 @@ class TunerService:
         except Exception as err:  # noqa: BLE001 - logged; the EDS defaults stay in use
             log.warning("%s: discovery by SDO failed: %s", drive, err)
             return
+        assert self.loop is not None, "the service is entered"
         self.loop.call_soon(lambda: self._apply_discovery(node, hb_ms, layout, active))
 
     def _apply_discovery(self, node: int, hb_ms: int, layout: Any, active: Any
@@ -434,6 +437,7 @@ class TunerService:
                 raise Busy(drive, job)
             with self.sdo_lock(node):
                 rec = read_params(self._upload(node), drive)
+            assert self.loop is not None, "the service is entered"
             with self.loop._mon_lock:           # the state as the service sees it now,
                 rec["state"] = self.monitor.state(node).to_dict()   # for late joiners
             query.reply(key(drive, Topic.PARAMS), json.dumps(rec).encode(),
@@ -489,9 +493,11 @@ class TunerService:
             backend = self._backend or self._default_backend()
             self._progress(drive, job_id, "running", "start")
             with self.sdo_lock(node):
-                result = backend(node, request,
-                                 lambda step, msg="", detail=None: self._progress(
-                                     drive, job_id, "running", step, msg, detail))
+                def progress(step: str, msg: str = "",
+                             detail: Mapping[str, Any] | None = None) -> None:
+                    self._progress(drive, job_id, "running", step, msg, detail)
+
+                result = backend(node, request, progress)
             body = {"schema": RESULT_SCHEMA, "drive": drive, "job": job_id,
                     "request": request.to_dict(), "result": jsonable(result)}
             self._after_job(drive, node, job_id, body["result"])

@@ -117,6 +117,7 @@ class Emergency(Feature):
         """An EMCY frame; 0x1001 and the 0x1003 history updated (code 0: error reset)."""
         v = self.node.values
         code = int(code)
+        reg: int
         if code != 0:
             reg = int(v[(Index.ERROR_REGISTER, 0)]) | int(register) | ErrorRegister.GENERIC
             n = int(v[(Index.ERROR_FIELD, 0)])

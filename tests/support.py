@@ -1,0 +1,78 @@
+"""Helpers shared by the tests (buses registered with the leak check, designed controller
+sets, unique channels and groups). Fixtures live in ``conftest.py``."""
+from __future__ import annotations
+
+import itertools
+import os
+import uuid
+
+import can
+
+from drive_emulator.node.device import DriveNode, NodeConfig
+from drive_emulator.node.drive_port import servo_drive_factory
+from drive_emulator.node.runner import NodeRunner
+from drive_emulator.node.runner import open_bus as open_config_bus
+from drive_emulator.sim.drive import DriveConfig
+from protocol.bus import BusConfig
+from protocol.catalog import get_model
+from protocol.od import DEFAULT_UDP_PORT
+
+_OPEN: list[can.BusABC] = []
+_PORTS = itertools.count(45000 + (os.getpid() % 500) * 20)
+
+
+def open_bus(interface: str, channel: str, port: int = DEFAULT_UDP_PORT) -> can.BusABC:
+    """A bus opened as the emulator opens its own (tuned), registered with the leak
+    check."""
+    bus = open_config_bus(BusConfig(interface, channel, port))
+    _OPEN.append(bus)
+    return bus
+
+
+def leaked_buses() -> list[can.BusABC]:
+    return [b for b in _OPEN if not getattr(b, "_is_shutdown", True)]
+
+
+def unique_channel() -> str:
+    return f"st-{uuid.uuid4().hex[:12]}"
+
+
+def unique_group() -> tuple[str, int]:
+    """A multicast group and port no other test (or process) of this run uses."""
+    n = next(_PORTS)
+    return f"239.74.{(n // 250) % 250 + 1}.{n % 250 + 1}", n
+
+
+def lens_params(tau: float = 0.006) -> dict[str, float]:
+    """A real LPP design for the lens (tuner.design), no feedforward."""
+    from tuner.design.lpp import design_lens
+
+    d = design_lens(get_model("lens"), tau)
+    return {"Kpz": d.Kpz, "az": d.az, "bz": d.bz, "cz": d.cz, "dz": 0.0, "ez": 0.0}
+
+
+def lens_pzc_params() -> dict[str, float]:
+    """An LPP + PZC set for the drive's declared lens model (the commissioning design)."""
+    from drive_emulator.plants.discrete import plant_model
+    from tuner.commissioning.design import design_lpp_pzc
+
+    return dict(design_lpp_pzc(plant_model("lens", None), tau=6e-3).params)
+
+
+def lens_node(node_id: int = 5, params: dict[str, float] | None = None) -> DriveNode:
+    """A lens drive as ``drive-emulator --node ID:lens`` builds it (1 ms cycle)."""
+    from drive_emulator.cli import NodeSpec, build_node
+
+    return build_node(NodeSpec(node_id, "lens", params=params), 1e-3, False)
+
+
+def make_node(node_id: int = 5, store=None, realtime: bool = False,
+              params: dict[str, float] | None = None, plant: str = "lens") -> DriveNode:
+    cfg = DriveConfig(plant=plant, structure="lpp", cycle_ratio=10, params=params)
+    return DriveNode(NodeConfig(node_id, increments_per_unit=100.0, realtime=realtime),
+                     servo_drive_factory(cfg), store)
+
+
+def served(bus: can.BusABC, nodes: list[DriveNode], realtime: bool = False,
+           echoes: bool = False) -> NodeRunner:
+    return NodeRunner(bus, nodes, realtime=realtime, echoes=echoes).start_thread()
