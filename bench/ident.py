@@ -1,4 +1,4 @@
-"""Benchmark: FRF estimation + vector fit of the lens and the arm (issue 5, step 2).
+"""Benchmark: FRF estimation + vector fit of the lens and the arm (the commissioning's model step).
 
 Times ``estimate_frf`` + ``fit_plant_model`` on a 32768-sample record and, as the baseline
 measured in the same run, scikit-rf's ``VectorFitting`` on the same FRF (same number of

@@ -2,8 +2,8 @@
 
 ``get_model(name, variant=None, **overrides)`` returns a :class:`PlantModel`; physical
 parameters can be overridden by keyword (perturbation studies, a drive running L = 435 mm
-while the tuner designs for 290 mm). See ``../shared/DESIGN.md`` and ``PFC.md`` for where
-each number comes from.
+while the tuner designs for 290 mm). docs/design-notes.md says where each number comes
+from and which printed values are read differently.
 
 =============  ==========================================================  ======  =====
 name           model                                                       Ts      delay
@@ -159,7 +159,7 @@ class PaddleParams:
 
     @classmethod
     def from_length(cls, L: float, **kw: float) -> "PaddleParams":
-        """Smooth model for any L [m] (PFC.md): J2 = 0.0579 + 0.5823 L^2,
+        """Smooth model for any L [m] (docs/design-notes.md): J2 = 0.0579 + 0.5823 L^2,
         1/K = 0.05807 + 1.2940 L^4."""
         if not math.isfinite(L) or not 0.0 <= L <= 1.0:
             raise ModelError(f"L (={L!r}) must be a mass position in [0, 1] m")

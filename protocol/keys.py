@@ -17,7 +17,7 @@ _JOB = re.compile(r"^[A-Za-z0-9_.]{1,64}$")
 
 
 class Topic(enum.StrEnum):
-    """Per-drive topics (DESIGN.md, Zenoh)."""
+    """Per-drive topics (docs/architecture.md, the Zenoh key space)."""
 
     TELEMETRY = "telemetry"   # batched TPDO samples
     STATE = "state"           # NMT / CiA 402 state, active set id and CRC, on change

@@ -1,4 +1,4 @@
-"""Payload schemas of the Zenoh face (issue 6): records, encoders and validating decoders.
+"""Payload schemas of the Zenoh face: records, encoders and validating decoders.
 
 Every payload is a JSON object with an explicit ``schema`` string ``servotwin.<kind>/<v>``.
 A CRC-32 (the identity of a controller set, 0x2103:2) is written the same way in every

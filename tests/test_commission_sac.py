@@ -77,12 +77,12 @@ def test_pfc_sac_commissioning_accepted_stored_and_vibration_suppressed(paddle):
     d = res.design
     assert d.info["pfc_status"] == "converged" and d.info["aspr_holds"]
     assert d.info["fit_percent"] > 98.0
-    # uncompensated, y_p would settle at Gp(0)/Ga(0) of the command (PFC.md: 0.838)
+    # uncompensated, y_p would settle at Gp(0)/Ga(0) of the command (design notes: 0.838)
     assert d.info["offset_ratio"] == pytest.approx(0.838, abs=0.005)
     assert res.predicted_square["steady_state_ratio"] == pytest.approx(1.0, rel=1e-9)
     before, after = res.square_before.metrics, res.square_after.metrics
     ratio = before.vibratory_rms / after.vibratory_rms
-    # the declared P2's anti-resonance from its zeros is 11.74 rad/s (PFC.md); the drive's
+    # the declared P2's anti-resonance from its zeros is 11.74 rad/s (design notes); the drive's
     # P1 vibrates lower (anti-resonance 7.56 rad/s): the band is the baseline u_p peak
     verify = {s.name: s.detail for s in res.steps}["verify"]
     assert verify["w_antiresonance"] == pytest.approx(11.74, abs=0.01)

@@ -1,4 +1,4 @@
-"""Urakawa (PZC + LPP) printed values, as DESIGN.md says to read them.
+"""Urakawa (PZC + LPP) printed values, as docs/design-notes.md says to read them.
 
 Each printed number is compared within its printed precision: half a unit of its last
 printed digit. Where the paper's *inputs* are themselves rounded (the sec. 2.3 plant fit,
@@ -154,7 +154,7 @@ def test_tustin(lens):
                  (t.d, "0.8017"), (t.e, "215.5"), (t.Kpz, "2.4181"), (t.az, "-0.8624"),
                  (t.bz, "-1.9617"), (t.cz, "0.9626"), (t.dz_scaled, "1.9276")):
         assert_printed(v, s)
-    # printed ez = -1.8675 is a digit slip for -1.8765 (DESIGN.md)
+    # printed ez = -1.8675 is a digit slip for -1.8765 (design notes)
     assert_printed(t.ez_scaled, "-1.8765")
     assert abs(t.ez_scaled - -1.8675) > 5e-3
     # the 4 continuous poles assigned exactly
@@ -212,7 +212,7 @@ def test_sec41_continuous():
     assert_printed(d.alpha, "0.333")
     assert_printed(d.beta, "0.664")
     assert_printed(d.Kp, "349.0")
-    # printed Kp = 604.1 is 1.7309 x ours (DESIGN.md)
+    # printed Kp = 604.1 is 1.7309 x ours (design notes)
     assert abs(604.1 / d.Kp - 1.7309) < 0.05 / d.Kp + 0.5e-4
     # PZC on the oscillating pole -2.76 +/- 101.18j (printed to 0.01)
     f_a = lambda re, im: pzc_alpha_beta(d.Ki, d.Kd, complex(re, im))[0]  # noqa: E731
@@ -284,4 +284,4 @@ def test_exact_arm_digital_loop_has_small_gain_margin(digital):
     d = digital
     m = an.margins(zoh(get_model("arm-exact"), d.Ts, d.delay),
                    an.pid_controller(d.Kp, d.Ki, d.Kd, d.alpha, d.beta, d.Ts))
-    assert 0.5 < m.gain_margin_db < 1.3            # DESIGN.md: only 0.9 dB
+    assert 0.5 < m.gain_margin_db < 1.3            # design notes: only 0.9 dB

@@ -36,7 +36,7 @@ def lens_sets():
 
 def test_lens_design_matches_table1_and_feedforward(lens_sets):
     p = lens_sets["lpp_ff"]
-    # Table 1 (tau = 6 ms) and the normalised FF of DESIGN.md
+    # Table 1 (tau = 6 ms) and the normalised FF of docs/design-notes.md
     assert p["Kpz"] == pytest.approx(2.6979, abs=1e-4)
     assert p["az"] == pytest.approx(-0.8214, abs=1e-4)
     assert p["dz"] == pytest.approx(0.8085, abs=1e-4)
@@ -118,7 +118,7 @@ def test_arm_direct_method_gains_are_the_formulas(arm_designs):
     assert c["Kp"] == pytest.approx(3 * p * p * T0 / Gp)
     assert c["Ki"] == pytest.approx(p / 3)
     assert c["Kd"] == pytest.approx((3 * p * T0 - 1) / (c["Kp"] * Gp))
-    # DESIGN.md: the continuous oscillating pole is -2.76 + 101.18j; PZC alpha, beta
+    # design notes: the continuous oscillating pole is -2.76 + 101.18j; PZC alpha, beta
     assert arm_designs["s_osc"] == pytest.approx(-2.76 + 101.18j, abs=0.02)
     assert arm_designs["cont_pzc"]["alpha"] == pytest.approx(0.9640, abs=2e-4)
     assert arm_designs["cont_pzc"]["beta"] == pytest.approx(-0.3121, abs=5e-4)

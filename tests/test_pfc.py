@@ -1,4 +1,4 @@
-"""PFC design (Tanemura-Chida Secs. 3-5.3) against the paper and PFC.md."""
+"""PFC design (Tanemura-Chida Secs. 3-5.3) against the paper and docs/design-notes.md."""
 import io
 import json
 from contextlib import redirect_stdout
@@ -20,7 +20,7 @@ D = paper_initial_pfc()[1]
 EQ46 = ([6.380, 359.1, 247.1], [1, 22.55, 165.9, 770.1])
 CASE1 = ([6.371, 315.7, 101.9], [1, 18.51, 154.9, 527.4])
 CASE2 = ([10.0, 211.0, 54.11], [1, 12.79, 113.8, 295.5])
-# PFC.md: the optimum the descriptor method converges to
+# design notes: the optimum the descriptor method converges to
 OPT = ([6.363, 315.9, 101.6], [1, 18.52, 155.0, 527.6])
 J_OPT = 1.1843e-7
 
@@ -39,7 +39,7 @@ def descriptor():
 
 
 def test_eq46_is_worse_than_the_optimum():
-    # PFC.md: Eq. 46 evaluates to J = 3.49e-6, 29x the optimum 1.1843e-7
+    # design notes: Eq. 46 evaluates to J = 3.49e-6, 29x the optimum 1.1843e-7
     assert J(EQ46) == pytest.approx(3.49e-6, rel=0.01)
     assert J(EQ46) / J(OPT) > 25
 
@@ -56,7 +56,7 @@ def test_case1_conventional_reproduces_eq48():
     assert r.num[0] == 6.371                        # b_{n-1} stays fixed (Step 1a)
     assert np.array(r.num) == pytest.approx(CASE1[0], rel=5e-3)
     assert np.array(r.den) == pytest.approx(CASE1[1], rel=5e-3)
-    assert J(CASE1) / r.J == pytest.approx(1.0005, abs=3e-4)     # PFC.md
+    assert J(CASE1) / r.J == pytest.approx(1.0005, abs=3e-4)     # design notes
     assert r.certificate.holds
     assert np.all(np.diff(r.J_history) <= 1e-12 * r.J_history[0])
 
@@ -64,7 +64,7 @@ def test_case1_conventional_reproduces_eq48():
 def test_case2_conventional_reproduces_eq48_on_its_flat_valley():
     r = design("conventional", 10.0, max_iterations=10)
     assert r.status == "converged" and r.num[0] == 10.0
-    assert J(CASE2) / r.J == pytest.approx(1.0001, abs=2e-4)     # PFC.md
+    assert J(CASE2) / r.J == pytest.approx(1.0001, abs=2e-4)     # design notes
     # the valley is flat: b_1, a_2, a_1 within 1.5 %, a_0 within 3 %; the printed
     # b_0 = 54.11 is 8 % from the least-squares 58.58 at the same J
     assert r.num[1] == pytest.approx(CASE2[0][1], rel=0.015)
@@ -78,7 +78,7 @@ def test_case2_conventional_reproduces_eq48_on_its_flat_valley():
 def test_descriptor_converges_to_the_optimum(descriptor):
     r = descriptor
     assert r.status == "converged" and r.method == "descriptor"
-    assert r.iterations < 60                        # PFC.md: about 18 with the centre
+    assert r.iterations < 60                        # design notes: about 18 with the centre
     assert r.J == pytest.approx(J_OPT, rel=0.01)
     assert np.array(r.num) == pytest.approx(OPT[0], rel=3e-3)
     assert np.array(r.den) == pytest.approx(OPT[1], rel=3e-3)
@@ -112,7 +112,7 @@ def test_aspr_certificate_checked_independently(descriptor):
 
 
 def test_offset_ratio(descriptor):
-    # PFC.md: y_p settles at 0.838 y_m with the converged PFC, 0.757 with Eq. 46
+    # design notes: y_p settles at 0.838 y_m with the converged PFC, 0.757 with Eq. 46
     assert descriptor.offset_ratio == pytest.approx(0.838, abs=1e-3)
     assert steady_state_offset(*GP, *EQ46) == pytest.approx(0.757, abs=1e-3)
 
@@ -272,7 +272,7 @@ def _check_witness(r, gp):
         e = np.eye(k)[-1]
         X = P @ E.T + w.s_D * np.outer(e, e)
         L = A @ X + X.T @ A.T                       # Eq. 32
-        assert w.s_D < 0                            # PFC.md: s_D comes out negative
+        assert w.s_D < 0                            # design notes: s_D comes out negative
     else:
         assert row == pytest.approx((na * pw)[:m] / (na[m] * pw[m]), rel=1e-9)
         A = np.eye(m, m, 1)

@@ -1,4 +1,4 @@
-"""PFC/SAC over the bus (issue 7): a paddle drive whose plant is P1 or P3 while the tuner
+"""PFC/SAC over the bus: a paddle drive whose plant is P1 or P3 while the tuner
 designs on the declared nominal P2 receives the SAC set with the LMI-designed PFC by
 commit, runs the square wave of Sec. 5.4 in CSP under lockstep SYNC, and its recorder
 data show the suppression of the vibratory input u_p against a low-gain PFC (Eq. 45,
@@ -33,7 +33,7 @@ _chan = itertools.count()
 INC = 1e5                 # increments per rad
 K_CYCLE = 25              # 50 ms communication cycle at Ts = 2 ms
 HALF_PERIOD_S = 25.0      # square wave of period 50 s (Sec. 5.4)
-N_HALF = 4                # 100 s, the window PFC.md's ratios are measured over
+N_HALF = 4                # 100 s, the window the design notes' ratios are measured over
 DECIMATION = 5            # record u_p at 100 Hz (anti-resonances 1.2-2.5 Hz)
 MIN_RATIO = {"P1": 5.0, "P3": 3.0}
 

@@ -65,7 +65,7 @@ def test_unknown_names():
 
 
 def test_lens_is_eq5_after_zoh():
-    # DESIGN.md: Eq. 5 is the 10 kHz ZOH of 3.8e5/(s^2 + 2*0.25*w s + w^2), w = 2 pi 60
+    # design notes: Eq. 5 is the 10 kHz ZOH of 3.8e5/(s^2 + 2*0.25*w s + w^2), w = 2 pi 60
     from scipy.signal import cont2discrete
     m = get_model("lens")
     num, den = m.tf()
@@ -93,7 +93,7 @@ def test_arm_two_mass_low_frequency_asymptote():
 
 
 @pytest.mark.parametrize("variant, zeros, poles, rel", [
-    # Tanemura-Chida Eqs. 41-43 (gain 81.02 for all); PFC.md: Eq. 41 within 0.05 %
+    # Tanemura-Chida Eqs. 41-43 (gain 81.02 for all); design notes: Eq. 41 within 0.05 %
     ("P2", (0.0009255, 137.9), ((17.38, 416.6), (6.926, 26.81)), 5e-4),
     ("P1", (0.01193, 57.12), ((20.41, 262.3), (3.928, 17.64)), 2e-3),
     ("P3", (0.001441, 245.4), ((14.24, 540.5), (10.07, 36.79)), 2e-3),

@@ -1,4 +1,4 @@
-"""SAC with the designed PFC on the paddle (Tanemura-Chida Secs. 2.2, 5.4, 5.5; PFC.md)."""
+"""SAC with the designed PFC on the paddle (Tanemura-Chida Secs. 2.2, 5.4, 5.5; docs/design-notes.md)."""
 import math
 
 import numpy as np
@@ -134,7 +134,7 @@ def test_discrete_matches_continuous(params, low_gain):
 
 def test_offset_and_its_compensation(designed):
     plant = PADDLE_VARIANTS["P2"]
-    ratio = designed.offset_ratio                   # Gp(0)/Ga(0), PFC.md: 0.838
+    ratio = designed.offset_ratio                   # Gp(0)/Ga(0), design notes: 0.838
     plain = SACParams.from_dict(sac_parameter_set(designed.num, designed.den))
     scale = offset_ref_scale(*GP, designed.num, designed.den)
     assert scale == pytest.approx(1 / ratio)

@@ -2,7 +2,7 @@
 
 Plant (exact ZOH at Ts) + digital servo loop + computation delay line + trajectory
 generator + excitation generator + recorder, advanced by explicit servo samples. This is
-the contract the CANopen node builds on (``notes/drive_api.md``)::
+the contract the CANopen node builds on (docs/drive-node.md)::
 
     drive = ServoDrive(DriveConfig(plant="lens", structure="lpp", params={...}))
     drive.enable()                       # or drive.enabled = True

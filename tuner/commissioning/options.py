@@ -71,7 +71,7 @@ class CommissionOptions:
     pfc_desired, pfc_initial : (num, den), optional
         Desired model Gr and initial PFC Gf0 of the PFC design (default Eq. 44, Eq. 45).
     sac_compensate_offset : bool
-        Scale the SAC reference so that y_p settles on the command (PFC.md).
+        Scale the SAC reference so that y_p settles on the command (docs/design-notes.md).
     sac_band : str
         Centre of the vibratory-input band: ``"measured"`` (the u_p spectral peak of the
         baseline run within 0.5-2x the declared anti-resonance; the declared one when no

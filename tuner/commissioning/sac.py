@@ -1,4 +1,4 @@
-"""Pure parts of the ``pfc-sac`` commissioning method (Tanemura & Chida; PFC.md).
+"""Pure parts of the ``pfc-sac`` commissioning method (Tanemura & Chida; docs/design-notes.md).
 
 Pure: no bus, no clock. :mod:`tuner.master.commission` calls these between its I/O
 steps.
@@ -6,7 +6,7 @@ steps.
 * :func:`design_pfc_sac` -- the PFC by the descriptor method (Sec. 4.2) on the model's
   transfer function with the paper's Gr (Eq. 44) and initial PFC (Eq. 45) as defaults,
   refused unless converged with the ASPR certificate; then the SAC set (Eqs. 49-52)
-  around it with the reference scale that puts y_p on the command (PFC.md offset).
+  around it with the reference scale that puts y_p on the command (the steady-state offset of docs/design-notes.md).
 * :func:`predict_pfc_sac` -- what the design predicts for the square wave: y_p settles
   on ``ref_scale Gm(0) Gp(0)/Ga(0)`` times the command (1 with compensation).
 * :func:`zero_antiresonance` -- the lightly damped zero pair's |s| of a model;
@@ -177,7 +177,7 @@ def design_pfc_sac(model: PlantModel, gr: TF | None = None, gf0: TF | None = Non
 
 def predict_pfc_sac(model: PlantModel, params: Mapping[str, float]) -> dict[str, float]:
     """Predicted steady state of the SAC loop on ``model``: SAC drives e_a -> 0, so
-    y_p -> Gp(0)/Ga(0) y_m and y_m -> Gm(0) ref_scale r (PFC.md).
+    y_p -> Gp(0)/Ga(0) y_m and y_m -> Gm(0) ref_scale r (docs/design-notes.md).
 
     Returns
     -------
