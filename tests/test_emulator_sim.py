@@ -11,7 +11,8 @@ from drive_emulator.sim import DriveConfig, ServoDrive
 from protocol.catalog import get_model
 from protocol.errors import ConfigError, DesignError, UnknownNameError
 
-# Urakawa Table 1, tau = 6 ms; FF normalised (docs/design-notes.md: the printed dz, ez are Kpz*dz, Kpz*ez)
+# Urakawa Table 1, tau = 6 ms; FF normalised (docs/design-notes.md: the printed dz, ez
+# are Kpz*dz, Kpz*ez)
 LPP6 = dict(Kpz=2.6979, az=-0.8214, bz=-1.9653, cz=0.9662, dz=0.8085, ez=-0.7901)
 LPP6_NOFF = dict(LPP6, dz=0.0, ez=0.0)
 GP, T0, P = 71.07, 0.2067, 200.0

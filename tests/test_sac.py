@@ -1,4 +1,5 @@
-"""SAC with the designed PFC on the paddle (Tanemura-Chida Secs. 2.2, 5.4, 5.5; docs/design-notes.md)."""
+"""SAC with the designed PFC on the paddle (Tanemura-Chida Secs. 2.2, 5.4, 5.5;
+docs/design-notes.md)."""
 import math
 
 import numpy as np

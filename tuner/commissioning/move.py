@@ -17,7 +17,7 @@ from typing import Mapping
 
 import numpy as np
 
-from protocol.errors import ConfigError, DesignError
+from protocol.errors import DesignError, require_positive
 from protocol.plant import PlantModel
 from protocol.schemas import VerifyThresholds
 from tuner.commissioning.checks import Check, vibration_ratio_check
@@ -50,9 +50,7 @@ class MoveSpec:
 
     def __post_init__(self) -> None:
         for n in ("distance", "velocity", "acceleration", "duration"):
-            v = getattr(self, n)
-            if not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
-                raise ConfigError(f"move {n} (={v!r}) must be finite and > 0")
+            require_positive(f"move {n}", getattr(self, n))
 
     @property
     def move_time(self) -> float:

@@ -6,7 +6,8 @@ steps.
 * :func:`design_pfc_sac` -- the PFC by the descriptor method (Sec. 4.2) on the model's
   transfer function with the paper's Gr (Eq. 44) and initial PFC (Eq. 45) as defaults,
   refused unless converged with the ASPR certificate; then the SAC set (Eqs. 49-52)
-  around it with the reference scale that puts y_p on the command (the steady-state offset of docs/design-notes.md).
+  around it with the reference scale that puts y_p on the command (the steady-state
+  offset of docs/design-notes.md).
 * :func:`predict_pfc_sac` -- what the design predicts for the square wave: y_p settles
   on ``ref_scale Gm(0) Gp(0)/Ga(0)`` times the command (1 with compensation).
 * :func:`zero_antiresonance` -- the lightly damped zero pair's |s| of a model;
@@ -26,7 +27,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from protocol.errors import ConfigError, DesignError
+from protocol.errors import ConfigError, DesignError, require_positive
 from protocol.plant import PlantModel
 from protocol.schemas import VerifyThresholds
 from tuner.design.pfc import PFCDesigner, paper_desired_model, paper_initial_pfc
@@ -204,8 +205,7 @@ def predict_pfc_sac(model: PlantModel, params: Mapping[str, float]) -> dict[str,
 
 def square_wave(amplitude: float, n_half: int) -> tuple[float, ...]:
     """Commands of the Sec. 5.4 square wave: +A, -A, +A, ... (``n_half`` entries)."""
-    if not (math.isfinite(amplitude) and amplitude > 0):
-        raise ConfigError(f"square-wave amplitude (={amplitude!r}) must be finite and > 0")
+    require_positive("square-wave amplitude", amplitude)
     if isinstance(n_half, bool) or not isinstance(n_half, int) or not 1 <= n_half <= 100:
         raise ConfigError(f"half periods (={n_half!r}) must be an integer in [1, 100]")
     return tuple(amplitude * (-1.0) ** k for k in range(n_half))
