@@ -2,10 +2,11 @@
 and the tuner.
 
 Pure: :meth:`BusConfig.can_kwargs` gives the keyword arguments of ``can.Bus`` and
-:meth:`BusConfig.socket_options` the socket options of a ``udp_multicast`` bus. Each side
-has one opener at its I/O edge that applies both (the emulator's
-:func:`drive_emulator.node.runner.open_bus`, the tuner's :func:`tuner.master.bus.open_bus`;
-the two packages never import each other, and this one opens nothing). Default:
+:meth:`BusConfig.socket_options` the socket options of a drive's ``udp_multicast`` socket.
+Each side has one opener at its I/O edge (the emulator's
+:func:`drive_emulator.node.runner.open_bus`, which applies both, and the tuner's
+:func:`tuner.master.bus.open_bus`; the two packages never import each other, and this
+one opens nothing). Default:
 ``udp_multicast`` on the project's fixed loopback group, so two processes on one machine
 share a bus with no kernel module.
 """
@@ -91,11 +92,16 @@ class BusConfig:
         return {"interface": "socketcan", "channel": self.channel}
 
     def socket_options(self, family: int = socket.AF_INET) -> tuple[tuple[int, int, int], ...]:
-        """``(level, option, value)`` to set, best effort, on the socket of this bus (of
-        address ``family``): for ``udp_multicast`` a larger receive buffer
+        """``(level, option, value)`` to set, best effort, on a drive's socket of this bus
+        (of address ``family``): for ``udp_multicast`` a larger receive buffer
         (:data:`UDP_RECEIVE_BUFFER`) and, for IPv4, ``IP_MULTICAST_ALL = 0`` so that the
         socket only receives the group it joined, not every group another socket of the
-        host joined on the same port; nothing for the other interfaces."""
+        host joined on the same port; nothing for the other interfaces.
+
+        The emulator applies them; the tuner's master socket stays as python-can opens
+        it: tuned the same way, the recorder's block uploads from a drive process failed
+        under load (CRC and sequence errors in 3 of 4 end-to-end runs on this 2-core
+        machine at a load of 8-11, none in 3 runs untuned) -- not understood yet."""
         if self.interface != "udp_multicast":
             return ()
         opts = [(socket.SOL_SOCKET, socket.SO_RCVBUF, UDP_RECEIVE_BUFFER)]

@@ -36,8 +36,9 @@ def test_socket_options_of_a_udp_bus_only():
 
 
 @pytest.mark.bus
-def test_both_openers_tune_the_udp_socket():
-    """The emulator's and the tuner's opener apply the same description."""
+def test_the_emulator_tunes_its_udp_socket():
+    """The emulator's opener applies the description; the tuner's leaves python-can's
+    socket as it is (see BusConfig.socket_options)."""
     import socket
 
     from drive_emulator.node.runner import open_bus as emulator_open
@@ -46,14 +47,14 @@ def test_both_openers_tune_the_udp_socket():
 
     group, port = free_udp_bus()
     cfg = BusConfig("udp_multicast", group, port)
-    for opener in (emulator_open, tuner_open):
+    for opener, tuned in ((emulator_open, True), (tuner_open, False)):
         bus = opener(cfg)
         try:
             sock = bus._multicast._socket
             # Linux doubles the value it is given (bookkeeping), capped by rmem_max
-            assert sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF) > 212992 or \
-                int(open("/proc/sys/net/core/rmem_max").read()) <= 212992
-            assert sock.getsockopt(socket.IPPROTO_IP, 49) == 0      # IP_MULTICAST_ALL off
+            big = sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF) > 2 * 212992
+            assert big == tuned or int(open("/proc/sys/net/core/rmem_max").read()) <= 212992
+            assert sock.getsockopt(socket.IPPROTO_IP, 49) == (0 if tuned else 1)
         finally:
             bus.shutdown()
 

@@ -2,8 +2,9 @@
 
 The only place of the tuner that creates a python-can bus (the master and the service
 both open theirs here): :func:`open_bus` takes a :class:`protocol.bus.BusConfig`, opens
-``can.Bus(**cfg.can_kwargs())``, applies :meth:`~protocol.bus.BusConfig.socket_options`
-and optionally wraps it (e.g. in :class:`LossyBus`); :func:`open_network` starts a
+``can.Bus(**cfg.can_kwargs())`` (the socket as python-can makes it: see
+:meth:`~protocol.bus.BusConfig.socket_options` for why the drives' tuning is not applied
+here) and optionally wraps it (e.g. in :class:`LossyBus`); :func:`open_network` starts a
 ``canopen.Network`` on it. The caller closes it with :func:`close_network` (or
 ``network.disconnect()``).
 """
@@ -95,13 +96,6 @@ def open_bus(cfg: BusConfig, wrap: BusWrapper | None = None) -> can.BusABC:
         bus = can.Bus(**cfg.can_kwargs())
     except Exception as err:  # python-can raises several types here
         raise ConfigError(f"cannot open {cfg.interface} bus {cfg.channel!r}: {err}") from err
-    sock = getattr(getattr(bus, "_multicast", None), "_socket", None)
-    if sock is not None:
-        for level, option, value in cfg.socket_options(sock.family):
-            try:
-                sock.setsockopt(level, option, value)
-            except OSError:
-                pass
     return wrap(bus) if wrap is not None else bus
 
 
