@@ -42,6 +42,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import re
 import signal
 import sys
@@ -58,8 +59,7 @@ from drive_emulator.plants.discrete import (PLANT_NAMES, check_emulatable, plant
                                             plant_model)
 from drive_emulator.plants.perturb import Perturbation
 from drive_emulator.sim.drive import DriveConfig
-from protocol.errors import (ConfigError, ServotwinError, UnknownNameError, exit_status,
-                             require_positive)
+from protocol.errors import ConfigError, ServotwinError, UnknownNameError, exit_status
 from protocol.od import DEFAULT_UDP_GROUP, DEFAULT_UDP_PORT
 from protocol.paramset import ParamSet
 from protocol.plant import PlantModel
@@ -76,7 +76,9 @@ def parse_duration(text: str | float) -> float:
         if not m:
             raise ConfigError(f"cycle (={text!r}) must look like 1ms, 250us or 0.001s")
         v = float(m.group(1)) * {"s": 1.0, "ms": 1e-3, "us": 1e-6, None: 1.0}[m.group(2)]
-    return require_positive("cycle", v)
+    if not math.isfinite(v) or v <= 0:        # the message names the text as given
+        raise ConfigError(f"cycle (={text!r}) must be > 0")
+    return v
 
 
 @dataclass(frozen=True)

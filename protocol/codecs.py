@@ -29,7 +29,7 @@ from typing import Mapping
 
 import numpy as np
 
-from protocol.errors import ConfigError, ProtocolError, require_finite
+from protocol.errors import ConfigError, ProtocolError
 from protocol.plant import PlantModel
 
 _REC_HEADER = struct.Struct("<4sHHIdQ")
