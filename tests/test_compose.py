@@ -79,6 +79,7 @@ def start(cmd):
 
 
 def stop(p):
+    """SIGTERM (SIGKILL after 10 s); what the process said on stderr, for the report."""
     if p.poll() is None:
         p.terminate()
         try:
@@ -87,7 +88,9 @@ def stop(p):
             p.kill()
             p.wait(5)
     p.stdout.close()
+    err = p.stderr.read()
     p.stderr.close()
+    return err
 
 
 @pytest.mark.timeout(120)
@@ -139,7 +142,6 @@ def test_compose_services_run_locally_and_an_operator_tunes_the_lens(tmp_path):
     finally:
         if operator is not None:
             operator.close()
-        for p in reversed(procs):
-            stop(p)
+        errs = [stop(p) for p in reversed(procs)][::-1]
         router.close()
-    assert procs[1].returncode == 0 and procs[0].returncode == 0
+    assert procs[1].returncode == 0 and procs[0].returncode == 0, errs
