@@ -34,7 +34,8 @@ def run(cycle: str, model: str) -> tuple[object, float]:
     lens = design_lpp_pzc(get_model("lens"), tau=0.006, pzc=False).params
     cfg = {"interface": "udp_multicast", "channel": GROUP, "port": PORT,
            "mode": "lockstep", "cycle": cycle,
-           "nodes": [{"id": 5, "plant": "lens", "structure": "lpp", "params": ParamSet.from_mapping("lpp", lens).to_dict()}]}
+           "nodes": [{"id": 5, "plant": "lens", "structure": "lpp",
+                      "params": ParamSet.from_mapping("lpp", lens).to_dict()}]}
     with tempfile.TemporaryDirectory() as tmp, EmulatorProcess(config=cfg, workdir=tmp):
         net = open_network(BusConfig("udp_multicast", GROUP, PORT))
         try:

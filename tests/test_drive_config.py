@@ -14,7 +14,9 @@ from protocol.paramset import ParamSet
 from tuner.cli import main
 from tuner.master.configuration import restore_plan
 
-from test_node_support import lens_params
+from support import lens_params
+
+pytestmark = pytest.mark.bus
 
 
 def bus(drives):

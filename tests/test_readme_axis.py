@@ -16,6 +16,8 @@ from drive_emulator.testing import free_udp_bus
 from protocol.paramset import ParamSet
 from tuner.master.configuration import read_dcf
 
+pytestmark = [pytest.mark.bus, pytest.mark.slow]
+
 ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
 BUS_COMMANDS = {"write", "read", "backup", "restore", "commission"}
@@ -27,7 +29,8 @@ def section_commands() -> list[str]:
     return re.search(r"```sh\n(.*?)```", body, re.S).group(1).splitlines()
 
 
-def run_block(lines: list[str], cwd: Path, bus: list[str]) -> dict[str, subprocess.CompletedProcess]:
+def run_block(lines: list[str], cwd: Path, bus: list[str]
+              ) -> dict[str, subprocess.CompletedProcess]:
     results: dict[str, subprocess.CompletedProcess] = {}
     background: list[subprocess.Popen] = []
     i = 0

@@ -68,7 +68,7 @@ class Perturbation:
                 rng = "(0, 100]" if strict else "[0, 100]"
                 raise ConfigError(f"perturbation {name} (={v!r}) must be a factor in {rng}")
             object.__setattr__(self, name, float(v))
-        d = self.delay
+        d: object = self.delay
         if isinstance(d, float) and d.is_integer():
             d = int(d)
         if isinstance(d, bool) or not isinstance(d, int) or not -1000 <= d <= 1000:
@@ -167,7 +167,7 @@ class Perturbation:
             if den is None:
                 den = np.real(np.poly(self._roots(np.roots(den_i))))
             k = float(np.trim_zeros(num_i, "f")[0]) if np.any(num_i) else 0.0
-            z = np.roots(np.trim_zeros(num_i, "f")) if np.count_nonzero(num_i) else []
+            z: Any = np.roots(np.trim_zeros(num_i, "f")) if np.count_nonzero(num_i) else []
             nums.append(self.gain * k * np.atleast_1d(np.real(np.poly(self._roots(np.asarray(z))))))
         assert den is not None
         base = model.to_dict()

@@ -128,7 +128,8 @@ def active_set_of(values: Mapping[Key, Any]) -> ParamSet | None:
                           f"0x2104:{err.args[0][1]}") from err
     crc = int(values[(Index.ACTIVE_SET_ID, ActiveSetSub.CRC32)])
     if paramset.crc32(vals) != crc:
-        raise ConfigError(f"the backed-up set's values have CRC {paramset.crc_text(paramset.crc32(vals))}, "
+        raise ConfigError("the backed-up set's values have CRC "
+                          f"{paramset.crc_text(paramset.crc32(vals))}, "
                           f"0x2103:2 says {paramset.crc_text(crc)}: the file was edited")
     return ParamSet(st, vals, {"set_id": int(values[(Index.ACTIVE_SET_ID,
                                                      ActiveSetSub.SET_ID)])})
@@ -185,7 +186,8 @@ def _pdo_writes(target: Mapping[Key, Any], current: Mapping[Key, Any]) -> list[W
 def restore_plan(target: Mapping[Key, Any], current: Mapping[Key, Any]) -> list[Write]:
     """The SDO writes that bring ``current`` to ``target`` in a valid order (pure; the
     controller set is not part of it, see :func:`restore`)."""
-    entries = writable_config(OD.entry(*k) for k in sorted(target) if OD.entry(*k))
+    found = (OD.entry(*k) for k in sorted(target))
+    entries = writable_config(e for e in found if e is not None)
     differ = [e for e in entries if target[(e.index, e.subindex)]
               != current.get((e.index, e.subindex))]
     comm = [e for e in differ if e.index < Index.RPDO_COMMUNICATION]
@@ -220,7 +222,7 @@ def restore(client: Any, target: Mapping[Key, Any], store: bool = False,
     t0 = time.monotonic()
     report = RestoreReport(client.node_id, len(target))
     ps = active_set_of(target)
-    current = read_values(client, [OD.entry(*k) for k in IDENTITY])
+    current = read_values(client, [e for k in IDENTITY if (e := OD.entry(*k)) is not None])
     check_identity(target, current)
     state = client.state402()
     if state in (State402.OPERATION_ENABLED, State402.QUICK_STOP_ACTIVE):
@@ -291,7 +293,7 @@ def read_dcf(text: str, node_id: int | None = None, od: Any = OD
             if e is None:
                 raise ConfigError(f"the DCF configures 0x{var.index:04X}:{var.subindex}, "
                                   "which this drive does not have")
-            v = var.value
+            v: Any = var.value
             if e.data_type in (DataType.REAL32, DataType.REAL64):
                 v = float(v)
             out[(var.index, var.subindex)] = v
