@@ -31,6 +31,7 @@ def test_lpp_stability_bound(capsys):
     assert r["tau_bound"] > 2.2314e-3 and r["radius"] == 0.9
 
 
+@pytest.mark.slow
 def test_lpp_human_and_plot(capsys, tmp_path):
     png = tmp_path / "locus.png"
     assert main(["design", "lpp", "--tau", "0.004", "--plot", str(png)]) == 0
@@ -39,6 +40,7 @@ def test_lpp_human_and_plot(capsys, tmp_path):
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+@pytest.mark.slow
 def test_pzc_json(capsys, tmp_path):
     png = tmp_path / "steps.png"
     r = run_json(capsys, "design", "pzc", "--plant", "lens", "--tau", "0.006", "--plot",
@@ -68,6 +70,7 @@ def test_pid_continuous_and_digital(capsys):
     assert r["Ts"] == 0.0005 and r["delay_samples"] == 1
 
 
+@pytest.mark.slow
 def test_pid_cancel_on_arm_with_plot(capsys, tmp_path):
     png = tmp_path / "arm.png"
     r = run_json(capsys, "design", "pid", "--digital", "--cancel-on", "arm-exact",

@@ -45,6 +45,7 @@ def stable_plants(draw):
     return PlantModel(name="rand", Ts=Ts, delay_samples=delay, num=[gain], den=list(den))
 
 
+@pytest.mark.slow
 @SETTINGS
 @given(model=stable_plants(), k=st.floats(15.0, 300.0))
 def test_lens_structure_assigned_poles_are_closed_loop_roots(model, k):
@@ -134,6 +135,7 @@ def test_builder_equals_printed_eq14():
                                [dl.Kpz, dl.az], rtol=1e-12)
 
 
+@pytest.mark.slow
 @SETTINGS
 @given(model=stable_plants(), k=st.floats(20.0, 200.0),
        r=st.floats(0.3, 0.99), th=st.floats(0.0, 0.5))
@@ -168,6 +170,7 @@ def test_continuous_pzc_zeros_and_triple_pole(Gp, T0, p, zr, zi):
     assert err < 1e-6 * abs(complex(zr, zi)) + (1e-3 * abs(zr) if zi < 1e-3 * abs(zr) else 0)
 
 
+@pytest.mark.slow
 @SETTINGS
 @given(T0=st.floats(0.05, 0.5), p=st.floats(50.0, 400.0), delay=st.integers(0, 3),
        zr=st.floats(-50.0, -1.0), zi=st.floats(10.0, 300.0))

@@ -22,6 +22,7 @@ def low_gain_pfc(b=2.0):
     return num, den
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("variant", ["P2", "P1"])
 def test_sac_drive_matches_the_sac_harness(variant):
     params = sac_parameter_set(*low_gain_pfc())

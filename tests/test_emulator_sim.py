@@ -370,6 +370,7 @@ def test_move_profile_quick_stop_and_cycles():
 from hypothesis import given, settings, strategies as st  # noqa: E402
 
 
+@pytest.mark.slow
 @settings(max_examples=25, deadline=None)
 @given(chunks=st.lists(st.integers(1, 700), min_size=1, max_size=6),
        limit=st.one_of(st.none(), st.floats(0.5, 3.0)),

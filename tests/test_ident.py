@@ -101,6 +101,7 @@ def _true_modes(model: PlantModel):
 
 
 # ------------------------------------------------------------------ lens (open loop)
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", [1, 7, 42])
 def test_lens_60hz_resonance_within_2_percent(seed):
     m, plan, u, y = lens_experiment(seed=seed)
@@ -145,6 +146,7 @@ def test_lens_resonance_from_single_sweep_or_single_period_by_welch(kw):
     assert fit.fit_error <= 1.05 * fit_error(m, frf)
 
 
+@pytest.mark.slow
 def test_surplus_order_keeps_the_resonance_and_drops_cancelling_pairs():
     m, plan, u, y = lens_experiment(seed=1)
     frf = estimate_frf(plan, u, y)
@@ -166,6 +168,7 @@ def test_known_record_lag_is_removed():
 
 
 # ------------------------------------------------------------------ arm (closed loop)
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", [2, 11, 23])
 def test_arm_antiresonance_and_resonance_within_3_percent(seed):
     m, plan, r, u, y = arm_experiment(seed=seed)
@@ -186,6 +189,7 @@ def test_arm_antiresonance_and_resonance_within_3_percent(seed):
     assert fit.fit_error <= 1.02 * fit_error(m, frf)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kw", [dict(n_periods=1, phase="random"),
                                 dict(n_periods=1, kind="chirp-lin")])
 def test_arm_modes_from_single_period_closed_loop_welch(kw):
@@ -288,6 +292,7 @@ def test_periodic_estimator_is_exact_in_steady_state_and_coherence_sees_noise():
     assert abs(np.mean(g) - 1 / 3) < 0.05                         # E[g] = 1/M, M = 3
 
 
+@pytest.mark.slow
 @settings(max_examples=25, deadline=None)
 @given(f0=st.floats(5.0, 500.0), zeta=st.floats(0.01, 0.6), gain=st.floats(1e-3, 1e6))
 def test_any_second_order_plant_is_recovered_exactly(f0, zeta, gain):

@@ -28,6 +28,7 @@ def _run(cfg: DriveConfig, plan):
     return drive, drive.recorder.data()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kw", [dict(n_periods=1, phase="random", seed=4),
                                 dict(n_periods=4, phase="schroeder")])
 def test_arm_on_the_emulated_drive(kw):

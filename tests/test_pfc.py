@@ -61,6 +61,7 @@ def test_case1_conventional_reproduces_eq48():
     assert np.all(np.diff(r.J_history) <= 1e-12 * r.J_history[0])
 
 
+@pytest.mark.slow
 def test_case2_conventional_reproduces_eq48_on_its_flat_valley():
     r = design("conventional", 10.0, max_iterations=10)
     assert r.status == "converged" and r.num[0] == 10.0
@@ -90,6 +91,7 @@ def test_descriptor_converges_to_the_optimum(descriptor):
     assert r.stats.n_solves >= r.iterations and r.stats.solver == "CLARABEL"
 
 
+@pytest.mark.slow
 def test_descriptor_agrees_with_closed_form(descriptor):
     H, g = frequency_data(*GP, *GR, D, PAPER_FREQS_HZ, 3)
     x = least_squares_pfc(H, g)

@@ -133,6 +133,7 @@ def test_discrete_matches_continuous(params, low_gain):
                                                             rel=0.05)
 
 
+@pytest.mark.slow
 def test_offset_and_its_compensation(designed):
     plant = PADDLE_VARIANTS["P2"]
     ratio = designed.offset_ratio                   # Gp(0)/Ga(0), design notes: 0.838
