@@ -19,6 +19,7 @@ on the declared one, :mod:`drive_emulator.plants.perturb`) says otherwise: a mod
 the drive does not declare. ``--params`` takes a ``servotwin.params/1`` set (or the
 ``tuner design ... --json`` output that carries one under ``params``); its structure is
 the drive's unless ``--structure`` names the same one.
+    drive-emulator --node 5 --node 6 --enforce-bitrate --bitrate 500000   # a real bus's limit
 
 Precedence: command-line flags over the config file over the built-in defaults. The
 config file is JSON::
@@ -34,7 +35,12 @@ Relative file names of plant, true_plant and params in a config file are relativ
 the config file's folder.
 
 The process prints one JSON line ``{"event": "ready", ...}`` on stdout when the nodes
-are on the bus, serves until SIGINT/SIGTERM, closes the bus and exits 0.
+are on the bus, serves until SIGINT/SIGTERM, closes the bus and exits 0. Each node in
+it has its ``store`` status (``none``, ``loaded``, or ``corrupt: <why>; defaults used``
+-- then also a line on stderr, EMCY 0x6310 on the bus, and the file kept aside as
+``<store>.corrupt``), its ``store_file`` and the ``bus_load`` [%] its configuration puts
+on a bus of ``--bitrate`` (default 1 Mbit/s; 0x2400:8-11). ``--enforce-bitrate`` spaces
+the frames of the process so that the emulated bus never carries more than that.
 Exit codes: 0 clean stop, 2 bad configuration (a bus that cannot be opened too), 1
 runtime failure; ``--debug`` shows the traceback instead of the one-line error.
 """
@@ -54,13 +60,14 @@ from drive_emulator.node.device import DriveNode, NodeConfig
 from drive_emulator.node.drive_port import servo_drive_factory
 from drive_emulator.node.runner import NodeRunner, open_bus
 from protocol.bus import INTERFACES, BusConfig
+from protocol.busload import DEFAULT_BITRATE
 from drive_emulator.node.store import FileStore, MemoryStore
 from drive_emulator.plants.discrete import (PLANT_NAMES, check_emulatable, plant_from_json,
                                             plant_model)
 from drive_emulator.plants.perturb import Perturbation
 from drive_emulator.sim.drive import DriveConfig
 from protocol.errors import ConfigError, ServotwinError, UnknownNameError, exit_status
-from protocol.od import DEFAULT_UDP_GROUP, DEFAULT_UDP_PORT
+from protocol.od import DEFAULT_UDP_GROUP, DEFAULT_UDP_PORT, Statistic
 from protocol.paramset import ParamSet
 from protocol.plant import PlantModel
 
@@ -115,6 +122,8 @@ class EmulatorConfig:
     nodes: tuple[NodeSpec, ...]
     realtime: bool = False
     cycle: float | None = None     # None: 1 ms, or one servo sample when Ts is longer
+    bitrate: int = DEFAULT_BITRATE  # of the emulated bus [bit/s] (load model, spacing)
+    enforce_bitrate: bool = False
 
 
 def _is_catalog(name: str) -> bool:
@@ -195,7 +204,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--channel", default=None,
                    help=f"multicast group / virtual channel / netdev ({DEFAULT_UDP_GROUP})")
     p.add_argument("--port", type=int, default=None, help=f"UDP port ({DEFAULT_UDP_PORT})")
-    p.add_argument("--bitrate", type=int, default=None)
+    p.add_argument("--bitrate", type=int, default=None,
+                   help=f"bus bitrate [bit/s] for the load model 0x2400 and "
+                        f"--enforce-bitrate (default {DEFAULT_BITRATE})")
+    p.add_argument("--enforce-bitrate", action="store_true", default=None,
+                   help="space the frames so that the emulated bus never exceeds the "
+                        "bitrate (arbitration order by CAN id)")
     p.add_argument("--mode", choices=("lockstep", "realtime"), default=None)
     p.add_argument("--cycle", default=None,
                    help="communication cycle (default 1ms, or Ts when the plant's is longer)")
@@ -274,10 +288,10 @@ def _structure(flag: Any, ps: ParamSet | None, where: str) -> str:
     return str(flag)
 
 
-_FILE_KEYS = {"interface", "channel", "port", "bitrate", "mode", "cycle", "nodes", "plant",
-              "variant", "structure", "store", "params", "increments_per_unit", "minor_pd",
-              "noise_std", "encoder_resolution", "torque_limit", "seed", "true_plant",
-              "perturb"}
+_FILE_KEYS = {"interface", "channel", "port", "bitrate", "enforce_bitrate", "mode", "cycle",
+              "nodes", "plant", "variant", "structure", "store", "params",
+              "increments_per_unit", "minor_pd", "noise_std", "encoder_resolution",
+              "torque_limit", "seed", "true_plant", "perturb"}
 _NODE_KEYS = {"id", "plant", "variant", "structure", "store", "params",
               "increments_per_unit", "minor_pd", "noise_std", "encoder_resolution",
               "torque_limit", "seed", "true_plant", "perturb"}
@@ -376,8 +390,15 @@ def config_from_args(args: argparse.Namespace) -> EmulatorConfig:
     if mode not in ("lockstep", "realtime"):
         raise ConfigError(f"mode (={mode!r}) must be lockstep or realtime")
     cycle = pick(args.cycle, "cycle", None)
+    bitrate = pick(args.bitrate, "bitrate", None)
+    bitrate = DEFAULT_BITRATE if bitrate is None else bitrate
+    if isinstance(bitrate, bool) or not isinstance(bitrate, int) or bitrate <= 0:
+        raise ConfigError(f"bitrate (={bitrate!r}) must be a positive integer [bit/s]")
     return EmulatorConfig(bus=bus, nodes=tuple(specs), realtime=mode == "realtime",
-                          cycle=None if cycle is None else parse_duration(cycle))
+                          cycle=None if cycle is None else parse_duration(cycle),
+                          bitrate=bitrate,
+                          enforce_bitrate=bool(pick(args.enforce_bitrate, "enforce_bitrate",
+                                                    False)))
 
 
 def _store_path(template: str, node_id: int, n: int) -> str:
@@ -389,7 +410,8 @@ def _store_path(template: str, node_id: int, n: int) -> str:
     return str(p.with_name(f"{p.stem}.node{node_id}{p.suffix}"))
 
 
-def build_node(spec: NodeSpec, cycle: float | None, realtime: bool) -> DriveNode:
+def build_node(spec: NodeSpec, cycle: float | None, realtime: bool,
+               bitrate: int = DEFAULT_BITRATE) -> DriveNode:
     """One :class:`DriveNode` with its ServoDrive factory and store."""
     declared = spec.model if spec.model is not None else plant_model(spec.plant, spec.variant)
     if cycle is None:
@@ -414,7 +436,8 @@ def build_node(spec: NodeSpec, cycle: float | None, realtime: bool) -> DriveNode
                       noise_std=spec.noise_std, encoder_resolution=spec.encoder_resolution,
                       torque_limit=spec.torque_limit, seed=spec.seed)
     store = FileStore(spec.store) if spec.store else MemoryStore()
-    return DriveNode(NodeConfig(spec.node_id, increments_per_unit=inc, realtime=realtime),
+    return DriveNode(NodeConfig(spec.node_id, increments_per_unit=inc, realtime=realtime,
+                                bitrate=bitrate),
                      servo_drive_factory(cfg), store)
 
 
@@ -422,14 +445,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         cfg = config_from_args(args)
-        nodes = [build_node(s, cfg.cycle, cfg.realtime) for s in cfg.nodes]
+        nodes = [build_node(s, cfg.cycle, cfg.realtime, cfg.bitrate) for s in cfg.nodes]
         bus = open_bus(cfg.bus)
     except ServotwinError as err:
         if args.debug:
             raise
         print(f"drive-emulator: error: {err}", file=sys.stderr)
         return exit_status(err)
-    runner = NodeRunner(bus, nodes, realtime=cfg.realtime, echoes=cfg.bus.echoes)
+    runner = NodeRunner(bus, nodes, realtime=cfg.realtime, echoes=cfg.bus.echoes,
+                        bitrate=cfg.bitrate if cfg.enforce_bitrate else None)
 
     def _stop(signum: int, frame: Any) -> None:
         runner.request_stop()
@@ -437,9 +461,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     old = {s: signal.signal(s, _stop) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         runner.start()
+        for n, s in zip(nodes, cfg.nodes):
+            if n.store_status.startswith("corrupt"):
+                print(f"drive-emulator: node {n.node_id}: store {s.store!r} "
+                      f"{n.store_status}", file=sys.stderr, flush=True)
         print(json.dumps({"event": "ready", "interface": cfg.bus.interface,
                           "channel": cfg.bus.channel, "port": cfg.bus.port,
                           "mode": "realtime" if cfg.realtime else "lockstep",
+                          "bitrate": cfg.bitrate, "enforce_bitrate": cfg.enforce_bitrate,
                           "nodes": [{"id": n.node_id, "plant": s.plant,
                                      "structure": s.structure,
                                      "true_plant": None if s.true_plant is None
@@ -447,7 +476,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                                      "perturb": None if s.perturb is None
                                      else s.perturb.to_dict(),
                                      "cycle_ratio": n.drive.cycle_ratio,
-                                     "store": s.store} for n, s in zip(nodes, cfg.nodes)]}),
+                                     "store": n.store_status, "store_file": s.store,
+                                     "bus_load": n.statistic(Statistic.BUS_LOAD) / 100.0}
+                                    for n, s in zip(nodes, cfg.nodes)]}),
               flush=True)
         runner.run()
     except KeyboardInterrupt:

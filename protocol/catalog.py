@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields, replace
-from typing import Any, Callable
+from typing import Any, Callable, ClassVar, Mapping
 
 import numpy as np
 
@@ -55,6 +55,9 @@ class LensParams:
     f0: float = 60.0       # resonance [Hz]
     zeta: float = 0.25     # damping ratio [-]
 
+    RANGES: ClassVar[Mapping[str, tuple[float, float]]] = {
+        "gain": (1e3, 1e7), "f0": (1.0, 1000.0), "zeta": (0.0, 2.0)}
+
     def __post_init__(self) -> None:
         _check_params(self, positive=("gain", "f0"), nonneg=("zeta",))
 
@@ -79,6 +82,9 @@ class OneMassParams:
     Gp: float = 71.07      # [rad/s per unit command]
     T0: float = 0.2067     # mechanical time constant [s]
 
+    RANGES: ClassVar[Mapping[str, tuple[float, float]]] = {
+        "Gp": (0.1, 1e4), "T0": (1e-3, 10.0)}
+
     def __post_init__(self) -> None:
         _check_params(self, positive=("Gp", "T0"))
 
@@ -98,6 +104,10 @@ class TwoMassParams:
     c: float = 9.999e-3
     Bm: float = 1.4071e-2
     BL: float = 0.0
+
+    RANGES: ClassVar[Mapping[str, tuple[float, float]]] = {
+        "Jm": (1e-6, 1.0), "JL": (1e-6, 1.0), "k": (1e-2, 1e4), "c": (0.0, 10.0),
+        "Bm": (0.0, 10.0), "BL": (0.0, 10.0)}
 
     def __post_init__(self) -> None:
         _check_params(self, positive=("Jm", "JL", "k"), nonneg=("c", "Bm", "BL"))
@@ -152,6 +162,10 @@ class PaddleParams:
     kp: float = 3.5
     kd: float = 1.0
     L: float = 0.290       # mass position [m] (informational unless built from L)
+
+    RANGES: ClassVar[Mapping[str, tuple[float, float]]] = {
+        "J1": (1e-3, 10.0), "J2": (1e-3, 10.0), "K": (0.1, 1e3), "D1": (0.0, 10.0),
+        "D2": (0.0, 10.0), "kp": (1e-2, 1e3), "kd": (0.0, 1e2), "L": (0.0, 1.0)}
 
     def __post_init__(self) -> None:
         _check_params(self, positive=("J1", "J2", "K", "kp"),
@@ -291,9 +305,30 @@ _REGISTRY: dict[str, tuple[Callable[[str, dict[str, Any]], PlantModel], tuple[st
 }
 
 
+#: The parameter record of each catalog plant (its physical ranges in ``RANGES``).
+_PARAMS: dict[str, type] = {"lens": LensParams, "arm-onemass": OneMassParams,
+                            "sec23": OneMassParams, "arm": TwoMassParams,
+                            "arm-exact": TwoMassParams, "paddle": PaddleParams}
+
+
 def names() -> tuple[str, ...]:
     """Catalog plant names."""
     return tuple(_REGISTRY)
+
+
+def physical_ranges(name: str) -> Mapping[str, tuple[float, float]]:
+    """The physical range [low, high] of each parameter of catalog plant ``name``: what
+    a real actuator of this kind can have (a drive refuses a simulated plant outside it;
+    design studies may go further). The nominal values of every variant lie inside.
+
+    Raises
+    ------
+    UnknownNameError
+        Unknown plant.
+    """
+    if name not in _PARAMS:
+        raise UnknownNameError(f"unknown plant {name!r}; allowed: {list(_REGISTRY)}")
+    return dict(_PARAMS[name].RANGES)
 
 
 def variants(name: str) -> tuple[str, ...]:

@@ -29,8 +29,14 @@ Manufacturer objects (0x2000-0x5FFF) -- each is documented in its :class:`ODObje
 0x2200  recorder: signals, length, decimation, trigger, control, state, count
 0x2201  recorder data (DOMAIN, header + samples, see codecs)
 0x2300  excitation generator: type, band, amplitude, injection point, duration,...
-0x2400  statistics: cycles run, overruns, SDO aborts sent, SYNC/RPDO/TPDO counts
+0x2400  statistics: cycles run, overruns, SDO aborts sent, SYNC/RPDO/TPDO counts,
+        the bus load of the configuration (:mod:`protocol.busload`), frames delayed
 ======  =========================================================================
+
+Fault reactions: heartbeat consumer 0x1016 (EMCY 0x8130) and the abort connection
+option code 0x6007 (also applied on NMT STOP while enabled), software position limits
+0x607D and a runaway / non-finite loop state (FAULT, EMCY 0x8500 / 0x6100), a corrupt
+store (defaults, EMCY 0x6310).
 
 Units on the bus: positions in increments (``0x2010:7`` increments per plant output
 unit), velocities in increments/s, accelerations in increments/s^2, times as CiA 301/402
@@ -60,6 +66,7 @@ REVISION = 0x00010000
 MAX_PARAMS = 32          # capacity of 0x2100 / 0x2104
 MAX_PLANT_PARAMS = 16    # capacity of 0x2001
 ERROR_HISTORY = 8        # depth of 0x1003
+HEARTBEAT_CONSUMERS = 4  # entries of 0x1016
 SAVE_SIGNATURE = 0x65766173   # "save" little-endian (CiA 301 0x1010)
 LOAD_SIGNATURE = 0x64616F6C   # "load" little-endian (CiA 301 0x1011)
 
@@ -245,11 +252,16 @@ class EmcyCode(enum.IntEnum):
 
     ERROR_RESET = 0x0000
     GENERIC = 0x1000
-    SOFTWARE_INTERNAL = 0x6100
+    SOFTWARE_INTERNAL = 0x6100    # a non-finite state in the servo loop
+    PARAMETERS_LOST = 0x6310      # corrupt store: booted with defaults
     PARAMETER_ERROR = 0x6320      # enable refused: no controller set (0x2102 first)
+    COMMUNICATION = 0x8100        # NMT STOP while enabled (abort connection, 0x6007)
     CAN_OVERRUN = 0x8110
+    HEARTBEAT = 0x8130            # heartbeat consumer (0x1016) timeout
     PDO_LENGTH = 0x8210           # RPDO not processed: shorter than its mapping
     PDO_LENGTH_EXCEEDED = 0x8220  # RPDO longer than its mapping
+    SYNC_LENGTH = 0x8240          # SYNC not processed: its length does not match 0x1019
+    POSITION_CONTROL = 0x8500     # runaway: position or velocity out of range, 0x607D
     FOLLOWING_ERROR = 0x8611
     CONTROL_OVERRUN = 0x6010      # real-time pacer could not keep up (software reset class)
 
@@ -346,6 +358,7 @@ class Index(enum.IntEnum):
     STORE_PARAMETERS = 0x1010
     RESTORE_DEFAULTS = 0x1011
     EMCY_COB_ID = 0x1014
+    HEARTBEAT_CONSUMER = 0x1016          # consumer heartbeat time
     HEARTBEAT_TIME = 0x1017              # producer heartbeat time
     IDENTITY = 0x1018
     SYNC_OVERFLOW = 0x1019               # synchronous counter overflow value
@@ -371,6 +384,7 @@ class Index(enum.IntEnum):
     EXCITATION = 0x2300
     STATISTICS = 0x2400
     # CiA 402 drive profile
+    ABORT_CONNECTION = 0x6007            # abort connection option code
     ERROR_CODE = 0x603F
     CONTROLWORD = 0x6040
     STATUSWORD = 0x6041
@@ -387,6 +401,7 @@ class Index(enum.IntEnum):
     TORQUE_DEMAND = 0x6074
     RATED_TORQUE = 0x6076
     TARGET_POSITION = 0x607A
+    SOFTWARE_POSITION_LIMIT = 0x607D
     PROFILE_VELOCITY = 0x6081
     PROFILE_ACCELERATION = 0x6083
     PROFILE_DECELERATION = 0x6084
@@ -474,6 +489,11 @@ class Statistic(enum.IntEnum):
     RPDO = 5
     TPDO = 6
     SAMPLES = 7
+    BUS_BITS = 8            # bits/s of this drive's configured frames (without SYNC)
+    SYNC_BITS = 9           # bits/s of the SYNC it consumes
+    BITRATE = 10            # of the bus the load is computed for [bit/s]
+    BUS_LOAD = 11           # (BUS_BITS + SYNC_BITS) / BITRATE [0.01 %]
+    FRAMES_DELAYED = 12     # frames held back to keep the bus within its bitrate
 
 
 class CobId(enum.IntFlag):
@@ -486,6 +506,19 @@ class CobId(enum.IntFlag):
 
 #: The 11-bit CAN identifier in a COB-ID entry.
 CAN_ID_MASK = 0x7FF
+
+#: CAN identifiers no configurable COB-ID may use (CiA 301, restricted CAN-IDs): NMT,
+#: the node-id ranges of the pre-defined SYNC/EMCY (1-127) and TPDO1 (0x101-0x180),
+#: the SDO, LSS and NMT error control ranges. SYNC 0x080, the EMCY range 0x081-0x0FF and
+#: TIME 0x100 are not restricted.
+RESTRICTED_CAN_IDS: tuple[range, ...] = (
+    range(0x000, 0x001), range(0x001, 0x080), range(0x101, 0x181), range(0x581, 0x600),
+    range(0x601, 0x680), range(0x6E0, 0x700), range(0x701, 0x780), range(0x780, 0x800))
+
+
+def is_restricted_can_id(can_id: int) -> bool:
+    """Whether an 11-bit CAN identifier is in the CiA 301 restricted set."""
+    return any(can_id in r for r in RESTRICTED_CAN_IDS)
 
 #: CiA 301 areas of the object dictionary: [first, end) indices the resets restore
 #: (reset communication the communication area, reset node both).
@@ -732,15 +765,20 @@ def _tpdo(n: int, cob: int, valid: bool, mapping: tuple[int, ...], trans: int = 
     ci, mi = IX.TPDO_COMMUNICATION + n - 1, IX.TPDO_MAPPING + n - 1
     com = _record(ci, f"TPDO {n} communication parameter", (
         _e(ci, 1, "COB-ID used by TPDO", T.UNSIGNED32, RW, cob | (0 if valid else CobId.INVALID),
-           node_offset=True, persist=True, doc="bit 31 = PDO not valid; bit 30 = no RTR"),
+           node_offset=True, persist=True,
+           doc="bit 31 = PDO not valid; bit 30 = no RTR (0: a remote request on the "
+               "CAN id is answered with the PDO); bits 0-10 CAN id, not a restricted one"),
         _e(ci, 2, "Transmission type", T.UNSIGNED8, RW, trans, persist=True,
-           doc="0: acyclic synchronous; 1-240: every n-th SYNC; 254/255: event driven"),
+           doc="0: acyclic synchronous; 1-240: every n-th SYNC; 252: sampled at SYNC, sent "
+               "on remote request; 253: sent on remote request; 254/255: event driven"),
         _e(ci, 3, "Inhibit time", T.UNSIGNED16, RW, 0, persist=True,
-           doc="minimum time between two event-driven TPDOs [100 us]"),
+           doc="minimum time between two event-driven TPDOs [100 us]; written only while "
+               "the PDO is not valid"),
         _e(ci, 5, "Event timer", T.UNSIGNED16, RW, 0, persist=True,
            doc="event-driven TPDO period, 0 = off [ms]"),
         _e(ci, 6, "SYNC start value", T.UNSIGNED8, RW, 0, high=240, persist=True,
-           doc="SYNC counter value at which the first synchronous TPDO goes out (0 = any)"),
+           doc="SYNC counter value at which the first synchronous TPDO goes out (0 = any); "
+               "written only while the PDO is not valid"),
     ), doc=f"TPDO {n}: COB-ID, transmission type, inhibit and event timers")
     maps = _pdo_map(mi, f"TPDO {n} mapping parameter", mapping)
     return com, maps
@@ -811,6 +849,17 @@ def _build() -> ObjectDictionary:
         object_type=ObjectType.ARRAY))
     add(_var(IX.EMCY_COB_ID, "COB-ID EMCY", T.UNSIGNED32, RO, 0x80, node_offset=True,
              doc="CAN id of this node's EMCY frames"))
+    consumers = [_count(IX.HEARTBEAT_CONSUMER, HEARTBEAT_CONSUMERS)]
+    for i in range(1, HEARTBEAT_CONSUMERS + 1):
+        consumers.append(_e(IX.HEARTBEAT_CONSUMER, i, f"Consumer heartbeat time {i}",
+                            T.UNSIGNED32, RW, 0, persist=True,
+                            doc="bits 16-23 node id, bits 0-15 heartbeat time [ms] of a node "
+                                "to monitor (0 = entry unused); monitoring starts at that "
+                                "node's first heartbeat; a timeout sends EMCY 0x8130 and "
+                                "applies 0x6007"))
+    add(ODObject(IX.HEARTBEAT_CONSUMER, "Consumer heartbeat time", ObjectType.ARRAY,
+                 tuple(consumers), "heartbeat consumer: the nodes this drive monitors "
+                                   "(its master), one node id per entry"))
     add(_var(IX.HEARTBEAT_TIME, "Producer heartbeat time", T.UNSIGNED16, RW, 1000, persist=True,
              doc="heartbeat period [ms], 0 = off"))
     add(_record(IX.IDENTITY, "Identity object", (
@@ -820,7 +869,10 @@ def _build() -> ObjectDictionary:
         _e(IX.IDENTITY, 4, "Serial number", T.UNSIGNED32, RO, 0, node_offset=True),
     ), doc="identity; serial number = node id"))
     add(_var(IX.SYNC_OVERFLOW, "Synchronous counter overflow value", T.UNSIGNED8, RW, 0, high=240,
-             persist=True, doc="0: SYNC without counter; 2-240: counter wraps at this value"))
+             persist=True, doc="0: SYNC without counter (0 data bytes), 2-240: counter wraps "
+                               "at this value (1 data byte), 1 is reserved. Written only while "
+                               "0x1006 = 0. A SYNC of the other length is not processed and "
+                               "sends EMCY 0x8240"))
     add(_record(IX.SDO_SERVER, "SDO server parameter", (
         _e(IX.SDO_SERVER, 1, "COB-ID client to server (rx)", T.UNSIGNED32, RO, 0x600,
            node_offset=True),
@@ -882,9 +934,10 @@ def _build() -> ObjectDictionary:
                       "staged set: write entries (or 0x2106 at once), then commit 0x2102"))
     add(_var(IX.PARAMETER_NAMES, "Controller parameter names", T.VISIBLE_STRING, RO, "",
              "comma separated names of the entries of 0x2100 / 0x2104"))
-    add(_var(IX.COMMIT, "Commit staged set", T.UNSIGNED32, RW, 0, low=1,
-             doc="write the new set id (>= 1): the whole staged set is validated (finite, "
-                 "in range, closed loop stable on 0x2002) and swapped in between two "
+    add(_var(IX.COMMIT, "Commit staged set", T.UNSIGNED32, RW, 0,
+             doc="write the new set id (>= 1, 0 is refused with 0x06090032): the whole "
+                 "staged set is validated (finite, in range, closed loop stable on 0x2002) "
+                 "and swapped in between two "
                  "samples. Aborts: 0x06090030 value not finite / out of range, "
                  "0x08000020 unstable or rejected, 0x08000022 device state (fault reaction,"
                  " profile move running). Reads the id of the last commit."))
@@ -948,8 +1001,27 @@ def _build() -> ObjectDictionary:
         _e(IX.STATISTICS, 6, "TPDOs sent", T.UNSIGNED32, RO, 0, pdo=True),
         _e(IX.STATISTICS, 7, "Servo samples", T.UNSIGNED32, RO, 0, pdo=True,
            doc="servo samples run (mod 2^32)"),
-    ), doc="loop and communication statistics"))
+        _e(IX.STATISTICS, 8, "Bus load bits", T.UNSIGNED32, RO, 0,
+           doc="bits per second the configured frames of this drive take on the bus (its "
+               "TPDOs, the synchronous RPDOs it expects, its heartbeat), worst-case bit "
+               "stuffing, without SYNC [bit/s]"),
+        _e(IX.STATISTICS, 9, "SYNC bits", T.UNSIGNED32, RO, 0,
+           doc="bits per second of the SYNC it consumes (shared by the drives of a bus) "
+               "[bit/s]"),
+        _e(IX.STATISTICS, 10, "Bitrate", T.UNSIGNED32, RO, 0,
+           doc="bitrate of the bus the load is computed for (--bitrate) [bit/s]"),
+        _e(IX.STATISTICS, 11, "Bus load", T.UNSIGNED16, RO, 0,
+           doc="(sub 8 + sub 9) / sub 10: the load of this drive with its SYNC [0.01 %]"),
+        _e(IX.STATISTICS, 12, "Frames delayed", T.UNSIGNED32, RO, 0, pdo=True,
+           doc="frames held back so that the bus stays within its bitrate "
+               "(--enforce-bitrate)"),
+    ), doc="loop and communication statistics, the bus load of the configuration"))
     # ------------------------------------------------------------- CiA 402
+    add(_var(IX.ABORT_CONNECTION, "Abort connection option code", T.INTEGER16, RW, 1,
+             low=0, high=3, persist=True,
+             doc="what the drive does in OPERATION ENABLED when its master is lost (heartbeat "
+                 "consumer timeout) or NMT STOP arrives: 0 nothing, 1 fault, 2 disable "
+                 "voltage, 3 quick stop"))
     add(_var(IX.ERROR_CODE, "Error code", T.UNSIGNED16, RO, 0, "last EMCY code of a fault",
              pdo=True))
     add(_var(IX.CONTROLWORD, "Controlword", T.UNSIGNED16, RW, 0, "CiA 402 device control",
@@ -985,6 +1057,13 @@ def _build() -> ObjectDictionary:
              doc="[milli plant-input units]: 1000 = 1 A for the lens, 1 cmd for the arm"))
     add(_var(IX.TARGET_POSITION, "Target position", T.INTEGER32, RW, 0, pdo=True,
              doc="PP: latched on the new set-point edge; CSP: reference each cycle [inc]"))
+    add(_record(IX.SOFTWARE_POSITION_LIMIT, "Software position limit", (
+        _e(IX.SOFTWARE_POSITION_LIMIT, 1, "Min position limit", T.INTEGER32, RW, -(1 << 31),
+           persist=True, doc="[inc]; the actual position below it faults (EMCY 0x8500)"),
+        _e(IX.SOFTWARE_POSITION_LIMIT, 2, "Max position limit", T.INTEGER32, RW,
+           (1 << 31) - 1, persist=True,
+           doc="[inc]; the actual position above it faults (EMCY 0x8500)"),
+    ), doc="software position limits, min <= max", object_type=ObjectType.ARRAY))
     add(_var(IX.PROFILE_VELOCITY, "Profile velocity", T.UNSIGNED32, RW, 100000, low=1, pdo=True,
              persist=True, doc="trapezoid cruise velocity [inc/s]"))
     add(_var(IX.PROFILE_ACCELERATION, "Profile acceleration",

@@ -79,7 +79,9 @@ def test_sync_every_nth_and_start_value(node):
     node.handle(Frame(0, bytes([1, N])), 0.0)
     assert code(w8(node, 0x1019, 0, 10)) is None
     assert code(w8(node, 0x1800, 2, 3)) is None                # TPDO1 every 3rd SYNC
+    assert code(w32(node, 0x1800, 1, 0x80000185)) is None      # start value: PDO invalid
     assert code(w8(node, 0x1800, 6, 4)) is None                # from counter value 4
+    assert code(w32(node, 0x1800, 1, 0x185)) is None
     sent = []
     for k in range(1, 12):
         out = sync(node, 0.001 * k, counter=k)

@@ -60,6 +60,18 @@ def _expected_write_abort(index: int, sub: int, size: int | None) -> int | None:
 subindex = st.one_of(st.integers(0, 8), st.integers(0, 255))
 
 
+def _read_refusal(node: DriveNode, index: int, sub: int) -> int | None:
+    """The abort a read of an existing entry gets by rule: the empty recorder, the error
+    history past its count (no data), array entries past the ones in use."""
+    if index == 0x2201:
+        return SdoAbort.NO_DATA                       # nothing recorded yet
+    if index == 0x1003 and sub > node.values[(0x1003, 0)]:
+        return SdoAbort.NO_DATA
+    if index in (0x2001, 0x2100, 0x2104) and sub > node.values[(index, 0)]:
+        return SdoAbort.NO_SUBINDEX
+    return None
+
+
 @pytest.mark.slow
 @given(index=st.sampled_from(INDICES), sub=subindex, n=st.integers(1, 4),
        payload=st.binary(min_size=4, max_size=4))
@@ -107,7 +119,7 @@ def test_random_uploads(node, index, sub, block, blksize):
     elif not e.access.readable:
         assert code == SdoAbort.WRITE_ONLY
     elif code is not None:
-        assert code == SdoAbort.NO_DATA and index == 0x2201, hex(code)   # empty recorder
+        assert code == _read_refusal(node, index, sub), (hex(index), sub, hex(code))
 
 
 @pytest.mark.slow
@@ -211,7 +223,7 @@ def test_every_entry_reads_back_through_the_sdo_server():
         if not e.access.readable:
             assert c == SdoAbort.WRITE_ONLY
         elif c is not None:
-            assert c == SdoAbort.NO_DATA and e.index == 0x2201, hex(e.index)   # empty recorder
+            assert c == _read_refusal(node, e.index, e.subindex), (hex(e.index), e.subindex)
         else:
             size = type_size(e.data_type)
             d = out[-1].data
@@ -223,7 +235,8 @@ def test_writing_back_the_current_value_is_accepted_or_refused_by_rule():
     node = _fresh()
     refused = {}
     for e in OD.entries():
-        if not e.access.writable or type_size(e.data_type) is None:
+        if not e.access.writable or type_size(e.data_type) is None \
+                or _read_refusal(node, e.index, e.subindex) is not None:
             continue
         from protocol.od import encode_value
 
@@ -245,10 +258,10 @@ def test_writing_back_the_current_value_is_accepted_or_refused_by_rule():
         if c is not None:
             refused[(e.index, e.subindex)] = c
     # the only refusals: signatures (0x1010/0x1011 read 1), commit id 0 (no set yet),
-    # staged/plant entries beyond the ones in use, mapping entries of valid PDOs
+    # mapping entries of valid PDOs, inhibit time / SYNC start value of valid TPDOs
     for (i, s), c in refused.items():
         assert (i in (0x1010, 0x1011) and c == SdoAbort.CANNOT_STORE) or \
             (i == 0x2102 and c == SdoAbort.VALUE_TOO_LOW) or \
-            (i in (0x2100, 0x2001) and c == SdoAbort.NO_SUBINDEX) or \
-            ((0x1600 <= i < 0x1800 or 0x1A00 <= i < 0x1C00) and c == SdoAbort.DEVICE_STATE), \
+            ((0x1600 <= i < 0x1800 or 0x1A00 <= i < 0x1C00) and c == SdoAbort.DEVICE_STATE) or \
+            (0x1800 <= i < 0x1A00 and s in (3, 6) and c == SdoAbort.UNSUPPORTED_ACCESS), \
             (hex(i), s, hex(c))

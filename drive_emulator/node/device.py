@@ -39,7 +39,9 @@ from typing import Any, Sequence
 
 from drive_emulator.node.drive_port import DriveCore, DriveFactory
 from drive_emulator.node.features.base import Feature, Key, ReadHandler, WriteHandler, abort
-from drive_emulator.node.features.communication import Emergency, Nmt, Sync
+from drive_emulator.node.features.communication import (
+    Emergency, HeartbeatConsumer, Nmt, Sync,
+)
 from drive_emulator.node.features.controller import ControllerSet
 from drive_emulator.node.features.cyclic_position import CyclicSynchronousPosition
 from drive_emulator.node.features.device_control import DeviceControl
@@ -54,6 +56,7 @@ from drive_emulator.node.features.statistics import Statistics
 from drive_emulator.node.frame import Frame
 from drive_emulator.node.sdo import SdoServer
 from drive_emulator.node.store import MemoryStore, ParameterStore
+from protocol.busload import DEFAULT_BITRATE
 from protocol.errors import ConfigError, ServotwinError
 from protocol.od import (
     APPLICATION_AREA, COMMUNICATION_AREA, OD, EmcyCode, Entry, ErrorRegister, FunctionCode,
@@ -82,12 +85,15 @@ class NodeConfig:
     sdo_timeout : float
         SDO transfer timeout [s]; longer than a client's own response timeout so that a
         client's block-upload retransmission request still finds the transfer open.
+    bitrate : int
+        Bitrate of the bus [bit/s] the configured load (0x2400:8-11) is computed for.
     """
 
     node_id: int
     increments_per_unit: float = 1000.0
     realtime: bool = False
     sdo_timeout: float = 5.0
+    bitrate: int = DEFAULT_BITRATE
 
     def __post_init__(self) -> None:
         if isinstance(self.node_id, bool) or not isinstance(self.node_id, int) \
@@ -96,6 +102,10 @@ class NodeConfig:
         if not math.isfinite(self.increments_per_unit) or self.increments_per_unit <= 0:
             raise ConfigError(f"increments_per_unit (={self.increments_per_unit!r}) "
                               "must be finite and > 0")
+        if isinstance(self.bitrate, bool) or not isinstance(self.bitrate, int) \
+                or self.bitrate <= 0:
+            raise ConfigError(f"bitrate (={self.bitrate!r}) must be a positive integer "
+                              "[bit/s]")
 
 
 @dataclass(frozen=True)
@@ -142,6 +152,7 @@ class DriveNode:
         self.nmt = Nmt(self)
         self.sync = Sync(self)
         self.emergency = Emergency(self)
+        self.heartbeat = HeartbeatConsumer(self)
         self.pdo = Pdo(self)
         self.control = DeviceControl(self, modes)
         self.controller = ControllerSet(self)
@@ -150,8 +161,9 @@ class DriveNode:
         self.plant = Plant(self)
         self.persistence = Persistence(self)
         self.features: tuple[Feature, ...] = (
-            self.statistics, self.nmt, self.sync, self.emergency, self.pdo, self.control,
-            self.controller, self.recorder, self.excitation, self.plant, self.persistence)
+            self.statistics, self.nmt, self.sync, self.emergency, self.heartbeat, self.pdo,
+            self.control, self.controller, self.recorder, self.excitation, self.plant,
+            self.persistence)
         self._build_drive()          # fail early on a bad drive configuration
 
     # ========================================================== registration
@@ -202,28 +214,42 @@ class DriveNode:
         return float(self.values[(Index.LOOP, LoopSub.CYCLE)])
 
     # ================================================================= power
+    @property
+    def store_status(self) -> str:
+        """What the last power-on / reset found in the store: ``none`` (no store yet),
+        ``loaded``, or ``corrupt: <why>; defaults used``."""
+        return self.persistence.status
+
     def power_on(self, now: float) -> list[Frame]:
-        """Power-on: load defaults and the store, build the drive, boot-up frame."""
-        stored = self.persistence.load()
-        overrides = dict(stored.get("plant", {})) if stored else {}
-        fresh = overrides == self.plant_overrides      # the drive built in __init__ fits
-        self.plant_overrides = overrides
-        self._reset_application(stored, rebuild=not fresh)
-        self._reset_communication(stored)
+        """Power-on: load defaults and the store, build the drive, boot-up frame (and
+        EMCY 0x6310 after it when the store was corrupt)."""
+        self._boot_application(now, initial=True)
         self.started = True
-        return self.nmt.boot(now)
+        return self.nmt.boot(now) + self.persistence.boot_emcy()
 
     def reset_node(self, now: float) -> list[Frame]:
         """NMT reset node: the application and communication areas from the store."""
+        self._boot_application(now, initial=False)
+        return self.nmt.boot(now) + self.persistence.boot_emcy()
+
+    def _boot_application(self, now: float, initial: bool) -> None:
         stored = self.persistence.load()
-        self.plant_overrides = dict(stored.get("plant", {})) if stored else {}
-        self._reset_application(stored)
+        overrides = dict(stored.get("plant", {})) if stored else {}
+        rebuild = not initial or overrides != self.plant_overrides  # __init__'s drive fits
+        self.plant_overrides = overrides
+        try:
+            self._reset_application(stored, rebuild=rebuild)
+        except (ServotwinError, ValueError) as err:
+            # the stored plant overrides do not build a drive: the store is refused
+            self.persistence.refuse(f"plant parameters refused ({err})")
+            stored = None
+            self.plant_overrides = {}
+            self._reset_application(None, rebuild=True)
         self._reset_communication(stored)
-        return self.nmt.boot(now)
 
     def reset_communication(self, now: float) -> list[Frame]:
         """NMT reset communication: the communication area from the store."""
-        self._reset_communication(self.persistence.load())
+        self._reset_communication(self.persistence.load(report=False))
         return self.nmt.boot(now)
 
     def _defaults(self, area: tuple[int, int]) -> None:
@@ -301,9 +327,18 @@ class DriveNode:
         """Process one received frame; return the frames to send."""
         if not self.started:
             return []
+        return self._outgoing(self._dispatch(frame, now))
+
+    def _dispatch(self, frame: Frame, now: float) -> list[Frame]:
         cid = frame.can_id
+        if frame.rtr:
+            if self.nmt.state is NmtState.OPERATIONAL:
+                return self.pdo.on_remote_request(cid, now)
+            return []
         if cid == FunctionCode.NMT:
             return self.nmt.on_command(frame.data, now)
+        if self.heartbeat.monitors(cid):          # NMT error control: also when STOPPED
+            return self.heartbeat.on_heartbeat(cid, frame.data, now)
         if self.nmt.state is NmtState.STOPPED:
             return []
         if cid == self.sync.can_id:
@@ -316,13 +351,19 @@ class DriveNode:
                 return self.pdo.on_rpdo(n, frame.data, now)
         return []
 
+    def _outgoing(self, frames: list[Frame]) -> list[Frame]:
+        """In STOPPED only NMT error control leaves the node (CiA 301): no EMCY."""
+        if self.nmt.state is not NmtState.STOPPED:
+            return frames
+        return [f for f in frames if f.can_id != self.emergency.can_id]
+
     def consumes(self, can_id: int) -> bool:
         """Whether a frame with this identifier is for this node (local delivery)."""
         if not self.started:
             return False
         return can_id in (FunctionCode.NMT, self.sync.can_id,
                           FunctionCode.SDO_RX + self.node_id) or \
-            self.pdo.rpdo_for(can_id) is not None
+            self.pdo.rpdo_for(can_id) is not None or self.heartbeat.monitors(can_id)
 
     def tick(self, now: float) -> list[Frame]:
         """Time-driven work: heartbeat, SDO timeout, event-driven TPDOs."""
@@ -334,7 +375,7 @@ class DriveNode:
         for f in self.features:
             if f is not self.nmt:
                 out.extend(f.tick(now))
-        return out
+        return self._outgoing(out)
 
     def next_deadline(self, now: float) -> float:
         """When :meth:`tick` next has work (for the runner's receive timeout)."""
@@ -360,7 +401,7 @@ class DriveNode:
         for f in self.features:
             out.extend(f.after_cycle(res, now))
         self.mirror()
-        return out
+        return self._outgoing(out)
 
     def mirror(self) -> None:
         """Copy the drive's own state (recorder, excitation) into the dictionary."""
@@ -374,6 +415,10 @@ class DriveNode:
     def count_overrun(self) -> None:
         """The real-time pacer started a cycle more than one period late (0x2400:2)."""
         self.statistics.count(Statistic.OVERRUNS)
+
+    def count_delayed(self) -> None:
+        """The runner held a frame of this node back to keep the bitrate (0x2400:12)."""
+        self.statistics.count(Statistic.FRAMES_DELAYED)
 
     def statistic(self, sub: int) -> int:
         """0x2400:sub (1 cycles, 2 overruns, 3 SDO aborts, 4 SYNC, 5 RPDO, 6 TPDO)."""

@@ -20,7 +20,8 @@ from drive_emulator.sim.drive import CycleResult, DriveConfig, ServoDrive
 from drive_emulator.sim.recorder import TRIGGERS
 from drive_emulator.sim.recorder import RecorderState as CoreRecorderState
 from protocol.codecs import RecorderData
-from protocol.errors import ConfigError
+from protocol.catalog import physical_ranges
+from protocol.errors import ConfigError, UnknownNameError
 from protocol.od import ExcitationKind, InjectionPoint, RecorderState, RecorderTrigger
 from protocol.plant import PlantModel
 
@@ -28,6 +29,7 @@ from protocol.plant import PlantModel
 class RecorderCore(Protocol):
     state_code: int
     captured: int
+    signals: tuple[str, ...]          # the names 0x2200:1 may use
 
     def configure(self, signals: Sequence[str], length: int, decimation: int,
                   trigger: int) -> None: ...
@@ -62,6 +64,7 @@ class DriveCore(Protocol):
     plant_variant: str
     plant_param_names: tuple[str, ...]
     plant_param_values: tuple[float, ...]
+    plant_param_ranges: tuple[tuple[float, float] | None, ...]   # physical [low, high]
     active_params: Mapping[str, float] | None
     has_params: bool
     move_done: bool
@@ -103,6 +106,10 @@ class _RecorderPort:
     def captured(self) -> int:
         r = self._d.recorder
         return int(r.count) if r.length else 0
+
+    @property
+    def signals(self) -> tuple[str, ...]:
+        return tuple(self._d.recorder.available)
 
     def configure(self, signals: Sequence[str], length: int, decimation: int,
                   trigger: int) -> None:
@@ -169,6 +176,11 @@ class ServoDrivePort:
         params = dict(drive.plant_model.params)
         self.plant_param_names = tuple(params)
         self.plant_param_values = tuple(float(v) for v in params.values())
+        try:       # the catalog's physical ranges; none for a plant given as a model
+            ranges = physical_ranges(cfg.plant) if isinstance(cfg.plant, str) else {}
+        except UnknownNameError:
+            ranges = {}
+        self.plant_param_ranges = tuple(ranges.get(n) for n in self.plant_param_names)
 
     # plain delegation
     Ts = property(lambda self: self.core.Ts)
@@ -211,7 +223,10 @@ class ServoDrivePort:
         self.core.quick_stop(decel)
 
     def advance_cycle(self) -> CycleResult:
-        return self.core.advance_cycle()
+        # a loop that blows up overflows in numpy; the node sees the non-finite or
+        # runaway state and faults (EMCY), so no RuntimeWarning goes to stderr
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            return self.core.advance_cycle()
 
 
 def servo_drive_factory(config: DriveConfig) -> DriveFactory:

@@ -11,10 +11,18 @@ Lockstep mode: nothing runs without SYNC (each SYNC runs one cycle in the node).
 Real-time mode: the pacer runs a cycle every ``k * Ts`` of wall clock for every node;
 a cycle that starts more than one period late counts one overrun (0x2400:2) and the
 schedule restarts from now (cycles are skipped, never run in a burst).
+
+With a ``bitrate`` the runner keeps the emulated bus within it (:class:`BitrateGate`):
+every frame on the bus -- sent, or received from another process -- takes its
+worst-case bit time (:func:`protocol.busload.worst_case_bits`); the frames to send wait
+until the bus is free and then go in CAN-id order, as arbitration would order them.
+A frame that had to wait counts in its node's 0x2400:12.
 """
 from __future__ import annotations
 
 import collections
+import heapq
+import itertools
 import time
 from typing import Any, Callable, Iterable, Sequence
 
@@ -22,6 +30,7 @@ import can
 
 from drive_emulator.node.device import DriveNode, Frame
 from protocol.bus import BusConfig
+from protocol.busload import worst_case_bits
 from protocol.errors import ConfigError
 from protocol.threads import StoppableLoop
 
@@ -82,6 +91,55 @@ class EchoFilter:
         return False
 
 
+class BitrateGate:
+    """The occupancy of a bus of ``bitrate`` [bit/s] as seen from one process (pure; time
+    is an argument).
+
+    ``free_at`` is when the bus is next free. A frame sent or seen takes its worst-case
+    bit time; frames to send wait in a queue ordered by CAN id (arbitration) and leave
+    when the bus is free, with ``horizon`` [s] of look-ahead so that a burst does not
+    need one wake-up per frame (over any window the bus carries at most
+    ``(window + horizon) * bitrate`` bits).
+    """
+
+    def __init__(self, bitrate: int, horizon: float = 2e-4) -> None:
+        if isinstance(bitrate, bool) or not isinstance(bitrate, int) or bitrate <= 0:
+            raise ConfigError(f"bitrate (={bitrate!r}) must be a positive integer [bit/s]")
+        self.bitrate = bitrate
+        self.horizon = horizon
+        self.free_at = 0.0
+        self._queue: list[tuple[int, int, Frame, Any]] = []
+        self._seq = itertools.count()
+        self._bit_time = [worst_case_bits(n) / bitrate for n in range(9)]
+
+    def _duration(self, frame: Frame) -> float:
+        return self._bit_time[0 if frame.rtr else min(len(frame.data), 8)]
+
+    def seen(self, frame: Frame, now: float) -> None:
+        """A frame of another sender went over the bus, complete at ``now``."""
+        self.free_at = max(self.free_at + self._duration(frame), now)
+
+    def push(self, frame: Frame, tag: Any = None) -> None:
+        heapq.heappush(self._queue, (frame.can_id, next(self._seq), frame, tag))
+
+    def pop(self, now: float) -> tuple[Frame, Any, bool] | None:
+        """The next frame to send now (with its tag and whether it waited), or None."""
+        if not self._queue or self.free_at > now + self.horizon:
+            return None
+        _, _, frame, tag = heapq.heappop(self._queue)
+        waited = self.free_at > now
+        self.free_at = max(self.free_at, now) + self._duration(frame)
+        return frame, tag, waited
+
+    @property
+    def pending(self) -> int:
+        return len(self._queue)
+
+    def next_time(self) -> float | None:
+        """When :meth:`pop` can give the next frame, None when nothing waits."""
+        return self.free_at - self.horizon if self._queue else None
+
+
 class NodeRunner(StoppableLoop):
     """Runs nodes on a bus until stopped.
 
@@ -96,12 +154,16 @@ class NodeRunner(StoppableLoop):
         The bus echoes our own frames (udp_multicast): filter them.
     clock : callable
         Monotonic time source [s].
+    bitrate : int, optional
+        Keep the bus within this bitrate [bit/s] (``--enforce-bitrate``); None: send at
+        once.
     """
 
     thread_name = "drive-node-runner"
 
     def __init__(self, bus: can.BusABC, nodes: Sequence[DriveNode], realtime: bool = False,
-                 echoes: bool = False, clock: Callable[[], float] = time.monotonic) -> None:
+                 echoes: bool = False, clock: Callable[[], float] = time.monotonic,
+                 bitrate: int | None = None) -> None:
         ids = [n.node_id for n in nodes]
         if len(set(ids)) != len(ids):
             raise ConfigError(f"node ids must be unique on one bus, got {ids}")
@@ -115,20 +177,44 @@ class NodeRunner(StoppableLoop):
         self._next_tick = 0.0
         #: heartbeat, SDO timeout and event-TPDO checks run at most this often [s]
         self.tick_period = 5e-4
+        self.gate = BitrateGate(bitrate) if bitrate is not None else None
+        self._draining = False
 
     # ------------------------------------------------------------------ I/O
     def _send(self, frames: Iterable[Frame], origin: DriveNode | None, depth: int = 0
               ) -> None:
+        if self.gate is None:
+            for f in frames:
+                self._transmit(f, origin, depth)
+            return
         for f in frames:
-            if self.echo is not None:
-                self.echo.sent(f.can_id, f.data)
-            self.bus.send(can.Message(arbitration_id=f.can_id, data=f.data,
-                                      is_extended_id=False))
-            if depth < 2 and len(self.nodes) > 1:
-                now = self.clock()
-                for n in self.nodes:
-                    if n is not origin and n.consumes(f.can_id):
-                        self._send(n.handle(f, now), n, depth + 1)
+            self.gate.push(f, (origin, depth))
+        self._drain()
+
+    def _drain(self) -> None:
+        """Send what the bitrate allows now (lowest CAN id first)."""
+        if self.gate is None or self._draining:
+            return
+        self._draining = True
+        try:
+            while (item := self.gate.pop(self.clock())) is not None:
+                f, (origin, depth), waited = item
+                if waited and origin is not None:
+                    origin.count_delayed()
+                self._transmit(f, origin, depth)
+        finally:
+            self._draining = False
+
+    def _transmit(self, f: Frame, origin: DriveNode | None, depth: int) -> None:
+        if self.echo is not None:
+            self.echo.sent(f.can_id, f.data)
+        self.bus.send(can.Message(arbitration_id=f.can_id, data=f.data,
+                                  is_extended_id=False, is_remote_frame=f.rtr))
+        if depth < 2 and len(self.nodes) > 1:
+            now = self.clock()
+            for n in self.nodes:
+                if n is not origin and n.consumes(f.can_id):
+                    self._send(n.handle(f, now), n, depth + 1)
 
     def start(self) -> None:
         """Power on every node (boot-up frames)."""
@@ -148,10 +234,13 @@ class NodeRunner(StoppableLoop):
             if msg is None:
                 break
             now = self.clock()
-            if not msg.is_error_frame and not msg.is_remote_frame and not msg.is_extended_id:
-                data = bytes(msg.data)
-                if self.echo is None or not self.echo.is_echo(msg.arbitration_id, data):
-                    f = Frame(msg.arbitration_id, data)
+            if not msg.is_error_frame and not msg.is_extended_id:
+                rtr = bool(msg.is_remote_frame)
+                data = b"" if rtr else bytes(msg.data)
+                if rtr or self.echo is None or not self.echo.is_echo(msg.arbitration_id, data):
+                    f = Frame(msg.arbitration_id, data, rtr)
+                    if self.gate is not None:
+                        self.gate.seen(f, now)
                     for n in self.nodes:
                         out = n.handle(f, now)
                         if out:
@@ -165,6 +254,7 @@ class NodeRunner(StoppableLoop):
                     self._send(out, n)
         if self.realtime:
             self._pace(now)
+        self._drain()
 
     def _pace(self, now: float) -> None:
         if now < self._next_cycle:
@@ -182,6 +272,8 @@ class NodeRunner(StoppableLoop):
         t = min(min(n.next_deadline(now) for n in self.nodes), self._next_tick)
         if self.realtime:
             t = min(t, self._next_cycle)
+        if self.gate is not None and (g := self.gate.next_time()) is not None:
+            t = min(t, g)
         return max(0.0, t - now)
 
     def serve(self) -> None:

@@ -4,8 +4,11 @@ The file is JSON ``{"schema": "servotwin.store/1", "crc32": ..., "body": {...}}`
 ``crc32`` is the CRC-32 of the canonical JSON of ``body``. A save writes a temporary
 file in the same directory, flushes and fsyncs it, then ``os.replace``-s it over the
 store (atomic on POSIX) and fsyncs the directory: a process killed at any instant
-(SIGKILL) leaves the old store or the new one, never a mix. A file whose CRC does not
-match is refused on load (:class:`protocol.errors.ConfigError`), never half-applied.
+(SIGKILL) leaves the old store or the new one, never a mix. A file that is not a store
+(truncated, empty, garbage, another schema, a CRC mismatch, a body of the wrong shape)
+is refused on load (:class:`protocol.errors.ConfigError`), never half-applied, and
+moved aside (``<name>.corrupt``, ``<name>.corrupt.1``, ...) so that it is kept for a
+post-mortem and never overwritten by the next save.
 """
 from __future__ import annotations
 
@@ -63,7 +66,22 @@ def decode_store(blob: bytes) -> dict[str, Any]:
     if crc != doc.get("crc32"):
         raise ConfigError(f"store file CRC-32 mismatch (file {doc.get('crc32')!r}, "
                           f"body 0x{crc:08X})")
+    _check_body(body)
     return body
+
+
+def _check_body(body: Mapping[str, Any]) -> None:
+    """The shape a node's store body has (what 0x1010 'save' writes)."""
+    for key in ("entries", "plant", "controller"):
+        if key in body and not isinstance(body[key], dict):
+            raise ConfigError(f"store body: {key!r} must be an object")
+    for name, value in dict(body.get("plant", {})).items():
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"store body: plant parameter {name!r} (={value!r}) must be "
+                              "a number")
+    ctl = body.get("controller")
+    if ctl is not None and not isinstance(ctl.get("values"), list):
+        raise ConfigError("store body: controller values must be a list")
 
 
 class FileStore:
@@ -96,7 +114,21 @@ class FileStore:
             blob = self.path.read_bytes()
         except FileNotFoundError:
             return None
-        return decode_store(blob)
+        try:
+            return decode_store(blob)
+        except ConfigError as err:
+            aside = self._move_aside()
+            raise ConfigError(f"{err} (kept as {aside.name})") from err
+
+    def _move_aside(self) -> Path:
+        n = 0
+        while True:
+            aside = self.path.with_name(f"{self.path.name}.corrupt" + (f".{n}" if n else ""))
+            if not aside.exists():
+                break
+            n += 1
+        os.replace(self.path, aside)
+        return aside
 
     def save(self, body: Mapping[str, Any]) -> None:
         """Write atomically (temp file + fsync + rename + directory fsync)."""

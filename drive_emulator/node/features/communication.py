@@ -5,6 +5,8 @@
 * :class:`Sync` -- the SYNC consumer (0x1005, counter 0x1019): each SYNC applies the
   synchronous RPDOs, runs one cycle in lockstep mode, then sends the synchronous TPDOs.
 * :class:`Emergency` -- EMCY frames, the error register 0x1001 and the history 0x1003.
+* :class:`HeartbeatConsumer` -- the nodes this drive monitors (0x1016): a missing
+  heartbeat sends EMCY 0x8130 and applies the abort connection option code 0x6007.
 """
 from __future__ import annotations
 
@@ -14,9 +16,14 @@ from typing import TYPE_CHECKING, Any, Sequence
 from drive_emulator.node.features.base import Feature, Stored, abort
 from drive_emulator.node.frame import Frame
 from protocol.od import (
-    CAN_ID_MASK, ERROR_HISTORY, EmcyCode, Entry, ErrorRegister, FunctionCode, Index,
-    NmtCommand, NmtState, SdoAbort, Statistic,
+    CAN_ID_MASK, ERROR_HISTORY, HEARTBEAT_CONSUMERS, EmcyCode, Entry, ErrorRegister,
+    FunctionCode, Index, NmtCommand, NmtState, SdoAbort, Statistic, is_restricted_can_id,
 )
+
+#: An NMT command frame: command specifier and node id (CiA 301), exactly two bytes.
+NMT_LENGTH = 2
+#: 0x1019 value 1 is reserved (the counter overflow values are 0 and 2-240).
+_RESERVED_OVERFLOW = 1
 
 if TYPE_CHECKING:
     from drive_emulator.node.device import DriveNode
@@ -41,7 +48,7 @@ class Nmt(Feature):
 
     def on_command(self, data: bytes, now: float) -> list[Frame]:
         """An NMT command frame (CAN id 0)."""
-        if len(data) < 2 or data[1] not in (0, self.node.node_id):
+        if len(data) != NMT_LENGTH or data[1] not in (0, self.node.node_id):
             return []
         try:
             cs = NmtCommand(data[0])
@@ -78,16 +85,33 @@ class Sync(Feature):
 
     def __init__(self, node: "DriveNode") -> None:
         super().__init__(node)
+        self._length_error = False
         node.add_write_callback(Index.SYNC_COB_ID, self._write_cob_id)
+        node.add_write_callback(Index.SYNC_OVERFLOW, self._write_overflow)
 
     @property
     def can_id(self) -> int:
         return self.node.values[(Index.SYNC_COB_ID, 0)] & CAN_ID_MASK
 
+    def reset_communication(self, stored: Stored) -> None:
+        self._length_error = False
+
     def _write_cob_id(self, e: Entry, value: int) -> Sequence[Frame]:
         if value & ~CAN_ID_MASK:
             raise abort(SdoAbort.INVALID_VALUE, "this node consumes SYNC only (bit 30 "
                                                 "generate, 29-bit ids not supported)")
+        if is_restricted_can_id(value & CAN_ID_MASK):
+            raise abort(SdoAbort.INVALID_VALUE, f"CAN id 0x{value & CAN_ID_MASK:03X} is "
+                                                "restricted (CiA 301)")
+        self.node.values[(e.index, e.subindex)] = value
+        return []
+
+    def _write_overflow(self, e: Entry, value: int) -> Sequence[Frame]:
+        if self.node.values[(Index.COMMUNICATION_CYCLE, 0)]:
+            raise abort(SdoAbort.DEVICE_STATE, "0x1019 is written only while the "
+                                               "communication cycle period 0x1006 is 0")
+        if value == _RESERVED_OVERFLOW:
+            raise abort(SdoAbort.INVALID_VALUE, "0x1019 = 1 is reserved (0, 2-240)")
         self.node.values[(e.index, e.subindex)] = value
         return []
 
@@ -95,6 +119,14 @@ class Sync(Feature):
         node = self.node
         out: list[Frame] = []
         node.statistics.count(Statistic.SYNC)
+        expected = 1 if node.values[(Index.SYNC_OVERFLOW, 0)] else 0
+        if len(data) != expected:        # not processed; reported once per episode
+            if self._length_error:
+                return []
+            self._length_error = True
+            return [node.emcy(EmcyCode.SYNC_LENGTH, ErrorRegister.COMMUNICATION,
+                              bytes([len(data)]))]
+        self._length_error = False
         counter = data[0] if data else None
         operational = node.nmt.state is NmtState.OPERATIONAL
         node.pdo.sync_rpdos(operational)       # received since the last SYNC: now
@@ -111,6 +143,19 @@ class Emergency(Feature):
     def __init__(self, node: "DriveNode") -> None:
         super().__init__(node)
         node.add_write_callback(Index.ERROR_FIELD, self._write_history, subindex=0)
+        node.add_read_callback(Index.ERROR_FIELD, self._read_history)
+
+    @property
+    def can_id(self) -> int:
+        """The CAN id of this node's EMCY frames."""
+        return self.node.values[(Index.EMCY_COB_ID, 0)] & CAN_ID_MASK
+
+    def _read_history(self, e: Entry) -> Any:
+        v = self.node.values
+        if e.subindex > v[(Index.ERROR_FIELD, 0)]:
+            raise abort(SdoAbort.NO_DATA, f"the history holds {v[(Index.ERROR_FIELD, 0)]} "
+                                          f"errors, not {e.subindex}")
+        return v[(e.index, e.subindex)]
 
     def emcy(self, code: EmcyCode | int, register: ErrorRegister | int = 0,
              info: bytes = b"") -> Frame:
@@ -129,7 +174,7 @@ class Emergency(Feature):
             reg = int(register)
         v[(Index.ERROR_REGISTER, 0)] = reg
         data = struct.pack("<HB", code, reg) + info[:5].ljust(5, b"\0")
-        return Frame(v[(Index.EMCY_COB_ID, 0)] & CAN_ID_MASK, data)
+        return Frame(self.can_id, data)
 
     def _write_history(self, e: Entry, value: Any) -> Sequence[Frame]:
         if value != 0:
@@ -137,3 +182,79 @@ class Emergency(Feature):
         for i in range(0, ERROR_HISTORY + 1):
             self.node.values[(Index.ERROR_FIELD, i)] = 0
         return []
+
+
+def _consumer_entry(value: int) -> tuple[int, int]:
+    """(node id, time [ms]) of a 0x1016 entry."""
+    return (value >> 16) & 0xFF, value & 0xFFFF
+
+
+class HeartbeatConsumer(Feature):
+    """0x1016: heartbeat consumer entries (node id << 16 | time [ms]).
+
+    Monitoring of an entry starts at the first heartbeat (or boot-up) of its node; when
+    the next one is later than the entry's time, the drive sends EMCY 0x8130 once and
+    applies the abort connection option code 0x6007 (CiA 402); the entry waits for that
+    node's next heartbeat to monitor again.
+    """
+
+    def __init__(self, node: "DriveNode") -> None:
+        super().__init__(node)
+        self._deadline: dict[int, float] = {}        # node id -> latest next heartbeat
+        node.add_write_callback(Index.HEARTBEAT_CONSUMER, self._write)
+
+    def _entries(self) -> dict[int, float]:
+        """Monitored node id -> heartbeat time [s]."""
+        v = self.node.values
+        out = {}
+        for i in range(1, HEARTBEAT_CONSUMERS + 1):
+            nid, ms = _consumer_entry(int(v[(Index.HEARTBEAT_CONSUMER, i)]))
+            if nid and ms:
+                out[nid] = ms / 1000.0
+        return out
+
+    def reset_communication(self, stored: Stored) -> None:
+        self._deadline = {}
+
+    def _write(self, e: Entry, value: int) -> Sequence[Frame]:
+        value = int(value)
+        if value >> 24:
+            raise abort(SdoAbort.INVALID_VALUE, "0x1016 entry: bits 24-31 are reserved (0)")
+        nid, ms = _consumer_entry(value)
+        if nid > 127:
+            raise abort(SdoAbort.INVALID_VALUE, f"0x1016 entry: node id {nid} > 127")
+        if nid and ms:
+            for i in range(1, HEARTBEAT_CONSUMERS + 1):
+                other = _consumer_entry(int(self.node.values[(e.index, i)]))
+                if i != e.subindex and other[0] == nid and other[1]:
+                    raise abort(SdoAbort.INCOMPATIBLE, f"node {nid} is monitored by "
+                                                       f"0x1016:{i} already")
+        self.node.values[(e.index, e.subindex)] = value
+        self._deadline.pop(nid, None)
+        return []
+
+    def monitors(self, can_id: int) -> bool:
+        """A heartbeat frame of a node an entry monitors."""
+        nid = can_id - FunctionCode.HEARTBEAT
+        return 1 <= nid <= 127 and nid in self._entries()
+
+    def on_heartbeat(self, can_id: int, data: bytes, now: float) -> list[Frame]:
+        if len(data) != 1:
+            return []
+        nid = can_id - FunctionCode.HEARTBEAT
+        period = self._entries().get(nid)
+        if period is not None:
+            self._deadline[nid] = now + period
+        return []
+
+    def tick(self, now: float) -> list[Frame]:
+        out: list[Frame] = []
+        for nid, deadline in sorted(self._deadline.items()):
+            if now > deadline:
+                del self._deadline[nid]
+                out.extend(self.node.control.connection_lost(EmcyCode.HEARTBEAT,
+                                                             always_report=True))
+        return out
+
+    def next_deadline(self, now: float) -> float | None:
+        return min(self._deadline.values()) if self._deadline else None

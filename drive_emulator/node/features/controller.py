@@ -6,6 +6,8 @@ these cells are the only staged copy. A commit takes the whole staged set as one
 :class:`protocol.paramset.ParamSet` (count and finiteness checked), hands it to the
 drive, which validates it once (ranges, closed loop stable on the declared model) and
 swaps it in between two samples, all or nothing.
+0x2100 and 0x2104 hold as many entries as the structure has parameters (sub-index 0);
+the entries past them do not exist (0x06090011 on read and write).
 """
 from __future__ import annotations
 
@@ -30,6 +32,8 @@ class ControllerSet(Feature):
         super().__init__(node)
         self.structure = Structure.LPP
         node.add_write_callback(Index.STAGED_SET, self._write_staged, range_check=False)
+        node.add_read_callback(Index.STAGED_SET, self._read_in_use)
+        node.add_read_callback(Index.ACTIVE_SET, self._read_in_use)
         node.add_write_callback(Index.STAGED_SET_PACKED, self._write_packed)
         node.add_read_callback(Index.STAGED_SET_PACKED, self._read_packed)
         node.add_write_callback(Index.COMMIT, self._write_commit)
@@ -151,9 +155,16 @@ class ControllerSet(Feature):
         return self.node.control.set_available()
 
     # -------------------------------------------------------------- objects
-    def _write_staged(self, e: Entry, value: Any) -> Sequence[Frame]:
+    def _in_use(self, e: Entry) -> None:
         if e.subindex > len(self.names):
             raise abort(SdoAbort.NO_SUBINDEX, f"entry {e.subindex} > {len(self.names)} in use")
+
+    def _read_in_use(self, e: Entry) -> Any:
+        self._in_use(e)
+        return self.node.values[(e.index, e.subindex)]
+
+    def _write_staged(self, e: Entry, value: Any) -> Sequence[Frame]:
+        self._in_use(e)
         self.node.values[(e.index, e.subindex)] = value
         return []
 
@@ -171,4 +182,7 @@ class ControllerSet(Feature):
         return paramset.pack([v[(Index.STAGED_SET, i)] for i in range(1, len(self.names) + 1)])
 
     def _write_commit(self, e: Entry, value: Any) -> Sequence[Frame]:
+        if value < 1:
+            raise abort(SdoAbort.VALUE_TOO_LOW, "the set id of a commit is >= 1 (0 is the "
+                                                "power-on set)")
         return self.commit(int(value))

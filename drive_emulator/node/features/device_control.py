@@ -1,5 +1,6 @@
 """CiA 402 device control: the power drive state machine, controlword and statusword,
-modes of operation, the actual values and the monitors (following error, quick stop).
+modes of operation, the actual values and the monitors (following error, quick stop,
+runaway, software position limits), and the abort connection option code (0x6007).
 
 The state machine itself is the table of :mod:`drive_emulator.node.cia402`; this
 feature applies it to the controlword (0x6040), keeps the drive's loop open or closed
@@ -7,6 +8,16 @@ with the state, and writes the statusword (0x6041). Each mode of operation (0x60
 an :class:`~drive_emulator.node.features.modes.OperationMode` given to the constructor
 (profile position and cyclic synchronous position by default); a new mode is a new
 module with one such class.
+
+Fault reactions of the monitors:
+
+* a non-finite loop state (position, reference or command NaN / inf): FAULT, EMCY 0x6100
+  (internal software), the simulated plant reset to rest;
+* a runaway: |position| or |velocity| past what 0x6064 / 0x606C can show (INTEGER32
+  increments): FAULT, EMCY 0x8500 (position control), the plant reset;
+* the actual position outside the software position limits 0x607D while enabled: FAULT,
+  EMCY 0x8500 (the plant stays where it is);
+* the master lost (heartbeat consumer timeout, or NMT STOP) while enabled: 0x6007.
 """
 from __future__ import annotations
 
@@ -17,8 +28,8 @@ from drive_emulator.node import cia402
 from drive_emulator.node.features.base import Feature, Key, Stored, abort
 from drive_emulator.node.frame import Frame
 from protocol.od import (
-    FOLLOWING_ERROR_OFF, EmcyCode, Entry, ErrorRegister, Index, ModeOfOperation, SdoAbort,
-    State402, Statusword,
+    FOLLOWING_ERROR_OFF, EmcyCode, Entry, ErrorRegister, Index, ModeOfOperation, NmtState,
+    SdoAbort, State402, Statusword,
 )
 
 if TYPE_CHECKING:
@@ -31,6 +42,10 @@ S = State402
 _FAULT_RESET = 15
 _I32 = (-(1 << 31), (1 << 31) - 1)
 _I16 = (-(1 << 15), (1 << 15) - 1)
+#: 0x6007 abort connection option codes (CiA 402)
+ABORT_NONE, ABORT_FAULT, ABORT_DISABLE_VOLTAGE, ABORT_QUICK_STOP = 0, 1, 2, 3
+#: 0x607D sub-indices
+_LIMIT_MIN, _LIMIT_MAX = 1, 2
 
 
 def saturate(x: float, lo: int, hi: int) -> int:
@@ -68,6 +83,7 @@ class DeviceControl(Feature):
         node.add_write_callback(Index.CONTROLWORD, self._write_controlword)
         node.add_write_callback(Index.MODES_OF_OPERATION, self._write_mode)
         node.add_read_callback(Index.SUPPORTED_MODES, self._read_supported_modes)
+        node.add_write_callback(Index.SOFTWARE_POSITION_LIMIT, self._write_limit)
 
     # -------------------------------------------------------------- helpers
     @property
@@ -129,6 +145,28 @@ class DeviceControl(Feature):
         frame = self.node.emcy(code, register)
         self.set_state(S.FAULT)                          # transition 14: drive disabled
         return [frame]
+
+    def connection_lost(self, code: EmcyCode, always_report: bool) -> list[Frame]:
+        """The master is gone (``code``: heartbeat 0x8130, NMT STOP 0x8100): apply the
+        abort connection option code 0x6007 while enabled, with one EMCY of ``code``
+        (``always_report``: also when nothing else happens)."""
+        option = int(self.node.values[(Index.ABORT_CONNECTION, 0)])
+        if not self.enabled or option == ABORT_NONE:
+            return [self.node.emcy(code, ErrorRegister.COMMUNICATION)] if always_report \
+                else []
+        if option == ABORT_FAULT:
+            return self.fault(code, ErrorRegister.COMMUNICATION)
+        frame = self.node.emcy(code, ErrorRegister.COMMUNICATION)
+        if option == ABORT_DISABLE_VOLTAGE:
+            self.set_state(S.SWITCH_ON_DISABLED)         # transition 9 (12 from quick stop)
+        elif option == ABORT_QUICK_STOP and self.state is S.OPERATION_ENABLED:
+            self.set_state(S.QUICK_STOP_ACTIVE)          # transition 11
+        return [frame]
+
+    def nmt_changed(self, old: NmtState, new: NmtState) -> list[Frame]:
+        if new is NmtState.STOPPED and old is not NmtState.STOPPED:
+            return self.connection_lost(EmcyCode.COMMUNICATION, always_report=False)
+        return []
 
     def update_statusword(self) -> None:
         v = self.node.values
@@ -205,6 +243,16 @@ class DeviceControl(Feature):
         self.update_statusword()
         return []
 
+    def _write_limit(self, e: Entry, value: Any) -> list[Frame]:
+        v = self.node.values
+        lo, hi = v[(e.index, _LIMIT_MIN)], v[(e.index, _LIMIT_MAX)]
+        lo, hi = (int(value), hi) if e.subindex == _LIMIT_MIN else (lo, int(value))
+        if lo > hi:
+            raise abort(SdoAbort.INVALID_VALUE, f"software position limits: min (={lo}) "
+                                                f"must be <= max (={hi})")
+        v[(e.index, e.subindex)] = int(value)
+        return []
+
     def _read_supported_modes(self, e: Entry) -> int:
         """0x6502: bit (code - 1) for each mode this drive runs (CiA 402)."""
         bits = 0
@@ -223,14 +271,19 @@ class DeviceControl(Feature):
         inc = self.increments
         pos = float(result.position_actual)
         ref = float(result.reference)
+        cmd = float(result.command)
         dt = self.node.cycle_period
         vel = 0.0 if self._pos_prev is None or dt <= 0 else (pos - self._pos_prev) / dt
+        runaway = self._runaway(pos, ref, cmd, vel)
+        if runaway is not None:
+            out.extend(self.fault(runaway, ErrorRegister.DEVICE_PROFILE))
+            self.node.rebuild_drive(self.node.plant_overrides)    # the plant at rest
+            pos = ref = cmd = vel = 0.0
         self._pos_prev = pos
         fe = ref - pos
         v[(Index.POSITION_ACTUAL, 0)] = saturate(pos * inc, *_I32)
         v[(Index.POSITION_DEMAND, 0)] = saturate(ref * inc, *_I32)
-        v[(Index.TORQUE_DEMAND, 0)] = saturate(float(result.command) * 1e6
-                                               / v[(Index.RATED_TORQUE, 0)], *_I16)
+        v[(Index.TORQUE_DEMAND, 0)] = saturate(cmd * 1e6 / v[(Index.RATED_TORQUE, 0)], *_I16)
         v[(Index.VELOCITY_ACTUAL, 0)] = saturate(vel * inc, *_I32)
         v[(Index.FOLLOWING_ERROR_ACTUAL, 0)] = saturate(fe * inc, *_I32)
         v[(Index.FOLLOWING_ERROR_16, 0)] = saturate(fe * inc, *_I16)
@@ -245,6 +298,10 @@ class DeviceControl(Feature):
         else:
             self._fe_time = 0.0
             self._fe_flag = False
+        # software position limits (0x607D) while the loop is closed
+        if self.enabled and not v[(Index.SOFTWARE_POSITION_LIMIT, _LIMIT_MIN)] \
+                <= pos * inc <= v[(Index.SOFTWARE_POSITION_LIMIT, _LIMIT_MAX)]:
+            out.extend(self.fault(EmcyCode.POSITION_CONTROL, ErrorRegister.DEVICE_PROFILE))
         # quick stop completion (transition 12 for option codes 0-4)
         if self.state is S.QUICK_STOP_ACTIVE and self.node.drive.move_done \
                 and v[(Index.QUICK_STOP_OPTION, 0)] not in cia402.STAY_IN_QUICK_STOP:
@@ -253,3 +310,13 @@ class DeviceControl(Feature):
             m.after_cycle(pos * inc, dt)
         self.update_statusword()
         return out
+
+    def _runaway(self, pos: float, ref: float, cmd: float, vel: float) -> EmcyCode | None:
+        """Why the loop state cannot go on: non-finite (0x6100), or position / velocity
+        past what an INTEGER32 in increments shows (0x8500); None when it is sound."""
+        if not all(math.isfinite(x) for x in (pos, ref, cmd, vel)):
+            return EmcyCode.SOFTWARE_INTERNAL
+        inc = self.increments
+        if max(abs(pos), abs(ref), abs(vel)) * inc > _I32[1]:
+            return EmcyCode.POSITION_CONTROL
+        return None

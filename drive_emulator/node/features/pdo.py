@@ -2,9 +2,17 @@
 
 Transmission types 0-240 (synchronous: RPDOs apply at the next SYNC, TPDOs go out at
 every n-th SYNC, 0 on change) and 254/255 (event driven: RPDOs apply on reception, TPDOs
-on change with the inhibit time 0x18xx:3 and the event timer 0x18xx:5). Re-mapping per
-the CiA 301 procedure (invalidate, sub-index 0 = 0, entries, sub-index 0 = n, validate)
-takes effect live.
+on change with the inhibit time 0x18xx:3 and the event timer 0x18xx:5); TPDOs also 252
+(sampled at SYNC, sent on a remote request) and 253 (sent on a remote request). A TPDO
+whose COB-ID has bit 30 = 0 answers a remote request (RTR frame) on its CAN id with its
+current data. Re-mapping per the CiA 301 procedure (invalidate, sub-index 0 = 0, entries,
+sub-index 0 = n, validate) takes effect live.
+
+The CiA 301 rules of the parameters: a COB-ID uses an 11-bit CAN id outside the
+restricted set (0x06090030 otherwise, also for the 29-bit frame bit: extended frames
+are not supported) and changes its id only while the PDO is not valid; the mapping
+(sub-index 0 included) changes only while the PDO is not valid (0x08000022); the inhibit
+time and the SYNC start value likewise (0x06010000).
 """
 from __future__ import annotations
 
@@ -17,7 +25,7 @@ from drive_emulator.node.frame import Frame
 from protocol.errors import ConfigError, SdoAbortError
 from protocol.od import (
     CAN_ID_MASK, PDO_COUNT, CobId, EmcyCode, Entry, ErrorRegister, Index, NmtState,
-    PdoComm, SdoAbort, Statistic, decode_value, encode_value,
+    PdoComm, SdoAbort, Statistic, decode_value, encode_value, is_restricted_can_id,
 )
 
 if TYPE_CHECKING:
@@ -28,9 +36,13 @@ if TYPE_CHECKING:
 SYNC_MAX = 240
 #: Event-driven transmission types (manufacturer specific, device profile specific).
 EVENT_TYPES = (254, 255)
+#: TPDO transmission types sent on a remote request only: sampled at SYNC / on event.
+RTR_SYNC, RTR_EVENT = 252, 253
 _PDO_BITS = 64
 #: CAN-id bits 11-28 of a COB-ID (a 29-bit identifier)
 _EXTENDED_ID_BITS = (CobId.EXTENDED - 1) & ~CAN_ID_MASK
+#: communication parameters written only while the PDO is not valid
+_FIXED_WHILE_VALID = (PdoComm.INHIBIT_TIME, PdoComm.SYNC_START)
 
 
 @dataclass
@@ -40,6 +52,7 @@ class _TpdoState:
     syncs: int = 0
     armed: bool = False
     dirty: bool = True
+    sampled: bytes | None = None      # type 252: the data of the last SYNC
 
 
 def _pdos(base: Index) -> range:
@@ -172,6 +185,9 @@ class Pdo(Feature):
                 continue
             tt = self._com(Index.TPDO_COMMUNICATION, n, PdoComm.TRANSMISSION_TYPE)
             st = self._tpdo[n]
+            if tt == RTR_SYNC:
+                st.sampled = self._pack(n)
+                continue
             if tt > SYNC_MAX:
                 continue
             start = self._com(Index.TPDO_COMMUNICATION, n, PdoComm.SYNC_START)
@@ -191,6 +207,20 @@ class Pdo(Feature):
             self._sent(st, data, now)
             out.append(Frame(cob, data))
         return out
+
+    def on_remote_request(self, can_id: int, now: float) -> list[Frame]:
+        """An RTR frame: the TPDO on ``can_id`` that allows remote requests answers."""
+        for n in range(1, PDO_COUNT + 1):
+            cob = self._com(Index.TPDO_COMMUNICATION, n, PdoComm.COB_ID)
+            if self._tpdo_can_id(n) != can_id or cob & CobId.NO_RTR:
+                continue
+            st = self._tpdo[n]
+            tt = self._com(Index.TPDO_COMMUNICATION, n, PdoComm.TRANSMISSION_TYPE)
+            data = st.sampled if tt == RTR_SYNC and st.sampled is not None \
+                else self._pack(n)
+            self._sent(st, data, now)
+            return [Frame(can_id, data)]
+        return []
 
     def tick(self, now: float) -> list[Frame]:
         """The event-driven TPDOs (OPERATIONAL only)."""
@@ -243,7 +273,7 @@ class Pdo(Feature):
             com = idx - (Index.RPDO_MAPPING - Index.RPDO_COMMUNICATION)
             valid = not v[(com, PdoComm.COB_ID)] & CobId.INVALID
             if sub == 0:
-                if value and valid:
+                if valid:
                     raise abort(SdoAbort.DEVICE_STATE, "invalidate the PDO first")
                 bits = 0
                 for i in range(1, value + 1):
@@ -261,22 +291,31 @@ class Pdo(Feature):
                 self._check_map_entry(value, rpdo)
         elif sub == PdoComm.COB_ID:
             old = v[(idx, sub)]
-            if value & _EXTENDED_ID_BITS and not value & CobId.EXTENDED:
-                raise abort(SdoAbort.INVALID_VALUE, "only 11-bit CAN ids")
+            if value & (CobId.EXTENDED | _EXTENDED_ID_BITS):
+                raise abort(SdoAbort.INVALID_VALUE, "29-bit CAN ids (bit 29) are not "
+                                                    "supported: an 11-bit id only")
+            if not value & CobId.INVALID and is_restricted_can_id(value & CAN_ID_MASK):
+                raise abort(SdoAbort.INVALID_VALUE, f"CAN id 0x{value & CAN_ID_MASK:03X} is "
+                                                    "restricted (CiA 301)")
             if not old & CobId.INVALID and not value & CobId.INVALID and \
                     (old & CAN_ID_MASK) != (value & CAN_ID_MASK):
                 raise abort(SdoAbort.INVALID_VALUE, "invalidate the PDO to change its id")
         elif sub == PdoComm.TRANSMISSION_TYPE:
-            if SYNC_MAX < value < EVENT_TYPES[0]:
+            allowed = (RTR_SYNC, RTR_EVENT) if not rpdo else ()
+            if SYNC_MAX < value < EVENT_TYPES[0] and value not in allowed:
+                kinds = "0-240, 254, 255" if rpdo else "0-240, 252-255"
                 raise abort(SdoAbort.INVALID_VALUE,
-                            f"transmission type {value} not supported (0-240, 254, 255)")
+                            f"transmission type {value} not supported ({kinds})")
+        elif sub in _FIXED_WHILE_VALID and not v[(idx, PdoComm.COB_ID)] & CobId.INVALID:
+            raise abort(SdoAbort.UNSUPPORTED_ACCESS, f"sub-index {sub} is written only while "
+                                                     "the PDO is not valid")
         v[(idx, sub)] = value
         self._map_cache.clear()
         if idx in _pdos(Index.TPDO_COMMUNICATION) or idx in _pdos(Index.TPDO_MAPPING):
             n = (idx - Index.TPDO_COMMUNICATION) % (Index.TPDO_MAPPING
                                                     - Index.TPDO_COMMUNICATION) + 1
             st = self._tpdo[n]          # the timers keep running (t_last stays)
-            st.last, st.armed, st.syncs, st.dirty = None, False, 0, True
+            st.last, st.armed, st.syncs, st.dirty, st.sampled = None, False, 0, True, None
         return []
 
     def after_cycle(self, result: "CycleResult", now: float) -> list[Frame]:

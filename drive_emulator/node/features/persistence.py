@@ -3,6 +3,13 @@
 
 The body saved is the persistent entries of the dictionary plus what the features add
 (:meth:`~.base.Feature.save`: the plant overrides, the active controller set).
+
+A store that cannot be used -- unreadable, not the store format, a CRC mismatch, a body
+of the wrong shape, plant parameters that do not build the drive -- is never applied in
+part: the drive boots with its defaults AND says so: :attr:`Persistence.status` reads
+``corrupt: <why>; defaults used``, EMCY 0x6310 (loss of parameters) follows the boot-up
+frame, which also sets 0x1001 and enters 0x1003. The store file itself is moved aside by
+the store (:class:`~drive_emulator.node.store.FileStore`), never overwritten.
 """
 from __future__ import annotations
 
@@ -11,7 +18,9 @@ from typing import TYPE_CHECKING, Any, Mapping, Sequence
 from drive_emulator.node.features.base import Feature, abort
 from drive_emulator.node.frame import Frame
 from protocol.errors import ServotwinError
-from protocol.od import LOAD_SIGNATURE, SAVE_SIGNATURE, Entry, Index, SdoAbort
+from protocol.od import (
+    LOAD_SIGNATURE, SAVE_SIGNATURE, EmcyCode, Entry, Index, SdoAbort,
+)
 
 if TYPE_CHECKING:
     from drive_emulator.node.device import DriveNode
@@ -25,18 +34,40 @@ class Persistence(Feature):
 
     def __init__(self, node: "DriveNode") -> None:
         super().__init__(node)
+        #: what the last power-on / reset node found: none, loaded, corrupt: ...
+        self.status = "none"
+        self._report = False
         for index, write in ((Index.STORE_PARAMETERS, self._write_save),
                              (Index.RESTORE_DEFAULTS, self._write_load)):
             node.add_write_callback(index, write, subindex=1)
             node.add_read_callback(index, lambda e: _ON_COMMAND, subindex=1)
 
-    def load(self) -> Mapping[str, Any] | None:
+    def load(self, report: bool = True) -> Mapping[str, Any] | None:
         """The stored body, None without a store or for a corrupt one (defaults then,
-        never a half-applied store)."""
+        never a half-applied store). ``report``: a boot (power-on, reset node) whose
+        :attr:`status` and EMCY say what was found."""
         try:
-            return self.node.store.load()
-        except (ServotwinError, OSError):
+            body = self.node.store.load()
+        except (ServotwinError, OSError) as err:
+            if report:
+                self.refuse(str(err))
             return None
+        if report:
+            self.status = "none" if body is None else "loaded"
+            self._report = False
+        return body
+
+    def refuse(self, why: str) -> None:
+        """The store of this boot cannot be used: defaults, reported by EMCY 0x6310."""
+        self.status = f"corrupt: {why}; defaults used"
+        self._report = True
+
+    def boot_emcy(self) -> list[Frame]:
+        """EMCY 0x6310 once after a boot that refused the store."""
+        if not self._report:
+            return []
+        self._report = False
+        return [self.node.emcy(EmcyCode.PARAMETERS_LOST)]
 
     def snapshot(self) -> dict[str, Any]:
         """The body 0x1010 saves: persistent entries, plant overrides, active set."""

@@ -1,6 +1,11 @@
 """The simulated plant and the loop around it: 0x2000 (catalog name, variant, parameter
 names), 0x2001 (physical parameters of the SIMULATED plant), 0x2002 (the declared
-nominal model), 0x2010 (sample period, delay, structure, cycle ratio, scaling)."""
+nominal model), 0x2010 (sample period, delay, structure, cycle ratio, scaling).
+
+0x2001 holds as many entries as the plant has physical parameters (sub-index 0); the
+entries past them do not exist (0x06090011 on read and write). A value outside the
+parameter's physical range (:func:`protocol.catalog.physical_ranges`) is refused with
+0x06090031 / 0x06090032."""
 from __future__ import annotations
 
 from typing import TYPE_CHECKING, Any, Sequence
@@ -22,6 +27,7 @@ class Plant(Feature):
     def __init__(self, node: "DriveNode") -> None:
         super().__init__(node)
         node.add_read_callback(Index.PLANT_MODEL, self._read_model)
+        node.add_read_callback(Index.PLANT_PARAMETERS, self._read_parameter)
         node.add_write_callback(Index.PLANT_PARAMETERS, self._write_parameter)
 
     def drive_built(self) -> None:
@@ -53,14 +59,26 @@ class Plant(Feature):
     def _read_model(self, e: Entry) -> bytes:
         return codecs.encode_plant_model(self.node.drive.nominal_model)
 
-    def _write_parameter(self, e: Entry, value: Any) -> Sequence[Frame]:
+    def _in_use(self, e: Entry) -> None:
         limit = int(self.node.values[(Index.PLANT_PARAMETERS, 0)])
         if e.subindex > limit:
             raise abort(SdoAbort.NO_SUBINDEX, f"entry {e.subindex} > {limit} in use")
+
+    def _read_parameter(self, e: Entry) -> Any:
+        self._in_use(e)
+        return self.node.values[(e.index, e.subindex)]
+
+    def _write_parameter(self, e: Entry, value: Any) -> Sequence[Frame]:
+        self._in_use(e)
+        d = self.node.drive
+        name = d.plant_param_names[e.subindex - 1]
+        span = d.plant_param_ranges[e.subindex - 1]
+        if span is not None and not span[0] <= value <= span[1]:
+            raise abort(SdoAbort.VALUE_TOO_HIGH if value > span[1] else SdoAbort.VALUE_TOO_LOW,
+                        f"{name} (={value!r}) must be in [{span[0]:g}, {span[1]:g}]")
         state = self.node.control.state
         if state in cia402.ENABLED_STATES or state is State402.FAULT_REACTION_ACTIVE:
             raise abort(SdoAbort.DEVICE_STATE, "plant parameters are writable only when "
                                                "not operation enabled")
-        name = self.node.drive.plant_param_names[e.subindex - 1]
         self.node.rebuild_drive({**self.node.plant_overrides, name: float(value)})
         return []
