@@ -496,8 +496,9 @@ class Statistic(enum.IntEnum):
     FRAMES_DELAYED = 12     # frames held back to keep the bus within its bitrate
 
 
-class CobId(enum.IntFlag):
-    """Bits of a COB-ID entry (0x1005, 0x1014, 0x14xx:1, 0x18xx:1) above the CAN id."""
+class CobId(enum.IntEnum):
+    """Bits of a COB-ID entry (0x1005, 0x1014, 0x14xx:1, 0x18xx:1) above the CAN id
+    (an IntEnum, not an IntFlag: masks on the frame path stay plain int operations)."""
 
     INVALID = 0x80000000          # PDO: not valid; EMCY: not produced
     NO_RTR = 0x40000000           # PDO: no remote request; SYNC: this node generates SYNC

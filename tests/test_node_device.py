@@ -229,7 +229,7 @@ def test_runner_handles_a_burst_without_losing_frames(no_leaks):
         for _ in range(300):
             master.send(can.Message(arbitration_id=0x80, data=b"", is_extended_id=False))
         deadline = time.monotonic() + 20
-        while node.statistic(4) < 300 and time.monotonic() < deadline:
+        while node.statistic(1) < 300 and time.monotonic() < deadline:   # the last cycle ran
             time.sleep(0.01)
         assert node.statistic(4) == 300 and node.statistic(1) == 300
     finally:

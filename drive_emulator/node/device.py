@@ -145,6 +145,7 @@ class DriveNode:
         self.sdo: SdoServer
         self.started = False
         self._readers: dict[tuple[int, int | None], ReadHandler] = {}
+        self._reader_of: dict[Key, ReadHandler | None] = {}     # resolved per entry
         self._writers: dict[tuple[int, int | None], _Writer] = {}
         self._pending_out: list[Frame] = []
         # the features, in the order their hooks run
@@ -164,6 +165,11 @@ class DriveNode:
             self.statistics, self.nmt, self.sync, self.emergency, self.heartbeat, self.pdo,
             self.control, self.controller, self.recorder, self.excitation, self.plant,
             self.persistence)
+        # the features that implement each frequent hook (a cycle calls only those)
+        self._hooks = {name: tuple(f for f in self.features
+                                   if getattr(type(f), name) is not getattr(Feature, name))
+                       for name in ("before_cycle", "after_cycle", "mirror", "tick",
+                                    "next_deadline")}
         self._build_drive()          # fail early on a bad drive configuration
 
     # ========================================================== registration
@@ -180,6 +186,7 @@ class DriveNode:
         if key in self._readers:
             raise ValueError(f"0x{index:04X}:{subindex} has a read handler already")
         self._readers[key] = callback
+        self._reader_of.clear()
 
     def add_write_callback(self, index: int, callback: WriteHandler,
                            subindex: int | None = None, range_check: bool = True) -> None:
@@ -372,7 +379,7 @@ class DriveNode:
             return out
         out.extend(self.nmt.tick(now))
         out.extend(Frame(FunctionCode.SDO_TX + self.node_id, d) for d in self.sdo.poll(now))
-        for f in self.features:
+        for f in self._hooks["tick"]:
             if f is not self.nmt:
                 out.extend(f.tick(now))
         return self._outgoing(out)
@@ -380,7 +387,7 @@ class DriveNode:
     def next_deadline(self, now: float) -> float:
         """When :meth:`tick` next has work (for the runner's receive timeout)."""
         t = now + 0.05
-        for f in self.features:
+        for f in self._hooks["next_deadline"]:
             d = f.next_deadline(now)
             if d is not None:
                 t = min(t, d)
@@ -394,18 +401,18 @@ class DriveNode:
     # ================================================================= cycle
     def run_cycle(self, now: float) -> list[Frame]:
         """One communication cycle: set-points in, k servo samples, monitors."""
-        for f in self.features:
+        for f in self._hooks["before_cycle"]:
             f.before_cycle()
         res = self.drive.advance_cycle()
         out: list[Frame] = []
-        for f in self.features:
+        for f in self._hooks["after_cycle"]:
             out.extend(f.after_cycle(res, now))
         self.mirror()
         return self._outgoing(out)
 
     def mirror(self) -> None:
         """Copy the drive's own state (recorder, excitation) into the dictionary."""
-        for f in self.features:
+        for f in self._hooks["mirror"]:
             f.mirror()
 
     def snapshot(self) -> dict[str, Any]:
@@ -426,7 +433,13 @@ class DriveNode:
 
     # ============================================================ OD access
     def _reader(self, e: Entry) -> ReadHandler | None:
-        return self._readers.get((e.index, e.subindex)) or self._readers.get((e.index, None))
+        key = (e.index, e.subindex)
+        try:
+            return self._reader_of[key]
+        except KeyError:
+            r = self._readers.get(key) or self._readers.get((e.index, None))
+            self._reader_of[key] = r
+            return r
 
     def _writer(self, e: Entry) -> _Writer | None:
         return self._writers.get((e.index, e.subindex)) or self._writers.get((e.index, None))

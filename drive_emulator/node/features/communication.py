@@ -201,20 +201,21 @@ class HeartbeatConsumer(Feature):
     def __init__(self, node: "DriveNode") -> None:
         super().__init__(node)
         self._deadline: dict[int, float] = {}        # node id -> latest next heartbeat
+        self._periods: dict[int, float] = {}         # CAN id -> heartbeat time [s]
         node.add_write_callback(Index.HEARTBEAT_CONSUMER, self._write)
 
-    def _entries(self) -> dict[int, float]:
-        """Monitored node id -> heartbeat time [s]."""
+    def _refresh(self) -> None:
+        """The monitored heartbeat CAN ids and their times, from the entries."""
         v = self.node.values
-        out = {}
+        self._periods = {}
         for i in range(1, HEARTBEAT_CONSUMERS + 1):
             nid, ms = _consumer_entry(int(v[(Index.HEARTBEAT_CONSUMER, i)]))
             if nid and ms:
-                out[nid] = ms / 1000.0
-        return out
+                self._periods[FunctionCode.HEARTBEAT + nid] = ms / 1000.0
 
     def reset_communication(self, stored: Stored) -> None:
         self._deadline = {}
+        self._refresh()
 
     def _write(self, e: Entry, value: int) -> Sequence[Frame]:
         value = int(value)
@@ -229,29 +230,29 @@ class HeartbeatConsumer(Feature):
                 if i != e.subindex and other[0] == nid and other[1]:
                     raise abort(SdoAbort.INCOMPATIBLE, f"node {nid} is monitored by "
                                                        f"0x1016:{i} already")
+        old = _consumer_entry(int(self.node.values[(e.index, e.subindex)]))[0]
         self.node.values[(e.index, e.subindex)] = value
-        self._deadline.pop(nid, None)
+        for n in (old, nid):
+            self._deadline.pop(FunctionCode.HEARTBEAT + n, None)
+        self._refresh()
         return []
 
     def monitors(self, can_id: int) -> bool:
         """A heartbeat frame of a node an entry monitors."""
-        nid = can_id - FunctionCode.HEARTBEAT
-        return 1 <= nid <= 127 and nid in self._entries()
+        return can_id in self._periods
 
     def on_heartbeat(self, can_id: int, data: bytes, now: float) -> list[Frame]:
-        if len(data) != 1:
-            return []
-        nid = can_id - FunctionCode.HEARTBEAT
-        period = self._entries().get(nid)
-        if period is not None:
-            self._deadline[nid] = now + period
+        if len(data) == 1:
+            self._deadline[can_id] = now + self._periods[can_id]
         return []
 
     def tick(self, now: float) -> list[Frame]:
         out: list[Frame] = []
-        for nid, deadline in sorted(self._deadline.items()):
+        if not self._deadline:
+            return out
+        for cid, deadline in sorted(self._deadline.items()):
             if now > deadline:
-                del self._deadline[nid]
+                del self._deadline[cid]
                 out.extend(self.node.control.connection_lost(EmcyCode.HEARTBEAT,
                                                              always_report=True))
         return out

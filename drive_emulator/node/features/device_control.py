@@ -314,7 +314,8 @@ class DeviceControl(Feature):
     def _runaway(self, pos: float, ref: float, cmd: float, vel: float) -> EmcyCode | None:
         """Why the loop state cannot go on: non-finite (0x6100), or position / velocity
         past what an INTEGER32 in increments shows (0x8500); None when it is sound."""
-        if not all(math.isfinite(x) for x in (pos, ref, cmd, vel)):
+        if not (math.isfinite(pos) and math.isfinite(ref) and math.isfinite(cmd)
+                and math.isfinite(vel)):
             return EmcyCode.SOFTWARE_INTERNAL
         inc = self.increments
         if max(abs(pos), abs(ref), abs(vel)) * inc > _I32[1]:

@@ -43,6 +43,10 @@ _PDO_BITS = 64
 _EXTENDED_ID_BITS = (CobId.EXTENDED - 1) & ~CAN_ID_MASK
 #: communication parameters written only while the PDO is not valid
 _FIXED_WHILE_VALID = (PdoComm.INHIBIT_TIME, PdoComm.SYNC_START)
+# plain ints for the frame path
+_TPDO_COM, _TPDO_MAP = int(Index.TPDO_COMMUNICATION), int(Index.TPDO_MAPPING)
+_COB_ID, _TT = int(PdoComm.COB_ID), int(PdoComm.TRANSMISSION_TYPE)
+_INVALID = int(CobId.INVALID)
 
 
 @dataclass
@@ -166,8 +170,9 @@ class Pdo(Feature):
                         for e in self.mapping(Index.TPDO_MAPPING + n - 1))
 
     def _tpdo_can_id(self, n: int) -> int | None:
-        cob = self._com(Index.TPDO_COMMUNICATION, n, PdoComm.COB_ID)
-        if cob & CobId.INVALID or not self.node.values[(Index.TPDO_MAPPING + n - 1, 0)]:
+        v = self.node.values
+        cob = v[(_TPDO_COM + n - 1, _COB_ID)]
+        if cob & _INVALID or not v[(_TPDO_MAP + n - 1, 0)]:
             return None
         return cob & CAN_ID_MASK
 
@@ -183,7 +188,7 @@ class Pdo(Feature):
             cob = self._tpdo_can_id(n)
             if cob is None:
                 continue
-            tt = self._com(Index.TPDO_COMMUNICATION, n, PdoComm.TRANSMISSION_TYPE)
+            tt = self.node.values[(_TPDO_COM + n - 1, _TT)]
             st = self._tpdo[n]
             if tt == RTR_SYNC:
                 st.sampled = self._pack(n)
@@ -231,8 +236,7 @@ class Pdo(Feature):
             cob = self._tpdo_can_id(n)
             if cob is None:
                 continue
-            if self._com(Index.TPDO_COMMUNICATION, n, PdoComm.TRANSMISSION_TYPE) \
-                    < EVENT_TYPES[0]:
+            if self.node.values[(_TPDO_COM + n - 1, _TT)] < EVENT_TYPES[0]:
                 continue
             st = self._tpdo[n]
             inhibit = self._com(Index.TPDO_COMMUNICATION, n, PdoComm.INHIBIT_TIME) * 1e-4
