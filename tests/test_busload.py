@@ -10,8 +10,11 @@ from protocol.busload import (
     DEFAULT_BITRATE, Stream, bits_per_second, crc15, drive_streams, frame_bits,
     frame_bitstream, load, stuff_bits, worst_case_bits,
 )
+from protocol.bus import BusConfig
 from protocol.errors import ConfigError
 from protocol.od import OD, Index, PdoComm
+from test_node_support import (lens_params, make_node, no_leaks, open_bus,  # noqa: F401
+                               served, unique_channel)
 
 
 def _bits_of(data: bytes) -> list[int]:
@@ -120,3 +123,34 @@ def test_rates_follow_the_transmission_types():
     assert s["RPDO1"].rate == pytest.approx(500) and s["RPDO1"].dlc == 6
     with pytest.raises(ConfigError, match="bitrate"):
         load([Stream("SYNC", 0x80, 0, 1.0)], bitrate=0)
+
+
+def test_tuner_scan_adds_the_drives_up(no_leaks, capsys):  # noqa: F811
+    """Three default drives at 1 kHz on one 1 Mbit/s bus: 3 x 395 065 bit/s of frames
+    plus one SYNC stream of 55 000 bit/s = 124.0 %, which does not fit."""
+    from tuner.cli import main
+    from tuner.master.bus import close_network, open_network
+    from tuner.master.scan import bus_load, scan
+
+    ch = unique_channel()
+    nodes = [make_node(n, params=lens_params()) for n in (5, 6, 7)]
+    runner = served(open_bus(interface="virtual", channel=ch), nodes)
+    try:
+        net = open_network(BusConfig(interface="virtual", channel=ch))
+        try:
+            found = scan(net, listen_s=0.3)
+        finally:
+            close_network(net)
+        assert [(e.bus_bits, e.sync_bits, e.bitrate) for e in found] == \
+            [(395065, 55000, 1_000_000)] * 3
+        load = bus_load(found)
+        assert load is not None and load.bits_per_s == 3 * 395065 + 55000
+        assert load.load_pct == pytest.approx(124.02) and not load.fits
+        assert bus_load(found[:2]).fits                       # two fit (84.5 %)
+        assert main(["scan", "--listen", "0.3", "--interface", "virtual",
+                     "--channel", ch]) == 0
+        assert "1240195 bit/s of 1000000 (124.0 %" in capsys.readouterr().out
+    finally:
+        runner.stop()
+        runner.bus.shutdown()
+    assert runner.error is None

@@ -1,4 +1,5 @@
-"""``tuner scan``: list every drive on the bus (identity, plant, structure, active set)."""
+"""``tuner scan``: list every drive on the bus (identity, plant, structure, active set)
+and the bus load their configurations put on it together."""
 from __future__ import annotations
 
 import argparse
@@ -38,12 +39,18 @@ def human(r: dict[str, Any]) -> str:
         lines.append(f"  node {n['node_id']:3d}: {ident['device_name']} ({kind}), vendor "
                      f"0x{ident['vendor_id']:08X}, product 0x{ident['product_code']:08X}, "
                      f"serial {ident['serial']}{extra}")
+    load = r.get("bus_load")
+    if load:
+        verdict = "fits" if load["fits"] else "does NOT fit"
+        lines.append(f"bus load of {load['drives']} drive(s): {load['bits_per_s']} bit/s of "
+                     f"{load['bitrate']} ({load['load_pct']:.1f} %, worst-case stuffing, "
+                     f"SYNC once): {verdict}")
     return "\n".join(lines)
 
 
 def run(args: argparse.Namespace) -> int:
     from tuner.master.bus import close_network, open_network
-    from tuner.master.scan import scan
+    from tuner.master.scan import bus_load, scan
 
     cfg = bus_from_args(args)
     net = open_network(cfg)
@@ -51,7 +58,9 @@ def run(args: argparse.Namespace) -> int:
         entries = scan(net, listen_s=args.listen)
     finally:
         close_network(net)
+    load = bus_load(entries)
     emit({"bus": f"{cfg.interface} {cfg.channel}" + (f":{cfg.port}" if
                                                      cfg.interface == "udp_multicast" else ""),
-          "nodes": [asdict(e) for e in entries]}, args.json, human)
+          "nodes": [asdict(e) for e in entries],
+          "bus_load": asdict(load) if load is not None else None}, args.json, human)
     return 0

@@ -2,7 +2,9 @@
 
 Active search (an SDO read of 0x1000 to every node id 1..127, canopen's ``NodeScanner``)
 plus whatever heartbeats, SDO responses, PDOs and EMCY frames arrive meanwhile; then
-each responder is read by SDO (identity, plant, loop structure, active set).
+each responder is read by SDO (identity, plant, loop structure, active set, and the bus
+load its configuration declares in 0x2400:8-10). :func:`bus_load` adds the drives up:
+their own frames plus the SYNC once.
 """
 from __future__ import annotations
 
@@ -12,7 +14,7 @@ from dataclasses import dataclass
 import canopen
 
 from protocol.errors import ConfigError, ServotwinError
-from protocol.od import DEVICE_TYPE
+from protocol.od import DEVICE_TYPE, Index, Statistic
 from tuner.commissioning.records import Identity
 from tuner.master.client import DriveClient
 
@@ -32,6 +34,9 @@ class ScanEntry:
         Simulated plant and controller structure (servotwin drives; else "").
     set_id, crc32, n_params : int
         Active controller set.
+    bus_bits, sync_bits, bitrate : int or None
+        0x2400:8-10: bit/s of the drive's configured frames and of its SYNC, and the
+        bitrate they are computed for (None: the drive does not declare them).
     error : str
         What could not be read.
     """
@@ -44,7 +49,47 @@ class ScanEntry:
     set_id: int = 0
     crc32: int = 0
     n_params: int = 0
+    bus_bits: int | None = None
+    sync_bits: int | None = None
+    bitrate: int | None = None
     error: str = ""
+
+
+@dataclass(frozen=True)
+class BusLoad:
+    """The load the drives' configurations put on their bus together.
+
+    Attributes
+    ----------
+    drives : int
+        Drives that declare their load.
+    bits_per_s : int
+        Their frames plus one SYNC stream (the largest of theirs) [bit/s].
+    bitrate : int
+        The bus bitrate the drives declare (the lowest, if they differ) [bit/s].
+    load_pct : float
+        ``bits_per_s / bitrate`` [%].
+    fits : bool
+        The load is within the bitrate.
+    """
+
+    drives: int
+    bits_per_s: int
+    bitrate: int
+    load_pct: float
+    fits: bool
+
+
+def bus_load(entries: tuple[ScanEntry, ...]) -> BusLoad | None:
+    """Add up the declared loads of ``entries`` (pure); None when no drive declares one."""
+    known = [e for e in entries if e.bus_bits is not None and e.sync_bits is not None
+             and e.bitrate]
+    if not known:
+        return None
+    bits = sum(int(e.bus_bits or 0) for e in known) + max(int(e.sync_bits or 0) for e in known)
+    bitrate = min(int(e.bitrate or 0) for e in known)
+    pct = 100.0 * bits / bitrate
+    return BusLoad(len(known), bits, bitrate, round(pct, 2), bits <= bitrate)
 
 
 def scan(network: canopen.Network, listen_s: float = 0.5, limit: int = 127,
@@ -83,8 +128,14 @@ def _describe(cl: DriveClient) -> ScanEntry:
         return ScanEntry(nid, ident, False)
     try:
         sid, crc, n = cl.read(0x2103, 1), cl.read(0x2103, 2), cl.read(0x2103, 3)
-        return ScanEntry(nid, ident, True, plant=cl.plant_name(),
-                         structure=str(cl.read(0x2010, 8)), set_id=sid, crc32=crc,
-                         n_params=n)
+        plant, structure = cl.plant_name(), str(cl.read(0x2010, 8))
     except ServotwinError as err:
         return ScanEntry(nid, ident, True, error=str(err))
+    try:
+        load = [int(cl.read(Index.STATISTICS, s)) for s in
+                (Statistic.BUS_BITS, Statistic.SYNC_BITS, Statistic.BITRATE)]
+    except ServotwinError:
+        load = [None, None, None]                # a drive that does not declare its load
+    return ScanEntry(nid, ident, True, plant=plant, structure=structure, set_id=sid,
+                     crc32=crc, n_params=n, bus_bits=load[0], sync_bits=load[1],
+                     bitrate=load[2])
