@@ -18,7 +18,6 @@ import argparse
 import json
 import os
 import struct
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -27,10 +26,10 @@ import can
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-from drive_emulator.node.runner import tune_udp_socket  # noqa: E402
+from drive_emulator.node.runner import open_bus  # noqa: E402
+from protocol.bus import BusConfig  # noqa: E402
 from protocol.busload import worst_case_bits  # noqa: E402
-
-EXE = Path(sys.executable).with_name("drive-emulator")
+from protocol.launcher import EmulatorProcess  # noqa: E402
 
 
 def _group(k: int) -> tuple[str, int]:
@@ -51,15 +50,14 @@ def _sdo_u32(bus: can.BusABC, node: int, index: int, sub: int) -> int:
 def run(n_drives: int, enforce: bool, seconds: float, bitrate: int, k: int) -> dict:
     group, port = _group(k)
     ids = list(range(5, 5 + n_drives))
-    args = [str(EXE)] + [a for i in ids for a in ("--node", str(i))] + [
+    cfg = BusConfig("udp_multicast", group, port)
+    args = [a for i in ids for a in ("--node", str(i))] + [
         "--interface", "udp_multicast", "--channel", group, "--port", str(port),
         "--bitrate", str(bitrate)] + (["--enforce-bitrate"] if enforce else [])
-    proc = subprocess.Popen(args, stdout=subprocess.PIPE, text=True)
-    bus = can.Bus(interface="udp_multicast", channel=group, port=port, fd=False)
-    tune_udp_socket(bus)
+    emu = EmulatorProcess(args, bus_config=cfg, ready_timeout=60.0).start()
+    bus = open_bus(cfg)
     try:
-        assert proc.stdout is not None
-        ready = json.loads(proc.stdout.readline())
+        ready = emu.ready
         declared = [_sdo_u32(bus, i, 0x2400, 8) for i in ids]
         sync_bits = _sdo_u32(bus, ids[0], 0x2400, 9)
         bus.send(can.Message(arbitration_id=0, data=b"\x01\x00", is_extended_id=False))
@@ -91,8 +89,7 @@ def run(n_drives: int, enforce: bool, seconds: float, bitrate: int, k: int) -> d
                 "ready_bus_load_pct": [nd["bus_load"] for nd in ready["nodes"]]}
     finally:
         bus.shutdown()
-        proc.terminate()
-        proc.wait(5)
+        emu.stop()
 
 
 def main(argv: list[str] | None = None) -> int:

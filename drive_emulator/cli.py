@@ -461,9 +461,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     old = {s: signal.signal(s, _stop) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         runner.start()
-        for n, s in zip(nodes, cfg.nodes):
+        for n, spec in zip(nodes, cfg.nodes):
             if n.store_status.startswith("corrupt"):
-                print(f"drive-emulator: node {n.node_id}: store {s.store!r} "
+                print(f"drive-emulator: node {n.node_id}: store {spec.store!r} "
                       f"{n.store_status}", file=sys.stderr, flush=True)
         print(json.dumps({"event": "ready", "interface": cfg.bus.interface,
                           "channel": cfg.bus.channel, "port": cfg.bus.port,

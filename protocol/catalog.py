@@ -305,10 +305,11 @@ _REGISTRY: dict[str, tuple[Callable[[str, dict[str, Any]], PlantModel], tuple[st
 }
 
 
-#: The parameter record of each catalog plant (its physical ranges in ``RANGES``).
-_PARAMS: dict[str, type] = {"lens": LensParams, "arm-onemass": OneMassParams,
-                            "sec23": OneMassParams, "arm": TwoMassParams,
-                            "arm-exact": TwoMassParams, "paddle": PaddleParams}
+#: The physical ranges of each catalog plant (the ``RANGES`` of its parameter record).
+_RANGES: dict[str, Mapping[str, tuple[float, float]]] = {
+    "lens": LensParams.RANGES, "arm-onemass": OneMassParams.RANGES,
+    "sec23": OneMassParams.RANGES, "arm": TwoMassParams.RANGES,
+    "arm-exact": TwoMassParams.RANGES, "paddle": PaddleParams.RANGES}
 
 
 def names() -> tuple[str, ...]:
@@ -326,9 +327,9 @@ def physical_ranges(name: str) -> Mapping[str, tuple[float, float]]:
     UnknownNameError
         Unknown plant.
     """
-    if name not in _PARAMS:
+    if name not in _RANGES:
         raise UnknownNameError(f"unknown plant {name!r}; allowed: {list(_REGISTRY)}")
-    return dict(_PARAMS[name].RANGES)
+    return dict(_RANGES[name])
 
 
 def variants(name: str) -> tuple[str, ...]:

@@ -10,7 +10,7 @@ from drive_emulator.node.runner import BitrateGate, NodeRunner
 from protocol.busload import worst_case_bits
 from protocol.errors import ConfigError
 from protocol.od import Statistic
-from test_node_support import lens_params, make_node, no_leaks, open_bus, unique_channel  # noqa: F401,E501
+from support import lens_params, make_node, open_bus, unique_channel
 
 
 def _drain(gate: BitrateGate, now: float) -> list[Frame]:
@@ -66,7 +66,8 @@ def test_bits_over_any_window_stay_within_bitrate_plus_horizon():
         assert bits <= (window + horizon) * rate + worst_case_bits(8)
 
 
-def test_runner_spaces_the_tpdos_of_several_drives(no_leaks):  # noqa: F811
+@pytest.mark.bus
+def test_runner_spaces_the_tpdos_of_several_drives(no_leaks):
     """Four drives in one process, three TPDOs each: one SYNC puts 12 frames of up to
     135 bits on the bus; at 100 kbit/s they take 16 ms, in CAN-id order."""
     ch = unique_channel()

@@ -13,8 +13,7 @@ from protocol.busload import (
 from protocol.bus import BusConfig
 from protocol.errors import ConfigError
 from protocol.od import OD, Index, PdoComm
-from test_node_support import (lens_params, make_node, no_leaks, open_bus,  # noqa: F401
-                               served, unique_channel)
+from support import (lens_params, make_node, open_bus, served, unique_channel)
 
 
 def _bits_of(data: bytes) -> list[int]:
@@ -125,7 +124,8 @@ def test_rates_follow_the_transmission_types():
         load([Stream("SYNC", 0x80, 0, 1.0)], bitrate=0)
 
 
-def test_tuner_scan_adds_the_drives_up(no_leaks, capsys):  # noqa: F811
+@pytest.mark.bus
+def test_tuner_scan_adds_the_drives_up(no_leaks, capsys):
     """Three default drives at 1 kHz on one 1 Mbit/s bus: 3 x 395 065 bit/s of frames
     plus one SYNC stream of 55 000 bit/s = 124.0 %, which does not fit."""
     from tuner.cli import main

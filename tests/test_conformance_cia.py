@@ -28,8 +28,7 @@ from protocol.od import (
     OD, EmcyCode, Index, NmtState, SdoAbort, State402, Statistic, generate_eds,
     is_restricted_can_id,
 )
-from test_node_support import (lens_params, make_node, no_leaks, open_bus,  # noqa: F401
-                               served, unique_channel)
+from support import (lens_params, make_node, open_bus, served, unique_channel)
 
 N = 5
 EDS = str(Path(__file__).resolve().parents[1] / "protocol" / "servotwin.eds")
@@ -237,7 +236,8 @@ class TestRemoteTransmissionRequest:
         assert node.handle(Frame(0x185, b"", rtr=True), 0.001) == []
         assert node.handle(Frame(0x186, b"", rtr=True), 0.001) == []      # not its id
 
-    def test_remote_request_through_canopen(self, no_leaks):  # noqa: F811
+    @pytest.mark.bus
+    def test_remote_request_through_canopen(self, no_leaks):
         ch = unique_channel()
         node = boot()
         nbus = open_bus(interface="virtual", channel=ch)
@@ -436,6 +436,7 @@ class TestCorruptStore:
         assert node.values[(Index.FOLLOWING_ERROR_WINDOW, 0)] == 4321
         assert make_node(N, store=MemoryStore()).store_status == "none"
 
+    @pytest.mark.bus
     def test_the_process_says_so(self, tmp_path, servotwin_udp_drives):
         """drive-emulator: one line on stderr, the status in the ready JSON."""
         path = tmp_path / "s.json"
@@ -638,7 +639,8 @@ class TestHeartbeatConsumer:
         assert node.state402 is State402.SWITCH_ON_DISABLED
         assert node.values[(Index.ERROR_FIELD, 0)] == 0
 
-    def test_the_drive_notices_a_master_that_dies(self, no_leaks):  # noqa: F811
+    @pytest.mark.bus
+    def test_the_drive_notices_a_master_that_dies(self, no_leaks):
         """A canopen master that configures 0x1016 and produces its heartbeat, enables
         the drive, then goes silent: the drive faults (0x6007 = 1) with EMCY 0x8130."""
         ch = unique_channel()

@@ -131,6 +131,7 @@ def _describe(cl: DriveClient) -> ScanEntry:
         plant, structure = cl.plant_name(), str(cl.read(0x2010, 8))
     except ServotwinError as err:
         return ScanEntry(nid, ident, True, error=str(err))
+    load: list[int | None]
     try:
         load = [int(cl.read(Index.STATISTICS, s)) for s in
                 (Statistic.BUS_BITS, Statistic.SYNC_BITS, Statistic.BITRATE)]
