@@ -74,7 +74,7 @@ def test_pid_continuous_and_digital(capsys):
 def test_pid_cancel_on_arm_with_plot(capsys, tmp_path):
     png = tmp_path / "arm.png"
     r = run_json(capsys, "design", "pid", "--digital", "--cancel-on", "arm-exact",
-                 "--plot", str(png))
+                 "--pole", "-200", "--plot", str(png))
     assert r["oscillating_pole"] == pytest.approx([-2.49, 98.60], abs=0.005)
     rv = r["residual_vibration"]
     assert rv["pzc"] < rv["multiple"] / 3
@@ -118,7 +118,7 @@ BAD = [
     (["design", "pid", "--ts", "0.001"], "add --digital"),
     (["design", "pid", "--zeros", "-1,1", "--cancel-on", "arm"], "give one of them"),
     (["design", "pid", "--cancel-on", "nope"], "unknown plant 'nope'"),
-    (["design", "lpp", "--radius", "0.5"], "applies to --stability-bound"),
+    (["design", "lpp", "--tau", "0.006", "--radius", "0.9"], "give one of them"),
 ]
 
 

@@ -84,6 +84,94 @@ def parse_pair(name: str, text: str | None) -> complex | None:
     return complex(vals[0], vals[1] if len(vals) == 2 else 0.0)
 
 
+_CONSTRAINT_FLAGS = (("min_gm_db", "--min-gm", "min_gm"), ("min_pm_deg", "--min-pm", "min_pm"),
+                     ("max_ms", "--max-ms", "max_ms"),
+                     ("min_delay_margin", "--min-delay-margin", "min_delay_margin"))
+
+
+def add_constraint_arguments(p: argparse.ArgumentParser) -> None:
+    """``--min-gm``, ``--min-pm``, ``--max-ms``, ``--min-delay-margin``: the margins the
+    automatic choice must meet (and every design is checked against)."""
+    from tuner.design.constrained import DEFAULT_CONSTRAINTS as D
+
+    g = p.add_argument_group("margin constraints (the automatic choice is the fastest "
+                             "design meeting them, stable over the model uncertainty)")
+    g.add_argument("--min-gm", type=float, default=D.min_gm_db, metavar="DB",
+                   help=f"minimum gain margin [dB] (default {D.min_gm_db:g})")
+    g.add_argument("--min-pm", type=float, default=D.min_pm_deg, metavar="DEG",
+                   help=f"minimum phase margin [deg] (default {D.min_pm_deg:g})")
+    g.add_argument("--max-ms", type=float, default=D.max_ms, metavar="MS",
+                   help=f"maximum peak sensitivity max|1/(1+L)| (default {D.max_ms:g})")
+    g.add_argument("--min-delay-margin", type=float, default=D.min_delay_margin,
+                   metavar="SAMPLES",
+                   help=f"minimum delay margin [samples] (default {D.min_delay_margin:g})")
+
+
+def constraints_from_args(args: argparse.Namespace) -> Any:
+    """The :class:`tuner.design.constrained.MarginConstraints` of the flags.
+
+    Raises
+    ------
+    ConfigError
+        A flag out of its range (the message names the flag).
+    """
+    from tuner.design.constrained import MarginConstraints
+
+    kw = {field: getattr(args, attr) for field, _, attr in _CONSTRAINT_FLAGS}
+    try:
+        return MarginConstraints(**kw)
+    except ConfigError as err:
+        msg = str(err)
+        for field, flag, _ in _CONSTRAINT_FLAGS:
+            msg = msg.replace(field, flag)
+        raise ConfigError(msg) from err
+
+
+def check_tau_arg(tau: float | None) -> float | None:
+    """``--tau``: None or a finite value > 0 (one line naming it otherwise)."""
+    if tau is None:
+        return None
+    if not math.isfinite(tau) or tau <= 0:
+        raise ConfigError(f"--tau (={tau!r}) must be a finite equivalent time constant "
+                          "> 0 s")
+    return tau
+
+
+def robustness_lines(r: dict[str, Any]) -> list[str]:
+    """Human lines for the ``margins``, ``constraints``/``violations``, ``automatic``
+    and ``warnings`` entries of a design result."""
+    from tuner.design.robustness import format_margins
+
+    lines = []
+    m = r.get("margins")
+    if isinstance(m, dict) and "ms" in m:
+        unit = m.get("noise_gain_unit", "/").split("/", 1)
+        lines.append(f"  margins: {format_margins(m, *unit)}")
+    if "violations" in r:
+        lines.append("  meets " + r["constraints_text"] if not r["violations"] else
+                     "  misses the constraints: " + "; ".join(r["violations"]))
+    a = r.get("automatic")
+    if a:
+        lines.append(f"  automatic choice: the fastest design meeting the constraints and "
+                     f"stable over the uncertainty set ({a['evaluations']} candidates; "
+                     f"worst member {a['worst_case']})")
+    for w in r.get("warnings", []):
+        lines.append(f"  WARNING: {w}")
+    return lines
+
+
+def robustness_entries(model: PlantModel, rob: Any, constraints: Any,
+                       warnings: Any) -> dict[str, Any]:
+    """The JSON entries every design result carries: ``margins`` (the full robustness
+    figures), ``constraints``, ``violations`` and ``warnings``."""
+    viol = list(constraints.violations(rob)) + list(warnings)
+    m = rob.as_dict()
+    m["noise_gain_unit"] = f"{model.input_unit}/{model.output_units[0]}"
+    return {"margins": m, "constraints": constraints.as_dict(),
+            "constraints_text": constraints.describe(), "violations": viol,
+            "warnings": list(warnings)}
+
+
 def plant_info(model: PlantModel) -> dict[str, Any]:
     return {"name": model.name, "variant": model.variant, "Ts": model.Ts,
             "delay_samples": model.delay_samples}
@@ -114,10 +202,11 @@ def design_params(result: dict[str, Any], structure: str, method: str, model: Pl
     result's margins, the time it was made.
     """
     from protocol.paramset import ParamSet, Structure
+    from protocol.schemas import jsonable
     from tuner.commands._common import utc_now
 
     st = Structure.from_name(structure)
     values = names if names is not None else {n: result[n] for n in st.param_names}
     return ParamSet.from_mapping(st, values, {
         "method": method, "plant": plant_info(model), "tau": tau,
-        "margins": result.get("margins"), "created": utc_now()}).to_dict()
+        "margins": jsonable(result.get("margins")), "created": utc_now()}).to_dict()

@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from protocol.catalog import get_model
-from protocol.errors import ConfigError
+from protocol.errors import ConfigError, DesignError
 from protocol.plant import PlantModel
 from tuner.commands._common import emit
 from tuner.commands.design_common import design_params
@@ -27,8 +27,11 @@ def register(subparsers: Any, group: str) -> None:
     p.add_argument("--variant", default="P2", help="catalog variant (default P2)")
     p.add_argument("--plant-file", type=Path, help="plant model JSON instead of --plant")
     p.add_argument("--method", choices=("descriptor", "conventional"), default="descriptor")
-    p.add_argument("--b-lead", type=float, default=20.0,
-                   help="b_{n-1} of the initial PFC of Eq. 45 (default 20)")
+    p.add_argument("--b-lead", type=float, default=None,
+                   help="b_{n-1} of the initial PFC of Eq. 45 (default 20; the "
+                        "conventional method keeps it fixed)")
+    p.add_argument("--min-fit", type=float, default=None, metavar="PERCENT",
+                   help="refuse a PFC whose fitting rate is below this [%%] (default 80)")
     p.add_argument("--iterations", type=int, default=200,
                    help="maximum Step-4 iterations (default 200)")
     p.add_argument("--shortcut", action="store_true",
@@ -73,12 +76,14 @@ def _human(d: dict[str, Any]) -> str:
             f"{d['aspr']['max_zero_real']:.4g}, max Re PFC pole "
             f"{d['aspr']['max_pole_real']:.4g})\n"
             f"  y_p settles at {d['offset_ratio']:.4f} y_m (Gp(0)/Ga(0)); SAC ref_scale "
-            f"{d['sac']['ref_scale']:.4f}")
+            f"{d['sac']['ref_scale']:.4f}\n"
+            "  margins: not applicable (the SAC law adapts its gains; the ASPR "
+            "certificate makes every output-feedback gain stabilising)")
 
 
 def run(args: argparse.Namespace) -> int:
-    from tuner.design.pfc import PAPER_FREQS_HZ, PFCDesigner, paper_desired_model, \
-        paper_initial_pfc
+    from tuner.design.pfc import (DEFAULT_MIN_FIT_PERCENT, PAPER_FREQS_HZ, PFCDesigner,
+                                  fit_failure, paper_desired_model, paper_initial_pfc)
 
     if args.plant_file is not None:
         try:
@@ -90,12 +95,19 @@ def run(args: argparse.Namespace) -> int:
         model = get_model(args.plant, args.variant)
     gp = model.tf(0)
     gr = paper_desired_model()
-    gf0 = paper_initial_pfc(args.b_lead)
+    gf0 = paper_initial_pfc(20.0 if args.b_lead is None else args.b_lead)
     designer = PFCDesigner(args.method, max_iterations=args.iterations,
                            shortcut=args.shortcut)
     res = designer.design(gp[0], gp[1], gr[0], gr[1], gf0[0], gf0[1], d=gf0[1],
                           freqs_hz=PAPER_FREQS_HZ)
+    failure = fit_failure(res, DEFAULT_MIN_FIT_PERCENT if args.min_fit is None
+                          else args.min_fit, lead_given=args.b_lead is not None)
+    if failure is not None:
+        raise DesignError(failure)
     out = result_dict(res)
+    # the SAC law is adaptive: no fixed loop gain, so no gain/phase/modulus margins; the
+    # ASPR certificate is what makes every output-feedback gain stabilising
+    out["margins"] = None
     from tuner.design.sac_design import offset_ref_scale, sac_parameter_set
 
     scale = offset_ref_scale(gp[0], gp[1], res.num, res.den) if args.compensate_offset else 1.0

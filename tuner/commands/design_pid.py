@@ -19,12 +19,16 @@ import numpy as np
 from protocol.catalog import get_model
 from protocol.errors import ConfigError
 from tuner.commands._common import emit
-from tuner.commands.design_common import (add_plant_arguments, allow_negative_lists,
+from tuner.commands.design_common import (add_constraint_arguments, add_plant_arguments,
+                                          allow_negative_lists, constraints_from_args,
                                           design_params, fmt_c, fmt_list, load_plant,
-                                          parse_pair, plant_info)
+                                          parse_pair, plant_info, robustness_entries,
+                                          robustness_lines)
 
 #: the move of the plots and the residual-vibration figure: 0.5 rad, 5 rad/s, 100 rad/s^2
 MOVE = (0.5, 5.0, 100.0)
+#: the paper's design pole, the default of the continuous direct method [rad/s]
+PAPER_POLE = -200.0
 
 
 def register(subparsers: Any, group: str) -> None:
@@ -34,8 +38,10 @@ def register(subparsers: Any, group: str) -> None:
                                           "or digital LPP (Urakawa sec. 2, 4)")
     add_plant_arguments(p, "arm-onemass")
     allow_negative_lists(p)
-    p.add_argument("--pole", type=float, default=-200.0,
-                   help="triple closed-loop pole [rad/s] (default -200)")
+    p.add_argument("--pole", type=float, default=None,
+                   help="triple closed-loop pole [rad/s] (default: -200 for the continuous "
+                        "direct method; with --digital the automatic, margin-constrained "
+                        "choice on the loop's plant)")
     p.add_argument("--zeros", default=None, metavar="RE,IM",
                    help="reference zeros RE +/- j IM [rad/s] (default: double zero on the "
                         "pole); write --zeros=-2.76,101.18 or --zeros -2.76,101.18")
@@ -48,6 +54,7 @@ def register(subparsers: Any, group: str) -> None:
     p.add_argument("--cancel-on", default=None, metavar="PLANT[:VARIANT]",
                    help="cancel the least damped closed-loop pair of the loop on this "
                         "catalog plant (e.g. arm, arm-exact)")
+    add_constraint_arguments(p)
     p.set_defaults(func=run)
 
 
@@ -75,20 +82,35 @@ def _other_plant(spec: str) -> Any:
     return get_model(name, variant or None)
 
 
-def compute(model: Any, pole: float, zeros: complex | None, digital: bool,
-            Ts: float | None, delay: int | None, cancel_on: str | None
-            ) -> tuple[dict[str, Any], dict[str, Any]]:
-    """Pure: (JSON result, data for the plot)."""
+def compute(model: Any, pole: float | None, zeros: complex | None, digital: bool,
+            Ts: float | None, delay: int | None, cancel_on: str | None,
+            constraints: Any = None) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Pure: (JSON result, data for the plot). ``pole`` None: -200 rad/s for the
+    continuous design, the automatic margin-constrained choice for the digital one."""
     from tuner.design import analysis as an
+    from tuner.design.constrained import DEFAULT_CONSTRAINTS, choose_pid_pole, pid_warnings
     from tuner.design.direct import pid_triple_pole, with_zeros
     from tuner.design.discrete import zoh
     from tuner.design.lpp import design_digital_pid
+    from tuner.design.robustness import continuous_pid_robustness, loop_robustness
 
-    if not isinstance(pole, float) or not math.isfinite(pole) or pole == 0.0:
+    if pole is not None and (not isinstance(pole, float) or not math.isfinite(pole)
+                             or pole == 0.0):
         raise ConfigError(f"--pole (={pole!r}) must be a finite non-zero number [rad/s]")
+    c = constraints or DEFAULT_CONSTRAINTS
     other = _other_plant(cancel_on) if cancel_on else None
+    how: dict[str, Any] = {"rule": "pole"}
+    if pole is None and digital:
+        dm = zoh(model, Ts, delay)
+        timing = {"Ts": dm.Ts, "delay_samples": dm.delay}
+        ch = choose_pid_pole((other or model).with_timing(**timing), c,
+                             design_model=model.with_timing(**timing))
+        pole = ch.value
+        how = {"rule": "margins", "automatic": ch.as_dict()}
+    elif pole is None:
+        pole = PAPER_POLE
     out: dict[str, Any] = {"plant": plant_info(model), "digital": digital,
-                           "pole": -abs(pole)}
+                           "pole": -abs(pole), **how}
     if digital:
         dp = design_digital_pid(model, pole, Ts, delay, zeros)
         base = dp
@@ -110,8 +132,7 @@ def compute(model: Any, pole: float, zeros: complex | None, digital: bool,
         out.update({"Kp": dp.Kp, "Ki": dp.Ki, "Kd": dp.Kd, "alpha": alpha, "beta": beta,
                     "zeros": dp.zeros, "zeros_s": np.log(dp.zeros.astype(complex)) / T})
         plant_m = zoh(other or model, T, dp.delay)
-        out["margins"] = _margins(an.margins(plant_m, an.pid_controller(
-            *gains, alpha, beta, T)))
+        rob = loop_robustness(plant_m, an.pid_controller(*gains, alpha, beta, T))
         multiple = (base.alpha, base.beta)
     else:
         Gp, T0 = onemass_params(model)
@@ -132,16 +153,12 @@ def compute(model: Any, pole: float, zeros: complex | None, digital: bool,
                     "beta": beta, "zeros": d.zeros, "closed_loop_poles": d.poles})
         multiple = (base_d.alpha, base_d.beta)
         T = None
+        rob = continuous_pid_robustness(other or model, *gains)
+    out.update(robustness_entries(other or model, rob, c, pid_warnings(*gains)))
     if osc is not None:
         out["oscillating_pole"] = osc
     return out, {"gains": gains, "multiple": multiple, "pzc": (alpha, beta), "Ts": T,
                  "plant": other or model, "delay": out.get("delay_samples")}
-
-
-def _margins(m: Any) -> dict[str, float]:
-    return {"gain_margin_db": m.gain_margin_db, "phase_margin_deg": m.phase_margin_deg,
-            "gain_crossover_hz": m.gain_crossover_hz,
-            "phase_crossover_hz": m.phase_crossover_hz}
 
 
 def move_responses(data: dict[str, Any]) -> dict[str, Any]:
@@ -188,16 +205,13 @@ def human(r: dict[str, Any]) -> str:
     if r["digital"]:
         lines.append(f"  zeros (z) {fmt_list(r['zeros'])} = s {fmt_list(r['zeros_s'], 2)}")
         lines.append(f"  determined poles {fmt_list(r['determined_poles'])}")
-        m = r["margins"]
-        lines.append(f"  margins: gain {m['gain_margin_db']:.2f} dB, phase "
-                     f"{m['phase_margin_deg']:.1f} deg")
     else:
         lines.append(f"  reference zeros {fmt_list(r['zeros'], 2)} rad/s")
     if "residual_vibration" in r:
         rv = r["residual_vibration"]
         lines.append(f"  residual vibration after the move: multiple zeros "
                      f"{rv['multiple']:.3g} rad, PZC {rv['pzc']:.3g} rad")
-    return "\n".join(lines)
+    return "\n".join(lines + robustness_lines(r))
 
 
 def plot(path: Any, resp: dict[str, Any], title: str) -> Any:
@@ -221,9 +235,10 @@ def run(args: argparse.Namespace) -> int:
     if args.zeros is not None and args.cancel_on is not None:
         raise ConfigError(f"--zeros (={args.zeros!r}) and --cancel-on (={args.cancel_on!r}) "
                           "both choose the reference zeros; give one of them")
+    constraints = constraints_from_args(args)
     model = load_plant(args)
     r, data = compute(model, args.pole, parse_pair("--zeros", args.zeros), args.digital,
-                      args.ts, args.delay, args.cancel_on)
+                      args.ts, args.delay, args.cancel_on, constraints)
     # the continuous design's gains run on the drive's digital PID (its Ts, sec. 4.2)
     r["params"] = design_params(r, "pid", "pid-digital" if args.digital else "pid-direct",
                                 model)

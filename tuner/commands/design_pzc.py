@@ -13,11 +13,12 @@ from typing import Any
 import numpy as np
 
 from tuner.commands._common import emit
-from tuner.commands.design_common import (add_plant_arguments, allow_negative_lists,
-                                          design_params, fmt_list, load_plant,
-                                          metrics_dict, parse_gamma, parse_pair)
+from tuner.commands.design_common import (add_constraint_arguments, add_plant_arguments,
+                                          allow_negative_lists, check_tau_arg,
+                                          constraints_from_args, design_params, fmt_list,
+                                          load_plant, metrics_dict, parse_gamma, parse_pair)
+from tuner.commands.design_lpp import choose_design, design_entries
 from tuner.commands.design_lpp import human as lpp_human
-from tuner.commands.design_lpp import lens_dict
 
 
 def register(subparsers: Any, group: str) -> None:
@@ -27,45 +28,44 @@ def register(subparsers: Any, group: str) -> None:
                                           "feedforward (Urakawa Eqs. 15-17)")
     add_plant_arguments(p, "lens")
     allow_negative_lists(p)
-    p.add_argument("--tau", type=float, default=0.006,
-                   help="CDM equivalent time constant [s] (default 0.006)")
+    p.add_argument("--tau", type=float, default=None,
+                   help="CDM equivalent time constant [s] (default: the automatic, "
+                        "margin-constrained choice)")
     p.add_argument("--gamma", default=None, help="CDM stability indices (default 2.5,2,2)")
     p.add_argument("--zeros", default=None, metavar="RE,IM",
                    help="z-plane zero pair RE +/- j IM (default: cancel the oscillatory "
                         "assigned pair)")
     p.add_argument("--duration", type=float, default=0.05,
                    help="step response length [s] (default 0.05)")
+    add_constraint_arguments(p)
     p.set_defaults(func=run)
 
 
-def compute(model: Any, tau: float, gamma: tuple[float, ...], zeros: complex | None,
-            duration: float) -> tuple[dict[str, Any], dict[str, Any]]:
-    """Pure: (JSON result, responses for plotting)."""
+def compute(model: Any, tau: float | None, gamma: tuple[float, ...], zeros: complex | None,
+            duration: float, constraints: Any = None
+            ) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Pure: (JSON result, responses for plotting); ``tau`` None: the automatic,
+    margin-constrained choice."""
     from protocol.errors import ConfigError
-    from tuner.design.analysis import (lens_controller, margins, simulate_lens_loop,
-                                       step_metrics)
-    from tuner.design.discrete import zoh
-    from tuner.design.lpp import design_lens
+    from tuner.design.analysis import simulate_lens_loop, step_metrics
+    from tuner.design.constrained import DEFAULT_CONSTRAINTS
     from tuner.design.pzc import digital_pzc, reference_zeros
 
     if not np.isfinite(duration) or not 0 < duration <= 100.0:
         raise ConfigError(f"--duration (={duration!r}) must be in (0, 100] s")
-    d = design_lens(model, tau, gamma)
+    c = constraints or DEFAULT_CONSTRAINTS
+    d, how = choose_design(model, tau, gamma, None, c)
     z = digital_pzc(d, zeros)
     no_ff = simulate_lens_loop(model, d.Kpz, d.az, d.bz, d.cz, duration=duration)
     ff = simulate_lens_loop(model, d.Kpz, d.az, d.bz, d.cz, z.dz, z.ez, duration=duration)
-    mg = margins(zoh(model), lens_controller(d.Kpz, d.az, d.bz, d.cz))
     out = {"plant": {"name": model.name, "variant": model.variant, "Ts": model.Ts,
                      "delay_samples": model.delay_samples}}
-    out.update(lens_dict(d))
+    out.update(how)
+    out.update(design_entries(model, d, c))
     out.update({"dz": z.dz, "ez": z.ez, "dz_scaled": z.dz_scaled, "ez_scaled": z.ez_scaled,
                 "zeros": z.zeros, "zeros_without_ff": reference_zeros(d.bz, d.cz),
                 "step_without_ff": metrics_dict(step_metrics(no_ff.t, no_ff.y[0], 1.0)),
-                "step_with_ff": metrics_dict(step_metrics(ff.t, ff.y[0], 1.0)),
-                "margins": {"gain_margin_db": mg.gain_margin_db,
-                            "phase_margin_deg": mg.phase_margin_deg,
-                            "gain_crossover_hz": mg.gain_crossover_hz,
-                            "phase_crossover_hz": mg.phase_crossover_hz}})
+                "step_with_ff": metrics_dict(step_metrics(ff.t, ff.y[0], 1.0))})
     return out, {"t": no_ff.t, "r": no_ff.r, "without_ff": no_ff.y[0], "with_ff": ff.y[0]}
 
 
@@ -80,9 +80,7 @@ def human(r: dict[str, Any]) -> str:
         f"  step without FF: overshoot {a['overshoot_pct']:.2f} %, settling (2 %) "
         f"{a['settling_time'] * 1e3:.2f} ms, rise {a['rise_time'] * 1e3:.2f} ms",
         f"  step with FF:    overshoot {b['overshoot_pct']:.3f} %, settling (2 %) "
-        f"{b['settling_time'] * 1e3:.2f} ms, rise {b['rise_time'] * 1e3:.2f} ms",
-        f"  margins: gain {r['margins']['gain_margin_db']:.2f} dB, phase "
-        f"{r['margins']['phase_margin_deg']:.1f} deg"])
+        f"{b['settling_time'] * 1e3:.2f} ms, rise {b['rise_time'] * 1e3:.2f} ms"])
 
 
 def plot(path: Any, resp: dict[str, Any], title: str) -> Any:
@@ -95,13 +93,15 @@ def plot(path: Any, resp: dict[str, Any], title: str) -> Any:
 
 
 def run(args: argparse.Namespace) -> int:
+    tau = check_tau_arg(args.tau)
+    constraints = constraints_from_args(args)
     model = load_plant(args)
-    r, resp = compute(model, args.tau, parse_gamma(args.gamma),
-                      parse_pair("--zeros", args.zeros), args.duration)
-    r["params"] = design_params(r, "lpp", "pzc", model, args.tau)
+    r, resp = compute(model, tau, parse_gamma(args.gamma),
+                      parse_pair("--zeros", args.zeros), args.duration, constraints)
+    r["params"] = design_params(r, "lpp", "pzc", model, r["tau"])
     if args.plot is not None:
-        r["plot"] = str(plot(args.plot, resp, f"Reference step, tau = {args.tau * 1e3:g} ms "
-                                              "(Fig. 9)"))
+        r["plot"] = str(plot(args.plot, resp, f"Reference step, tau = {r['tau'] * 1e3:.4g} "
+                                              "ms (Fig. 9)"))
     emit(r, args.json, human)
     return 0
 

@@ -10,9 +10,10 @@ import argparse
 from typing import Any
 
 from tuner.commands._common import emit
-from tuner.commands.design_common import design_params
-from tuner.commands.design_common import (add_plant_arguments, fmt_list, load_plant,
-                                          metrics_dict, parse_gamma)
+from tuner.commands.design_common import (add_constraint_arguments, add_plant_arguments,
+                                          check_tau_arg, constraints_from_args,
+                                          design_params, fmt_list, load_plant, metrics_dict,
+                                          parse_gamma, robustness_entries, robustness_lines)
 
 
 def register(subparsers: Any, group: str) -> None:
@@ -26,15 +27,19 @@ def register(subparsers: Any, group: str) -> None:
     p.add_argument("--gamma", default=None, help="CDM stability indices (default 2.5,2,2)")
     p.add_argument("--duration", type=float, default=0.05,
                    help="step response length [s] (default 0.05)")
+    add_constraint_arguments(p)
     p.set_defaults(func=run)
 
 
-def compute(model: Any, tau: float, gamma: tuple[float, ...], duration: float
-            ) -> tuple[dict[str, Any], dict[str, Any]]:
-    """Pure: (JSON result, responses for plotting)."""
-    from tuner.design.analysis import simulate_lens_loop, step_metrics
-    from tuner.design.lpp import design_lens
+def compute(model: Any, tau: float, gamma: tuple[float, ...], duration: float,
+            constraints: Any = None) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Pure: (JSON result, responses for plotting); the margins are the Tustin loop's."""
+    from tuner.design.analysis import lens_controller, simulate_lens_loop, step_metrics
+    from tuner.design.constrained import DEFAULT_CONSTRAINTS
+    from tuner.design.discrete import zoh
+    from tuner.design.lpp import design_lens, lens_warnings
     from tuner.design.pzc import digital_pzc
+    from tuner.design.robustness import loop_robustness
     from tuner.design.tustin import design_tustin
 
     t = design_tustin(model, tau, gamma)
@@ -52,6 +57,9 @@ def compute(model: Any, tau: float, gamma: tuple[float, ...], duration: float
            "tau": t.tau,
            "step_tustin_with_ff": metrics_dict(step_metrics(rt.t, rt.y[0], 1.0)),
            "step_lpp_with_ff": metrics_dict(step_metrics(rl.t, rl.y[0], 1.0))}
+    rob = loop_robustness(zoh(model), lens_controller(t.Kpz, t.az, t.bz, t.cz))
+    out.update(robustness_entries(model, rob, constraints or DEFAULT_CONSTRAINTS,
+                                  lens_warnings(t.Kpz, t.az)))
     return out, {"t": rt.t, "r": rt.r, "tustin": rt.y[0], "lpp": rl.y[0]}
 
 
@@ -69,13 +77,15 @@ def human(r: dict[str, Any]) -> str:
         f"  (LPP would put them at {fmt_list(r['assigned_poles'])}; FF zeros "
         f"{fmt_list(r['z_zeros'])})",
         f"  step with FF: Tustin overshoot {a['overshoot_pct']:.3f} %, LPP "
-        f"{b['overshoot_pct']:.3f} %"])
+        f"{b['overshoot_pct']:.3f} %"] + robustness_lines(r))
 
 
 def run(args: argparse.Namespace) -> int:
+    tau = check_tau_arg(args.tau)
+    constraints = constraints_from_args(args)
     model = load_plant(args)
-    r, resp = compute(model, args.tau, parse_gamma(args.gamma), args.duration)
-    r["params"] = design_params(r, "lpp", "tustin", model, args.tau)
+    r, resp = compute(model, tau, parse_gamma(args.gamma), args.duration, constraints)
+    r["params"] = design_params(r, "lpp", "tustin", model, r["tau"])
     if args.plot is not None:
         from tuner.report.design_plots import plot_responses
 

@@ -104,44 +104,79 @@ def _observer_form(ctrl: DiscreteController) -> tuple[np.ndarray, ...]:
     return Ac, Bc, Cc, np.array([nr[0], ny[0]])
 
 
-def loop_matrix(plant: DiscretePlant, ctrl: DiscreteController
-                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Closed-loop state matrix of plant + delay line + controller.
+@dataclass(frozen=True)
+class LoopSystem:
+    """The sampled loop of the module docstring as one discrete state space.
 
-    Returns ``(A_cl, B_r, C_y)``: state [x, delay line (newest first), controller],
-    reference input, plant outputs.
+    x[k+1] = A x[k] + B w[k],  z[k] = C x[k] + D w[k]  with the state
+    [plant x, delay line (newest first), controller], the inputs w = [r, n, d]
+    (reference, feedback noise added to the measured y, load disturbance at the plant
+    input) and the outputs z = [plant outputs..., u_c] (u_c: controller output, before
+    the delay line).
     """
+
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    D: np.ndarray
+    n_outputs: int
+
+    @property
+    def poles(self) -> np.ndarray:
+        return np.linalg.eigvals(self.A)
+
+
+def loop_system(plant: DiscretePlant, ctrl: DiscreteController) -> LoopSystem:
+    """The closed loop of plant + delay line + controller, block by block (see
+    :class:`LoopSystem`)."""
     Ad, Bd, C = plant.Ad, plant.Bd, plant.C
     n, nd = Ad.shape[0], plant.delay
     Ac, Bc, Cc, Dc = _observer_form(ctrl)
     m = Ac.shape[0]
     N = n + nd + m
-    A = np.zeros((N, N))
-    Br = np.zeros((N, 1))
+    p = C.shape[0]
     c1 = C[:1]
-    # controller output u_c = Cc xc + Dc_r r + Dc_y y,  y = c1 x
-    Ux = Dc[1] * c1                                      # u_c dependence on x
-    Uc = Cc                                              # on xc
-    Ur = Dc[0]
     ix, ic = slice(0, n), slice(n + nd, N)
+    # controller output u_c = Cc xc + Dc_r r + Dc_y (c1 x + noise)
+    Ux = np.zeros((1, N))
+    Ux[0, ix] = Dc[1] * c1[0]
+    Ux[0, ic] = Cc[0]
+    Uw = np.array([[Dc[0], Dc[1], 0.0]])
+    A = np.zeros((N, N))
+    B = np.zeros((N, 3))
+    A[ix, ix] = Ad
+    B[ix, 2] = Bd[:, 0]                                  # load disturbance
     if nd:
-        A[ix, n + nd - 1:n + nd] = Bd                    # u_p = oldest in line
-        A[n, ix] = Ux                                    # newest <- u_c
-        A[n, ic] = Uc
-        Br[n, 0] = Ur
+        A[ix, n + nd - 1] = Bd[:, 0]                     # u_p = oldest in the line
+        A[n] = Ux[0]                                     # newest <- u_c
+        B[n] = Uw[0]
         for i in range(1, nd):
             A[n + i, n + i - 1] = 1.0
-        A[ix, ix] = Ad
     else:
-        A[ix, ix] = Ad + Bd @ Ux
-        A[ix, ic] = Bd @ Uc
-        Br[ix, 0] = Bd[:, 0] * Ur
-    A[ic, ix] = np.outer(Bc[:, 1], c1)
-    A[ic, ic] = Ac
-    Br[ic, 0] = Bc[:, 0]
-    Cy = np.zeros((C.shape[0], N))
-    Cy[:, ix] = C
-    return A, Br, Cy
+        A += np.outer(np.r_[Bd[:, 0], np.zeros(m)], Ux[0])
+        B[ix] += np.outer(Bd[:, 0], Uw[0])
+    A[ic, ix] += np.outer(Bc[:, 1], c1[0])
+    A[ic, ic] += Ac
+    B[ic, 0] += Bc[:, 0]
+    B[ic, 1] += Bc[:, 1]
+    Cz = np.zeros((p + 1, N))
+    Cz[:p, ix] = C
+    Cz[p] = Ux[0]
+    Dz = np.zeros((p + 1, 3))
+    Dz[p] = Uw[0]
+    return LoopSystem(A=A, B=B, C=Cz, D=Dz, n_outputs=p)
+
+
+def loop_matrix(plant: DiscretePlant, ctrl: DiscreteController
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Closed-loop state matrix of plant + delay line + controller.
+
+    Returns ``(A_cl, B_r, C_y)``: state [x, delay line (newest first), controller],
+    reference input, plant outputs (the reference column and output rows of
+    :func:`loop_system`).
+    """
+    ls = loop_system(plant, ctrl)
+    return ls.A, ls.B[:, :1], ls.C[:ls.n_outputs]
 
 
 def closed_loop_poles(plant: DiscretePlant, ctrl: DiscreteController) -> np.ndarray:
@@ -393,44 +428,26 @@ class Margins:
 
 def open_loop_response(plant: DiscretePlant, ctrl: DiscreteController, f: np.ndarray
                        ) -> np.ndarray:
-    """L(e^{j 2 pi f T}) evaluated factor by factor (no combined polynomial)."""
-    z = np.exp(2j * np.pi * np.asarray(f, dtype=float) * plant.Ts)
-    return (np.polyval(ctrl.num_y, z) / np.polyval(ctrl.den, z)
-            * np.polyval(plant.num, z) / np.polyval(plant.den, z) * z ** (-plant.delay))
+    """L(e^{j 2 pi f T}) = C_y(z) P(z) z^-delay evaluated block by block (no combined
+    polynomial; :func:`tuner.design.robustness.open_loop_frequency_response`)."""
+    from tuner.design.robustness import open_loop_frequency_response
+
+    return open_loop_frequency_response(plant, ctrl, f)
 
 
-def margins(plant: DiscretePlant, ctrl: DiscreteController, n_grid: int = 20000
+def margins(plant: DiscretePlant, ctrl: DiscreteController, n_grid: int | None = None
             ) -> Margins:
-    """Gain and phase margins on a dense log grid up to Nyquist, interpolated.
+    """Gain and phase margins (the two classical figures of
+    :func:`tuner.design.robustness.loop_robustness`, which has them all).
 
     With several crossovers, the margin closest to zero (most critical) is reported.
     """
-    fn = 0.5 / plant.Ts
-    f = np.geomspace(fn * 1e-6, fn * (1 - 1e-9), n_grid)
-    L = open_loop_response(plant, ctrl, f)
-    mag = np.abs(L)
-    ph = np.unwrap(np.angle(L))
-    # gain crossovers
-    lm = np.log(mag)
-    pm, fpm = math.inf, math.nan
-    for i in np.nonzero(np.sign(lm[:-1]) != np.sign(lm[1:]))[0]:
-        w = lm[i] / (lm[i] - lm[i + 1])
-        phi = ph[i] + w * (ph[i + 1] - ph[i])
-        marg = (math.degrees(phi) + 180.0 + 180.0) % 360.0 - 180.0
-        if abs(marg) < abs(pm) or math.isinf(pm):
-            pm, fpm = marg, float(f[i] + w * (f[i + 1] - f[i]))
-    gm, fgm = math.inf, math.nan
-    shifted = (ph + math.pi) / (2 * math.pi)             # integer at -180 + k 360
-    k = np.floor(shifted)
-    for i in np.nonzero(k[:-1] != k[1:])[0]:
-        level = max(k[i], k[i + 1])
-        w = (level - shifted[i]) / (shifted[i + 1] - shifted[i])
-        m = math.exp(lm[i] + w * (lm[i + 1] - lm[i]))
-        g = -20.0 * math.log10(m)
-        if abs(g) < abs(gm) or math.isinf(gm):
-            gm, fgm = g, float(f[i] + w * (f[i + 1] - f[i]))
-    return Margins(gain_margin_db=gm, phase_margin_deg=pm, phase_crossover_hz=fgm,
-                   gain_crossover_hz=fpm)
+    from tuner.design.robustness import N_GRID, loop_robustness
+
+    r = loop_robustness(plant, ctrl, n_grid or N_GRID)
+    return Margins(gain_margin_db=r.gain_margin_db, phase_margin_deg=r.phase_margin_deg,
+                   phase_crossover_hz=r.phase_crossover_hz,
+                   gain_crossover_hz=r.gain_crossover_hz)
 
 
 # ----------------------------------------------------------------------------- lens / arm

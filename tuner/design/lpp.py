@@ -27,10 +27,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from functools import lru_cache
-from typing import Sequence
+from functools import cached_property, lru_cache
+from typing import Any, Sequence
 
 import numpy as np
+from scipy import optimize
 
 from protocol.errors import ConfigError, DesignError
 from protocol.plant import PlantModel
@@ -66,6 +67,24 @@ def _check_degree(name: str, v: int) -> int:
     if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not 0 <= v <= 50:
         raise ConfigError(f"{name} (={v!r}) must be an integer polynomial degree in [0, 50]")
     return int(v)
+
+
+@lru_cache(maxsize=16)
+def _pascal(n: int) -> np.ndarray:
+    """Row k: ascending coefficients of (z - 1)^k, k = 0 .. n-1."""
+    C = np.zeros((n, n))
+    for k in range(n):
+        for j in range(k + 1):
+            C[k, j] = math.comb(k, j) * (-1.0) ** (k - j)
+    C.setflags(write=False)
+    return C
+
+
+def _from_v(c_asc: np.ndarray, sigma: float) -> np.ndarray:
+    """c((z - 1) / sigma) as a polynomial in z (descending), from the ascending
+    coefficients of c(v)."""
+    k = np.arange(c_asc.size)
+    return ((c_asc * sigma ** -k) @ _pascal(c_asc.size))[::-1]
 
 
 def _roots_monic(c_desc: np.ndarray) -> np.ndarray:
@@ -336,28 +355,238 @@ class LensStructure:
         z = np.exp(s * self.plant.Ts)
         return s, z, real_poly(z)
 
+    @cached_property
+    def _taylor(self) -> tuple[np.ndarray, np.ndarray]:
+        """Ascending coefficients of d(1 + w) and n(1 + w) (the fixed part about z = 1)."""
+        shift = np.poly1d([1.0, 1.0])
+        d = np.asarray(np.poly1d(self.lpp.fixed_den)(shift).coeffs, dtype=float)[::-1]
+        n = np.asarray(np.poly1d(self.lpp.fixed_num)(shift).coeffs, dtype=float)[::-1]
+        return d, n
+
+    @cached_property
+    def _v_layout(self) -> tuple[Any, ...]:
+        """Where the rows v^i d~, v^j n~ and -v^k P~ of the v-domain Eq. 14 sit."""
+        lp = self.lpp
+        td, tn = self._taylor
+        rows: list[int] = []
+        cols: list[int] = []
+        for i in range(lp.n_alpha + 1):
+            rows += [i] * td.size
+            cols += list(range(i, i + td.size))
+        for j in range(lp.n_beta + 1):
+            rows += [lp.n_alpha + 1 + j] * tn.size
+            cols += list(range(j, j + tn.size))
+        r0 = lp.n_alpha + lp.n_beta + 2
+        for k in range(lp.n_q):
+            rows += [r0 + k] * (lp.n_p + 1)
+            cols += list(range(k, k + lp.n_p + 1))
+        return (td, tn, np.array(rows), np.array(cols), lp.n_alpha + 1, lp.n_beta + 1,
+                lp.n_gamma + 1)
+
+    def _solve(self, tau: float, params: bool = True, sign: bool = True
+               ) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
+        """Eq. 11 solved in the scaled variable v = (z - 1) / sigma, sigma = Ts / tau.
+
+        The z-domain system of Eq. 14 has every root (assigned, plant, integrator)
+        clustered near z = 1 once tau is many samples long, and its condition number
+        grows past 1e12 for a fourth-order plant; in v the assigned roots are
+        (z_k - 1)/sigma = s_k tau = O(1) whatever tau (the delta operator of fast
+        sampling). Same unknowns, same solution, mapped back to z exactly:
+        alpha(z) = alpha~((z-1)/sigma), beta likewise, q_i = 1 + sigma v_i.
+
+        Returns (alpha, beta) descending in z up to a common factor (empty unless
+        ``params``), the sign of the system's determinant (it changes where the solution
+        passes through infinity; 0 unless ``sign``), and the determined poles (z-plane).
+        """
+        lp = self.lpp
+        T = self.plant.Ts
+        sig = T / tau
+        if sig < 1e-12:
+            raise DesignError(f"tau (={tau!r}) is beyond {T * 1e12:g} s, 1e12 sample "
+                              "periods: the assigned poles are within 1e-12 of z = 1 and the "
+                              "design loses every digit")
+        x = self.unit_poles * sig
+        rho = 2.0 * np.exp(0.5 * x) * np.sinh(0.5 * x) / sig     # expm1(s T) / sigma
+        Pv = real_poly(rho)[::-1]                                # ascending, monic
+        td, tn, rows, cols, n_d, n_n, N = self._v_layout
+        pw = sig ** np.arange(max(td.size, tn.size))
+        a, b = n_d * td.size, n_d * td.size + n_n * tn.size
+        vals = np.empty(rows.size)
+        vals[:a].reshape(n_d, td.size)[:] = td * pw[:td.size]
+        vals[a:b].reshape(n_n, tn.size)[:] = tn * pw[:tn.size]
+        if lp.n_q:
+            vals[b:].reshape(lp.n_q, Pv.size)[:] = -Pv
+        E = np.zeros((N, N))
+        E[rows, cols] = vals
+        na, nb, nq, npp = lp.n_alpha, lp.n_beta, lp.n_q, lp.n_p
+        r0 = na + nb + 2
+        psi = np.zeros(N)
+        psi[nq:nq + npp + 1] = Pv
+        scale = np.max(np.abs(E), axis=1)
+        scale[scale == 0.0] = 1.0
+        Es = E / scale[:, None]
+        det_sign = float(np.linalg.slogdet(Es)[0]) if sign else 0.0
+        try:
+            phi = np.linalg.solve(Es.T, psi)
+        except np.linalg.LinAlgError as err:
+            raise DesignError(f"the LPP system is singular at tau = {tau:g} s (an "
+                              "assigned pole meets a root shared by d(z) and n(z))") from err
+        theta = phi / scale
+        if not np.all(np.isfinite(theta)):
+            raise DesignError(f"the LPP solution is not finite at tau = {tau:g} s")
+        empty = np.zeros(0)
+        alpha = _from_v(theta[:na + 1], sig) if params else empty
+        beta = _from_v(theta[na + 1:r0], sig) if params else empty
+        if nq:
+            qv = _roots_monic(np.concatenate(([1.0], theta[r0:][::-1])))
+            q = 1.0 + sig * qv
+        else:
+            q = np.zeros(0, dtype=complex)
+        return alpha, beta, det_sign, q
+
+    def radii_and_signs(self, taus: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`radius_and_sign` for many taus at once (one batched solve; inf and 0
+        where the system is singular)."""
+        lp = self.lpp
+        taus = np.asarray(taus, dtype=float)
+        M = taus.size
+        sig = self.plant.Ts / taus
+        x = np.outer(sig, self.unit_poles)
+        rho = 2.0 * np.exp(0.5 * x) * np.sinh(0.5 * x) / sig[:, None]
+        P = np.ones((M, 1), dtype=complex)                     # descending, monic
+        for k in range(rho.shape[1]):
+            P = np.concatenate((P, np.zeros((M, 1))), axis=1) - \
+                np.concatenate((np.zeros((M, 1)), P * rho[:, k:k + 1]), axis=1)
+        Pv = P.real[:, ::-1]
+        td, tn, rows, cols, n_d, n_n, N = self._v_layout
+        pw = sig[:, None] ** np.arange(max(td.size, tn.size))[None, :]
+        vals = np.concatenate((np.tile(td * pw[:, :td.size], (1, n_d)),
+                               np.tile(tn * pw[:, :tn.size], (1, n_n)),
+                               np.tile(-Pv, (1, lp.n_q))), axis=1)
+        E = np.zeros((M, N, N))
+        E[:, rows, cols] = vals
+        psi = np.zeros((M, N))
+        psi[:, lp.n_q:lp.n_q + lp.n_p + 1] = Pv
+        scale = np.max(np.abs(E), axis=2)
+        scale[scale == 0.0] = 1.0
+        Es = E / scale[:, :, None]
+        sign = np.linalg.slogdet(Es)[0]
+        ok = sign != 0
+        rad = np.full(M, np.inf)
+        if lp.n_q == 0:
+            rad[ok] = 0.0
+            return rad, sign
+        if np.any(ok):
+            theta = np.linalg.solve(np.transpose(Es[ok], (0, 2, 1)), psi[ok][..., None])[..., 0]
+            theta = theta / scale[ok]
+            r0 = lp.n_alpha + lp.n_beta + 2
+            q = theta[:, r0:][:, ::-1]                          # descending, after the 1
+            nq = lp.n_q
+            comp = np.zeros((q.shape[0], nq, nq))
+            comp[:, 0, :] = -q
+            if nq > 1:
+                comp[:, np.arange(1, nq), np.arange(nq - 1)] = 1.0
+            with np.errstate(invalid="ignore", over="ignore"):
+                v = np.linalg.eigvals(comp) if np.all(np.isfinite(comp)) else \
+                    np.full((q.shape[0], nq), np.inf)
+                r = np.max(np.abs(1.0 + sig[ok][:, None] * v), axis=1)
+            rad[ok] = np.where(np.isfinite(r), r, np.inf)
+        return rad, sign
+
     def determined_radius(self, tau: float) -> float:
-        """max |q_i| of the determined poles at ``tau`` (hot path of the bound search)."""
-        _, _, P_p = self.assigned(tau)
-        theta = self.lpp.solve_theta(P_p)
-        return float(np.max(np.abs(_roots_monic(self.lpp.determined(theta)))))
+        """max |q_i| of the determined poles at ``tau`` (hot path of the interval search;
+        0 when the structure has no determined poles)."""
+        if self.lpp.n_q == 0:
+            return 0.0
+        q = self._solve(tau, params=False, sign=False)[3]
+        return float(np.max(np.abs(q)))
+
+    def radius_and_sign(self, tau: float) -> tuple[float, float]:
+        """(max |q_i|, sign of the LPP determinant) at ``tau``. The LPP solution is a
+        rational function of tau whose poles are the zeros of that determinant: where
+        it changes sign, the solution (and a determined pole) passes through infinity,
+        a spike that a grid can step over."""
+        _, _, sign, q = self._solve(tau, params=False)
+        return (float(np.max(np.abs(q))) if q.size else 0.0), sign
+
+    @property
+    def n_determined(self) -> int:
+        return self.lpp.n_q
+
+    @property
+    def tau_min(self) -> float:
+        """The smallest meaningful tau [s]: below it the fastest CDM pole has an imaginary
+        part beyond the Nyquist frequency (|Im s| T > pi), its z = exp(s T) image aliases
+        and the assigned polynomial no longer is the CDM target."""
+        w = float(np.max(np.abs(self.unit_poles.imag))) if self.unit_poles.size else 1.0
+        return self.plant.Ts * max(w, 1.0) / math.pi
+
+    def tau_range(self) -> tuple[float, float]:
+        """The tau range the interval search examines [s]: from :attr:`tau_min` to
+        max(1e4 tau_min, 100 / w_min), w_min the slowest non-zero pole or zero of the
+        plant (a closed loop 100 times slower than the plant's slowest mode)."""
+        return self._tau_range
+
+    @cached_property
+    def _tau_range(self) -> tuple[float, float]:
+        lo = self.tau_min
+        roots = np.concatenate((np.roots(self.plant.den), np.roots(self.plant.num)
+                                if self.plant.num.size > 1 else np.zeros(0)))
+        T = self.plant.Ts
+        with np.errstate(divide="ignore"):
+            s = np.log(roots[np.abs(roots) > 0].astype(complex)) / T
+        w = np.abs(s)
+        w = w[w > 1e-9 / T]
+        hi = max(1e4 * lo, 100.0 / float(np.min(w))) if w.size else 1e4 * lo
+        return lo, hi
+
+    def warnings(self, design: "LensDesign") -> tuple[str, ...]:
+        """What makes a design at a tau unusable although it may be stable: a
+        controller pole outside the unit circle, Kpz <= 0, a tau outside
+        :meth:`tau_range` (below: the assigned poles alias; above: they crowd at z = 1;
+        either way the loop does next to nothing)."""
+        return lens_warnings(design.Kpz, design.az, design.tau, *self.tau_range())
 
     def design(self, tau: float) -> LensDesign:
         """LPP design of the lens controller for the CDM target at ``tau`` [s]."""
         tau = check_tau(tau)
-        s, z, P_p = self.assigned(tau)
-        lp = self.lpp
-        theta = lp.solve_theta(P_p)
-        a0, a1, b0, b1, b2 = theta[:5]           # Eq. 12
+        s, z, _ = self.assigned(tau)
+        alpha, beta, _, q = self._solve(tau, sign=False)
+        a1, a0 = alpha                           # Eq. 12 (up to a common factor)
+        b2, b1, b0 = beta
         if a1 == 0.0 or b2 == 0.0:
             raise DesignError(f"degenerate lens design at tau = {tau}: alpha_1 = {a1}, "
                               f"beta_2 = {b2}")
         return LensDesign(Kpz=float(b2 / a1), az=float(a0 / a1), bz=float(b1 / b2),
                           cz=float(b0 / b2), assigned_poles=sort_poles(z),
-                          determined_poles=sort_poles(_roots_monic(lp.determined(theta))),
+                          determined_poles=sort_poles(q),
                           tau=tau, s_poles=s, gamma=self.gamma, Ts=self.plant.Ts,
                           delay=self.plant.delay, plant_num=self.plant.num,
                           plant_den=self.plant.den)
+
+
+def lens_warnings(Kpz: float, az: float, tau: float | None = None,
+                  tau_min: float | None = None, tau_max: float | None = None
+                  ) -> tuple[str, ...]:
+    """Warnings for a lens controller Kpz (z^2+bz z+cz)/((z-1)(z+az)) (see
+    :meth:`LensStructure.warnings`)."""
+    out = []
+    if abs(az) >= 1.0:
+        out.append(f"controller pole z = {-az:.4g} is {'on' if abs(az) == 1 else 'outside'} "
+                   f"the unit circle (az = {az:.4g}): the controller alone is unstable, it "
+                   "diverges whenever the loop is open or the command saturates")
+    if not Kpz > 0.0:
+        out.append(f"Kpz = {Kpz:.4g} <= 0: the loop gain has the wrong sign (positive "
+                   "feedback at low frequency)")
+    if tau is not None and tau_min is not None and tau < tau_min:
+        out.append(f"tau = {tau:.4g} s is below {tau_min:.4g} s: the fastest CDM pole is past "
+                   f"the Nyquist frequency, the assigned poles alias and the loop does next "
+                   f"to nothing (Kpz = {Kpz:.3g})")
+    if tau is not None and tau_max is not None and tau > tau_max:
+        out.append(f"tau = {tau:.4g} s is beyond {tau_max:.4g} s (a closed loop 100 times "
+                   "slower than the plant's slowest mode): the assigned poles crowd at "
+                   "z = 1 and the loop does next to nothing")
+    return tuple(out)
 
 
 def lens_fixed_part(plant: DiscretePlant) -> tuple[np.ndarray, np.ndarray]:
@@ -421,8 +650,187 @@ def design_lens(model: PlantModel, tau: float, gamma: Sequence[float] = DEFAULT_
 
 # ----------------------------------------------------------------------------- bound
 @dataclass(frozen=True)
+class TauIntervals:
+    """Every interval of tau whose determined poles lie inside ``radius``.
+
+    Attributes
+    ----------
+    radius : float
+        The radius asked for (1: the unit circle, i.e. closed-loop stability).
+    intervals : tuple of (float, float)
+        Disjoint [lo, hi] intervals [s], ascending; an end equal to an end of
+        ``examined`` means the interval may continue past it.
+    examined : (float, float)
+        The tau range searched [s] (:meth:`LensStructure.tau_range`).
+    n_determined : int
+        Number of determined poles (0: every tau is stable, ``intervals`` is
+        ((0, inf),)).
+    evaluations : int
+        Determined-pole computations made.
+    """
+
+    radius: float
+    intervals: tuple[tuple[float, float], ...]
+    examined: tuple[float, float]
+    n_determined: int
+    evaluations: int
+
+    @property
+    def tau_bound(self) -> float | None:
+        """The smallest tau from which every larger examined tau is inside ``radius``
+        (None when the largest examined tau is outside, or no pole is determined)."""
+        if self.n_determined == 0 or not self.intervals:
+            return None
+        lo, hi = self.intervals[-1]
+        return lo if hi >= self.examined[1] else None
+
+    def contains(self, tau: float) -> bool:
+        return any(lo <= tau <= hi for lo, hi in self.intervals)
+
+    def describe(self) -> str:
+        """What the intervals mean, in one line."""
+        if self.n_determined == 0:
+            return "no determined poles: every tau is stable"
+        what = "stable" if self.radius == 1.0 else f"inside radius {self.radius:g}"
+        lo, hi = self.examined
+        if not self.intervals:
+            return f"no tau in [{lo:.4g}, {hi:.4g}] s puts the determined poles {what}"
+        ivs = ", ".join(f"[{a * 1e3:.4f}, {b * 1e3:.4f}]" for a, b in self.intervals)
+        tb = self.tau_bound
+        tail = (f"every tau from {tb * 1e3:.4f} ms up to {hi:.3g} s (the end of the search) "
+                f"is {what}" if tb is not None else
+                f"the largest examined tau ({hi:.3g} s) is not {what}")
+        return f"determined poles {what} for tau in {ivs} ms; {tail}"
+
+
+def tau_intervals(structure: LensStructure, radius: float = 1.0,
+                  tau_range: tuple[float, float] | None = None, per_decade: int = 40,
+                  rtol: float = 1e-9) -> TauIntervals:
+    """Every interval of tau with all determined poles inside ``radius``.
+
+    The determined-pole radius max|q_i| is evaluated on a log grid of ``per_decade``
+    points per decade over ``tau_range`` (default :meth:`LensStructure.tau_range`);
+    every change of side between neighbours is bisected to ``rtol``; every grid-local
+    minimum just outside (maximum just inside) is searched between its neighbours, so an
+    interval (a gap) narrower than the grid step is found as well. A tau whose LPP
+    problem is singular counts as outside.
+
+    Raises
+    ------
+    ConfigError
+        radius outside (0, 1], a bad tau_range or per_decade.
+    """
+    r = float(radius)
+    if not math.isfinite(r) or not 0.0 < r <= 1.0:
+        raise ConfigError(f"radius (={radius!r}) must be in (0, 1]")
+    if isinstance(per_decade, bool) or not isinstance(per_decade, int) \
+            or not 4 <= per_decade <= 10000:
+        raise ConfigError(f"per_decade (={per_decade!r}) must be an integer in [4, 10000]")
+    lo, hi = structure.tau_range() if tau_range is None else \
+        (check_tau(tau_range[0]), check_tau(tau_range[1]))
+    if not hi > lo:
+        raise ConfigError(f"tau_range (={tau_range!r}) must be (lo, hi) with hi > lo > 0")
+    if structure.n_determined == 0:
+        return TauIntervals(radius=r, intervals=((0.0, math.inf),), examined=(lo, hi),
+                            n_determined=0, evaluations=0)
+    count = [0]
+
+    def rad(tau: float) -> float:
+        count[0] += 1
+        try:
+            v = structure.determined_radius(tau)
+        except DesignError:
+            return math.inf
+        return v if math.isfinite(v) else math.inf
+
+    def rad_sign(tau: float) -> tuple[float, float]:
+        count[0] += 1
+        try:
+            v, sg = structure.radius_and_sign(tau)
+        except DesignError:
+            return math.inf, 0.0
+        return (v if math.isfinite(v) else math.inf), sg
+
+    n = max(2, int(math.ceil(per_decade * math.log10(hi / lo))) + 1)
+    grid = np.geomspace(lo, hi, n)
+    g_rad, g_sign = structure.radii_and_signs(grid)
+    count[0] += n
+    fs = list(zip(g_rad.tolist(), g_sign.tolist()))
+    # split every grid cell where det E changes sign at its singular tau: sample just
+    # either side of it, so that the spike is seen as outside
+    pts = [(float(grid[0]), fs[0][0])]
+    for i in range(n - 1):
+        (fa, sa), (fb, sb) = fs[i], fs[i + 1]
+        if sa * sb < 0:
+            a, b = float(grid[i]), float(grid[i + 1])
+            for _ in range(200):
+                if b - a <= rtol * b:
+                    break
+                m = math.sqrt(a * b)
+                if rad_sign(m)[1] * sa > 0:
+                    a = m
+                else:
+                    b = m
+            pts += [(a, rad(a)), (b, rad(b))]
+        pts.append((float(grid[i + 1]), fb))
+    taus = np.array([p[0] for p in pts])
+    f = np.array([p[1] for p in pts])
+    n = taus.size
+
+    def edge(a: float, b: float) -> float:
+        """Bisect a side change between a and b (log scale); returns the inside end."""
+        ina = rad(a) < r
+        for _ in range(200):
+            if b - a <= rtol * b:
+                break
+            m = math.sqrt(a * b)
+            if (rad(m) < r) == ina:
+                a = m
+            else:
+                b = m
+        return a if ina else b
+
+    edges: list[tuple[float, bool]] = []            # (tau, True: an interval starts)
+    for i in range(n - 1):
+        if (f[i] < r) != (f[i + 1] < r):
+            edges.append((edge(taus[i], taus[i + 1]), bool(f[i + 1] < r)))
+    # narrow features between grid points: a local minimum with both neighbours outside
+    # may hide an interval, a local maximum with both neighbours inside a gap
+    for i in range(1, n - 1):
+        inside = bool(f[i] < r)
+        if not np.isfinite(f[i]) or (f[i - 1] < r) != inside or (f[i + 1] < r) != inside:
+            continue
+        is_min = f[i] <= f[i - 1] and f[i] <= f[i + 1]
+        is_max = f[i] >= f[i - 1] and f[i] >= f[i + 1]
+        if not ((not inside and is_min) or (inside and is_max)):
+            continue
+        sign = -1.0 if inside else 1.0
+        res = optimize.minimize_scalar(lambda u: sign * min(rad(math.exp(u)), 1e6),
+                                       bounds=(math.log(taus[i - 1]), math.log(taus[i + 1])),
+                                       method="bounded", options={"xatol": 1e-9})
+        t_ext = math.exp(float(res.x))
+        if (rad(t_ext) < r) != inside:
+            edges.append((edge(taus[i - 1], t_ext), not inside))
+            edges.append((edge(t_ext, taus[i + 1]), inside))
+    edges.sort()
+    intervals: list[tuple[float, float]] = []
+    start = float(lo) if f[0] < r else None
+    for t, opens in edges:
+        if opens and start is None:
+            start = t
+        elif not opens and start is not None:
+            intervals.append((start, t))
+            start = None
+    if start is not None:
+        intervals.append((start, float(hi)))
+    return TauIntervals(radius=r, intervals=tuple(intervals), examined=(float(lo), float(hi)),
+                        n_determined=structure.n_determined, evaluations=count[0])
+
+
+@dataclass(frozen=True)
 class StabilityBound:
-    """Smallest tau whose determined poles all lie inside ``radius``.
+    """The smallest tau from which every larger examined tau keeps the determined poles
+    inside ``radius``.
 
     Attributes
     ----------
@@ -433,9 +841,11 @@ class StabilityBound:
     determined_poles : numpy.ndarray
         Determined poles at tau_bound.
     iterations : int
-        Bisection steps.
+        Determined-pole evaluations of the search.
     bracket : tuple of float
-        Final (unstable, stable) tau bracket [s].
+        (tau_bound (1 - 1e-9), tau_bound) [s]: outside, inside.
+    intervals : TauIntervals
+        Every interval found (the bound is the start of the last one).
     """
 
     tau_bound: float
@@ -443,77 +853,31 @@ class StabilityBound:
     determined_poles: np.ndarray
     iterations: int
     bracket: tuple[float, float]
+    intervals: TauIntervals
 
 
 def stability_bound(structure: LensStructure, radius: float = 1.0,
-                    tau_start: float | None = None, rtol: float = 1e-9,
-                    max_iter: int = 200) -> StabilityBound:
-    """Bracket and bisect the smallest stable tau of a lens LPP structure.
-
-    Starting from ``tau_start`` (default 100 sample periods x (delay + 2)), tau is grown
-    until every determined pole is inside ``radius``, then shrunk by halves until one is
-    outside, and the bracket is bisected to ``rtol``. The determined-pole radius is
-    assumed to cross ``radius`` once in the bracket (true for the paper's family).
-
-    Parameters
-    ----------
-    structure : LensStructure
-        From :func:`lens_structure`.
-    radius : float
-        Required bound on |q_i|, in (0, 1].
-    tau_start : float, optional
-        First trial tau [s].
-    rtol : float
-        Relative width of the final bracket.
+                    tau_range: tuple[float, float] | None = None, rtol: float = 1e-9
+                    ) -> StabilityBound:
+    """The start of the last interval of :func:`tau_intervals`, when it reaches the end of
+    the examined range.
 
     Raises
     ------
     ConfigError
-        radius outside (0, 1], tau_start not finite and > 0.
+        radius outside (0, 1], a bad tau_range.
     DesignError
-        No stable tau up to 1e6 x tau_start, or no unstable one down to 1e-6 x tau_start.
+        No determined poles (every tau is stable, there is no bound), or the largest
+        examined tau is outside ``radius`` (the message lists the intervals).
     """
-    r = float(radius)
-    if not math.isfinite(r) or not 0.0 < r <= 1.0:
-        raise ConfigError(f"radius (={radius!r}) must be in (0, 1]")
-    T = structure.plant.Ts
-    t0 = check_tau(tau_start) if tau_start is not None else 100.0 * T * \
-        (structure.plant.delay + 2)
-    f = structure.determined_radius
-
-    def ok(tau: float) -> bool:
-        try:
-            return f(tau) < r
-        except DesignError:
-            return False
-
-    hi = t0
-    for _ in range(60):
-        if ok(hi):
-            break
-        hi *= 2.0
-    else:
-        raise DesignError(f"no tau up to {hi:g} s puts the determined poles inside radius "
-                          f"{r}")
-    lo = hi
-    for _ in range(60):
-        lo *= 0.5
-        if not ok(lo):
-            break
-    else:
-        raise DesignError(f"every tau down to {lo:g} s keeps the determined poles inside "
-                          f"radius {r}: no bound")
-    it = 0
-    while hi - lo > rtol * hi and it < max_iter:
-        mid = 0.5 * (lo + hi)
-        if ok(mid):
-            hi = mid
-        else:
-            lo = mid
-        it += 1
-    d = structure.design(hi)
-    return StabilityBound(tau_bound=hi, radius=r, determined_poles=d.determined_poles,
-                          iterations=it, bracket=(lo, hi))
+    iv = tau_intervals(structure, radius, tau_range, rtol=rtol)
+    tb = iv.tau_bound
+    if tb is None:
+        raise DesignError(iv.describe())
+    d = structure.design(tb)
+    return StabilityBound(tau_bound=tb, radius=iv.radius, determined_poles=d.determined_poles,
+                          iterations=iv.evaluations, bracket=(tb * (1 - rtol), tb),
+                          intervals=iv)
 
 
 # ----------------------------------------------------------------------------- PID

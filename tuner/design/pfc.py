@@ -548,6 +548,39 @@ class PFCResult:
     witness: LMIWitness | None = None
 
 
+#: the smallest fitting rate a PFC design is accepted with [%] (the paper's case 2,
+#: the conventional method at b_1 = 10, fits 87.2 %)
+DEFAULT_MIN_FIT_PERCENT = 80.0
+
+
+def fit_failure(res: PFCResult, min_fit_percent: float = DEFAULT_MIN_FIT_PERCENT,
+                lead_given: bool = True) -> str | None:
+    """Why a PFC result must not be used (None: it may): a fitting rate of Ga to Gr
+    below ``min_fit_percent``. A converged LMI iteration only says that J stopped
+    falling; with the lead b_{n-1} fixed (the conventional method) the optimum over the
+    other coefficients can still be far from Gr.
+
+    Raises
+    ------
+    ConfigError
+        min_fit_percent outside [0, 100].
+    """
+    if not isinstance(min_fit_percent, (int, float)) or not math.isfinite(min_fit_percent) \
+            or not 0.0 <= min_fit_percent <= 100.0:
+        raise ConfigError(f"min fit (={min_fit_percent!r}) must be a percentage in [0, 100]")
+    if res.fit_percent >= min_fit_percent:
+        return None
+    msg = (f"PFC ({res.method}, {res.status}) fits Ga to Gr at {res.fit_percent:.2f} %, "
+           f"below {min_fit_percent:g} %")
+    if res.method == "conventional":
+        lead = res.num[0]
+        msg += (f": the conventional method keeps the lead b_{{n-1}} fixed at {lead:g}"
+                + ("" if lead_given else " (the default, no --b-lead given)")
+                + "; give a lead that fits (the paper's 6.371 or 10) or use the descriptor "
+                  "method, which optimises it")
+    return msg
+
+
 def aspr_certificate(gp_num: Sequence[float], gp_den: Sequence[float],
                      gf_num: Sequence[float], gf_den: Sequence[float],
                      lmi_min_phase_max_eig: float = float("nan"),
