@@ -6,13 +6,13 @@ import numpy as np
 import pytest
 
 from drive_emulator.control import lpp, pid
-from drive_emulator.control.base import check_stability, closed_loop_poly, get_structure
+from drive_emulator.control.base import closed_loop_poly, get_structure, rest_state
 from drive_emulator.control.excitation import ExcitationSpec, excitation_signal
 from drive_emulator.control.minor_pd import MinorPD, cascade, pd_realization
 from drive_emulator.control.trajectory import Square, Stop, Trapezoid
 from drive_emulator.plants import discretize_zoh, plant_model
 from drive_emulator.sim import DriveConfig, RecorderState, ServoDrive
-from drive_emulator.sim.kernel import closed_loop
+from drive_emulator.sim.kernel import check_stability, closed_loop
 from drive_emulator.sim.recorder import Recorder
 from protocol.errors import ConfigError, DesignError, UnknownNameError
 
@@ -49,33 +49,69 @@ def test_pid_realisation_is_sec42():
 
 
 def test_stability_polynomial_is_the_loop_matrix_spectrum():
+    """One shared denominator: the realised loop has exactly the designed poles (Eq. 8),
+    no feedforward state of its own."""
     pl = discretize_zoh(plant_model("lens"))
     num, den = pl.tf()
     for Kpz in (2.6979, 20.0, 60.0):
         real = lpp.build(dict(LPP6, Kpz=Kpz), 1e-4)
+        assert real.n_states == 2
         gamma = closed_loop_poly(real.fb_num, real.fb_den, num, den, 3)
         A, *_ = closed_loop(pl, real, 3)
-        eig = np.linalg.eigvals(A)
-        r_poly = np.max(np.abs(np.roots(np.trim_zeros(gamma, "f"))))
-        # the loop matrix also holds the feedforward filter's pole -az (|az| < r here)
-        assert np.max(np.abs(eig)) == pytest.approx(r_poly, rel=1e-6)
+        eig = np.sort_complex(np.linalg.eigvals(A))
+        roots = np.sort_complex(np.roots(np.trim_zeros(gamma, "f")))
+        np.testing.assert_allclose(eig, roots, atol=1e-6)
+        r_poly = np.max(np.abs(roots))
         if r_poly < 1:
-            assert check_stability(real, num, den, 3) == pytest.approx(r_poly)
+            assert check_stability(real, pl, 3) == pytest.approx(r_poly)
         else:
             with pytest.raises(DesignError, match="max \\|pole\\|"):
-                check_stability(real, num, den, 3)
+                check_stability(real, pl, 3)
     # Eq. 9: order 7 (plant 2 + delay 3 + controller 2)
     assert np.trim_zeros(gamma, "f").size - 1 == 7
 
 
-def test_structures_registry_and_az_minus_one():
+def test_an_unstable_controller_pole_is_a_closed_loop_pole():
+    """A design whose controller pole -az is outside the unit circle (|az| > 1) with a
+    stable designed loop: the realisation has no free-running feedforward filter, its
+    loop matrix has exactly the designed closed-loop poles."""
+    pl = discretize_zoh(plant_model("lens"))
+    p = dict(Kpz=2.0, az=-1.05, bz=-1.9653, cz=0.9662, dz=0.8, ez=-0.79)
+    real = lpp.build(p, 1e-4)
+    eig = np.sort_complex(np.linalg.eigvals(closed_loop(pl, real, 3)[0]))
+    gamma = closed_loop_poly(real.fb_num, real.fb_den, *pl.tf(), 3)
+    np.testing.assert_allclose(eig, np.sort_complex(np.roots(gamma)), atol=1e-6)
+    assert np.min(np.abs(eig - 1.05)) > 1e-3       # -az is not a pole of the loop
+
+
+def test_structures_registry_and_what_is_realisable():
     assert get_structure("lpp").param_names == lpp.PARAM_NAMES
     with pytest.raises(UnknownNameError, match="nope"):
         get_structure("nope")
-    with pytest.raises(ConfigError, match="az"):
-        lpp.validate(dict(LPP6, az=-1.0), 1e-4)
+    with pytest.raises(ConfigError, match="cz"):
+        lpp.validate(dict(LPP6, cz=float("nan")), 1e-4)
     with pytest.raises(ConfigError, match="Kd"):
-        pid.validate(dict(Kp=1.0, Ki=1.0, Kd=-1.0, alpha=0.0, beta=0.0), 1e-3)
+        pid.validate(dict(Kp=1.0, Ki=1.0, Kd=float("inf"), alpha=0.0, beta=0.0), 1e-3)
+    # no range: a negative Kpz, Kd or a double integrator (az = -1) is a realisable law;
+    # whether a drive takes it is the stability of the loop it makes
+    lpp.validate(dict(LPP6, Kpz=-1.0, az=-1.0), 1e-4)
+    pid.validate(dict(Kp=-1.0, Ki=-1.0, Kd=-1.0, alpha=0.0, beta=0.0), 1e-3)
+    p = dict(LPP6, az=-1.0)
+    real = lpp.build(p, 1e-4)
+    assert real.hold.tolist() == [1.0, 1.0]
+    for z in ZS:
+        Cfb = p["Kpz"] * (z * z + p["bz"] * z + p["cz"]) / (z - 1) ** 2
+        assert real_tf(real, z, 1) == pytest.approx(-Cfb, rel=1e-10)
+
+
+def test_rest_state_holds_the_command_with_the_filters_at_rest():
+    real = lpp.build(LPP6, 1e-4)
+    w = np.array([0.7, 0.69, 0.0])
+    x = rest_state(real, w, 0.3)
+    assert real.Cc @ x + real.Dc @ w == pytest.approx(0.3)
+    free = real.hold == 0
+    np.testing.assert_allclose(((np.eye(2) - real.Ac) @ x)[free], (real.Bc @ w)[free],
+                               atol=1e-12)
 
 
 # ------------------------------------------------------------------ trajectories

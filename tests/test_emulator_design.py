@@ -68,15 +68,16 @@ def test_the_drive_accepts_the_design_and_refuses_past_the_stability_bound():
     bad = design_lens(get_model("lens"), 0.0022)
     with pytest.raises(DesignError, match="unstable"):
         d.validate_params(dict(Kpz=bad.Kpz, az=bad.az, bz=bad.bz, cz=bad.cz, dz=0.0, ez=0.0))
-    # the drive's closed-loop poles are the design's (LPP assigned + determined), plus
-    # the feedforward filter's pole -az (reference path only)
+    # the drive's closed-loop poles are exactly the design's (LPP assigned +
+    # determined), with the feedforward on: it shares the controller's states
     from drive_emulator.sim.kernel import closed_loop
 
-    d.apply_params(dict(Kpz=ok.Kpz, az=ok.az, bz=ok.bz, cz=ok.cz, dz=0.0, ez=0.0))
+    ff = digital_pzc(ok)
+    d.apply_params(dict(Kpz=ok.Kpz, az=ok.az, bz=ok.bz, cz=ok.cz, dz=ff.dz, ez=ff.ez))
     d.enable()
     A, *_ = closed_loop(d.plant, d._real, d.delay_samples)
     ours = np.sort_complex(np.linalg.eigvals(A)[np.abs(np.linalg.eigvals(A)) > 1e-9])
-    theirs = np.sort_complex(np.r_[ok.assigned_poles, ok.determined_poles, -ok.az])
+    theirs = np.sort_complex(np.r_[ok.assigned_poles, ok.determined_poles])
     np.testing.assert_allclose(ours, theirs, atol=1e-6)
 
 

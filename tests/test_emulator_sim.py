@@ -260,9 +260,10 @@ def test_bad_parameter_sets_are_refused_and_nothing_is_half_applied():
     before = d.advance(100)
     cases = [
         (dict(LPP6, bz=float("nan")), ConfigError, "bz"),
-        (dict(LPP6, Kpz=-1.0), ConfigError, "Kpz"),
         (dict(LPP6, Kpz=float("inf")), ConfigError, "Kpz"),
-        (dict(LPP6, az=1e6), ConfigError, "az"),
+        # no ranges: these are refused because the loop they make is unstable
+        (dict(LPP6, Kpz=-1.0), DesignError, "unstable"),
+        (dict(LPP6, az=1e6), DesignError, "unstable"),
         ({k: v for k, v in LPP6.items() if k != "cz"}, ConfigError, "cz"),
         (dict(LPP6, Kp=1.0), UnknownNameError, "Kp"),
         # Table 1, tau = 2.2 ms: q3 = -1.2242 outside the unit circle
@@ -306,11 +307,29 @@ def test_parameter_swap_between_two_samples_acts_from_the_next():
     b2 = e.advance(1300)
     np.testing.assert_allclose(np.r_[a["position"], b["position"]],
                                np.r_[a2["position"], b2["position"]], atol=1e-12)
-    # the new set acts from the first sample after the swap: the FF path's DC gain
-    # Kpz (dz + ez)/(1 + az) steps the command, then the integrator takes it back
-    jump = LPP6["Kpz"] * (LPP6["dz"] + LPP6["ez"]) / (1 + LPP6["az"])
-    assert b["command"][0] - a["command"][-1] == pytest.approx(-jump, rel=1e-3)
+    # the new set takes over bumplessly: the command continues, and from rest the loop
+    # is the new set's loop at rest (the old set's states are not reused as numbers in
+    # the new set's coordinates)
+    assert abs(b["command"][0] - a["command"][-1]) < 1e-6 * abs(a["command"][-1])
     assert abs(b["position"][-1] - 1.0) < 1e-3
+
+
+def test_a_set_taken_over_at_rest_away_from_zero_is_the_designed_loop():
+    """At rest at x0 = 0.7 under one set, commit another (with feedforward) and move:
+    the response is the new set's loop started at rest at x0, exactly."""
+    d = ServoDrive(DriveConfig(plant="lens", structure="lpp", params=LPP6_NOFF))
+    d.enable()
+    d.step(0.7)
+    d.advance(20000)
+    d.apply_params(LPP6)
+    d.advance(5)
+    d.step(1.0)
+    y = d.advance(600)["lens_position"]
+    e = ServoDrive(DriveConfig(plant="lens", structure="lpp", params=LPP6))
+    e.enable()
+    e.step(0.3)
+    y_ref = e.advance(600)["lens_position"] + 0.7
+    np.testing.assert_allclose(y, y_ref, atol=1e-9)
 
 
 def test_validate_params_and_names():

@@ -30,8 +30,8 @@ import numpy as np
 from protocol.errors import ConfigError, DesignError, UnknownNameError
 
 __all__ = ["LinearRealization", "SampleController", "Structure", "register_structure",
-           "get_structure", "structure_names", "closed_loop_poly", "check_stability",
-           "check_param_set", "require_param"]
+           "get_structure", "structure_names", "closed_loop_poly", "shared_realization",
+           "rest_state", "check_param_set", "require_param", "require_finite_params"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -165,6 +165,129 @@ def check_param_set(params: Mapping[str, float], names: tuple[str, ...],
                           f"applied whole, never piecemeal)")
 
 
+def require_finite_params(params: Mapping[str, float], names: tuple[str, ...],
+                          structure: str) -> tuple[float, ...]:
+    """The whole set, each value a finite real number (no range: whatever the
+    realisation can run is accepted, stability on the declared model decides)."""
+    check_param_set(params, names, structure)
+    return tuple(require_param(params, n) for n in names)
+
+
+def _trim(c: np.ndarray) -> np.ndarray:
+    c = np.trim_zeros(np.asarray(c, dtype=float), "f")
+    return c if c.size else np.zeros(1)
+
+
+def shared_realization(num_r: np.ndarray, num_y: np.ndarray, den: np.ndarray
+                       ) -> LinearRealization:
+    """The 2DOF law u = (num_r r - num_y y) / den as ONE minimal state space.
+
+    Both paths share the states of ``den`` (degree m, m states), so the realised loop
+    has exactly the poles of the designed one: a feedforward pole is never a state of
+    its own (an unstable controller pole, e.g. the PZC's -az with |az| > 1, is then a
+    pole the closed loop moves, not a free-running filter).
+
+    When ``den`` has a simple root at z = 1 (integral action), it is split off::
+
+        u = d_r r - d_y y + I + C_q x_q,     I[k+1] = I[k] + rho_r r[k] - rho_y y[k]
+        rho = num'(1) / q(1),  den = (z - 1) q(z)
+
+    with the rest S(z)/q(z) in observer canonical form (states x_q); the integrator I
+    is the state held during a saturated sample (anti-windup). Without a simple root at
+    1 the whole law is in observer canonical form, and a repeated root at 1 holds every
+    state.
+
+    Parameters
+    ----------
+    num_r, num_y, den : array_like
+        Descending powers of z, degrees <= deg den (causal), den not zero.
+    """
+    d = _trim(den)
+    if d[0] == 0.0 or not np.all(np.isfinite(d)):
+        raise ConfigError(f"controller denominator (={list(den)!r}) must be finite, non-zero")
+    m = d.size - 1
+    nr, ny = _trim(num_r), _trim(num_y)
+    for name, v in (("num_r", nr), ("num_y", ny)):
+        if v.size - 1 > m:
+            raise ConfigError(f"controller {name} has degree {v.size - 1} > {m}: not causal")
+        if not np.all(np.isfinite(v)):
+            raise ConfigError(f"controller {name} (={v.tolist()!r}) must be finite")
+    nr = np.r_[np.zeros(m + 1 - nr.size), nr] / d[0]
+    ny = np.r_[np.zeros(m + 1 - ny.size), ny] / d[0]
+    d = d / d[0]
+    Dc = np.array([nr[0], -ny[0], 0.0])
+    rr, ry = nr - nr[0] * d, ny - ny[0] * d            # strictly proper remainders
+    rr, ry = rr[1:], ry[1:]                            # degree <= m - 1, length m
+    scale = max(1.0, float(np.max(np.abs(d))))
+    split = m >= 1 and abs(np.polyval(d, 1.0)) <= 1e-12 * scale
+    if split:
+        q, _ = np.polydiv(d, [1.0, -1.0])
+        q1 = float(np.polyval(q, 1.0))
+        split = abs(q1) > 1e-9 * max(1.0, float(np.max(np.abs(q))))
+    if split:
+        rho_r, rho_y = np.polyval(rr, 1.0) / q1, np.polyval(ry, 1.0) / q1
+        # S = (R - rho q) / (z - 1), exact: R(1) = rho q(1)
+        sr = np.polydiv(np.polysub(rr, rho_r * q), [1.0, -1.0])[0] if m > 1 else np.zeros(0)
+        sy = np.polydiv(np.polysub(ry, rho_y * q), [1.0, -1.0])[0] if m > 1 else np.zeros(0)
+        Aq, Bq, Cq = _observer(q, sr, sy)
+        n = m
+        Ac = np.zeros((n, n))
+        Ac[0, 0] = 1.0
+        Ac[1:, 1:] = Aq
+        Bc = np.zeros((n, 3))
+        Bc[0, :2] = [rho_r, -rho_y]
+        Bc[1:, :2] = Bq
+        Cc = np.r_[1.0, Cq]
+        hold = np.r_[1.0, np.zeros(n - 1)]
+    else:
+        Ac, Bq, Cc = _observer(d, rr, ry)
+        Bc = np.zeros((m, 3))
+        Bc[:, :2] = Bq
+        repeated = m >= 2 and abs(np.polyval(d, 1.0)) <= 1e-12 * scale
+        hold = np.ones(m) if repeated else np.zeros(m)
+    return LinearRealization(Ac=Ac, Bc=Bc, Cc=Cc, Dc=Dc, hold=hold, fb_num=ny.copy(),
+                             fb_den=d.copy())
+
+
+def _observer(q: np.ndarray, sr: np.ndarray, sy: np.ndarray
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Observer canonical form of (sr r - sy y) / q, q monic of degree k, sr and sy of
+    degree < k (given with k coefficients, or fewer)."""
+    k = q.size - 1
+    A = np.zeros((k, k))
+    if k:
+        A[:, 0] = -q[1:]
+        A[np.arange(k - 1), np.arange(1, k)] = 1.0
+    B = np.zeros((k, 2))
+    if k:
+        B[:, 0] = np.r_[np.zeros(k - sr.size), sr] if sr.size else 0.0
+        B[:, 1] = -(np.r_[np.zeros(k - sy.size), sy] if sy.size else 0.0)
+    C = np.zeros(k)
+    if k:
+        C[0] = 1.0
+    return A, B, C
+
+
+def rest_state(real: LinearRealization, w: np.ndarray, u: float) -> np.ndarray:
+    """A controller state that outputs ``u`` for the inputs ``w = [r, y, v]`` and keeps
+    every state that is not an integrator at rest: (I - Ac) x = Bc w on those rows,
+    Cc x + Dc w = u (least squares when that system is not square).
+
+    At standstill this is the state the designed loop has at rest there, so a set
+    taken over (or enabled) at rest behaves exactly as its design predicts; the command
+    does not jump.
+    """
+    n = real.n_states
+    if n == 0:
+        return np.zeros(0)
+    w = np.asarray(w, dtype=float)
+    free = real.hold == 0.0
+    M = np.vstack([(np.eye(n) - real.Ac)[free], real.Cc[None, :]])
+    b = np.r_[(real.Bc @ w)[free], u - real.Dc @ w]
+    x, *_ = np.linalg.lstsq(M, b, rcond=None)
+    return x
+
+
 def closed_loop_poly(fb_num: np.ndarray, fb_den: np.ndarray, plant_num: np.ndarray,
                      plant_den: np.ndarray, delay_samples: int) -> np.ndarray:
     """gamma(z) = den_C(z) den_P(z) z^n + num_C(z) num_P(z)  (Eq. 8 with the delay)."""
@@ -172,24 +295,3 @@ def closed_loop_poly(fb_num: np.ndarray, fb_den: np.ndarray, plant_num: np.ndarr
                    np.r_[1.0, np.zeros(int(delay_samples))])
     b = np.polymul(fb_num, plant_num)
     return np.polyadd(a, b)
-
-
-def check_stability(real: LinearRealization, plant_num: np.ndarray, plant_den: np.ndarray,
-                    delay_samples: int) -> float:
-    """Max |root| of the closed-loop characteristic polynomial; DesignError when >= 1.
-
-    Raises
-    ------
-    DesignError
-        ``closed loop unstable on the declared model: max |pole| = ...``.
-    """
-    gamma = closed_loop_poly(real.fb_num, real.fb_den, plant_num, plant_den, delay_samples)
-    gamma = np.trim_zeros(gamma, "f")
-    roots = np.roots(gamma) if gamma.size > 1 else np.zeros(0)
-    if not np.all(np.isfinite(roots)):
-        raise DesignError("closed-loop characteristic polynomial has non-finite roots")
-    rmax = float(np.max(np.abs(roots))) if roots.size else 0.0
-    if rmax >= 1.0:
-        raise DesignError(f"closed loop unstable on the declared model: max |pole| = "
-                          f"{rmax:.6g} (must be < 1)")
-    return rmax

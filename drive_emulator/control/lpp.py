@@ -3,19 +3,21 @@
     u = Kpz (z^2 + bz z + cz) / ((z - 1)(z + az)) (r - y)  -  Kpz (dz z + ez) / (z + az) r
 
 ``dz``, ``ez`` are the NORMALISED feedforward coefficients of Eqs. 16/17 (the paper
-prints Kpz*dz, Kpz*ez; see DESIGN.md). ``dz = ez = 0`` is the loop without feedforward.
+prints Kpz*dz, Kpz*ez). ``dz = ez = 0`` is the loop without feedforward.
 
-Realisation: partial fractions, so that the integrator is one state of its own::
+Realisation: the law as designed, u = (num_r r - num_y y) / ((z - 1)(z + az)) with
 
-    (z^2 + bz z + cz) / ((z - 1)(z + az)) = 1 + K_I / (z - 1) + K_F / (z + az)
-    K_I = (1 + bz + cz) / (1 + az),   K_F = (az^2 - bz az + cz) / -(1 + az)
-    (dz z + ez) / (z + az) = dz + (ez - dz az) / (z + az)
+    num_y = Kpz (z^2 + bz z + cz),   num_r = num_y - Kpz (dz z + ez)(z - 1)
 
-    states  I[k+1] = I[k] + e[k],  F[k+1] = -az F[k] + e[k],  G[k+1] = -az G[k] + r[k]
-    u[k] = Kpz (e + K_I I + K_F F) - Kpz (dz r + (ez - dz az) G),   e = r - y
+over ONE shared denominator (:func:`drive_emulator.control.base.shared_realization`):
+two states, the integrator and the pole -az, common to the feedback and the
+feedforward path. A separate feedforward filter state with the pole -az would run open
+loop and diverge for |az| > 1 even when the designed closed loop is stable.
 
-Anti-windup: integrator clamping, I is held in a sample whose command is saturated.
-``az = -1`` (a double pole at z = 1) is refused.
+Anti-windup: integrator clamping, the integrator state is held in a sample whose
+command is saturated. Any finite set is accepted when the loop it makes with the
+declared model is stable (the drive's whole-set check); az = -1 (a double pole at
+z = 1) is realised in observer form with every state held in saturation.
 """
 from __future__ import annotations
 
@@ -23,48 +25,35 @@ from typing import Mapping
 
 import numpy as np
 
+from drive_emulator.control.base import (LinearRealization, Structure, register_structure,
+                                         require_finite_params, shared_realization)
 from protocol.paramset import Structure as ParamStructure
-from drive_emulator.control.base import (LinearRealization, Structure, check_param_set,
-                                         register_structure, require_param)
-from protocol.errors import ConfigError
 
 PARAM_NAMES: tuple[str, ...] = ParamStructure.LPP.param_names   # protocol.paramset
-COEF_LIMIT = 100.0  # |az|, |bz|, |cz|, |dz|, |ez| bound (a sanity range, not a design rule)
-KPZ_MAX = 1e9
 
 
 def validate(params: Mapping[str, float], Ts: float) -> None:
-    """Finite values and ranges: Kpz in (0, 1e9], the others in [-100, 100], az != -1.
+    """The whole set, finite values.
 
     Raises
     ------
-    ConfigError
-        Naming the offending value and its range.
+    ConfigError / UnknownNameError
+        A missing, unknown or non-finite value (named).
     """
-    check_param_set(params, PARAM_NAMES, "lpp")
-    require_param(params, "Kpz", 0.0, KPZ_MAX, lo_open=True)
-    for n in PARAM_NAMES[1:]:
-        require_param(params, n, -COEF_LIMIT, COEF_LIMIT)
-    if abs(1.0 + float(params["az"])) < 1e-9:
-        raise ConfigError(f"az (={params['az']!r}) must differ from -1 (z + az = z - 1 "
-                          "would make a double integrator)")
+    require_finite_params(params, PARAM_NAMES, "lpp")
+
+
+def polynomials(params: Mapping[str, float]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(num_r, num_y, den) of the module docstring, descending powers of z."""
+    Kpz, az, bz, cz, dz, ez = (float(params[n]) for n in PARAM_NAMES)
+    num_y = Kpz * np.array([1.0, bz, cz])                           # Eq. 7 numerator
+    num_r = np.polysub(num_y, Kpz * np.polymul([dz, ez], [1.0, -1.0]))  # Eq. 15
+    return num_r, num_y, np.polymul([1.0, -1.0], [1.0, az])
 
 
 def build(params: Mapping[str, float], Ts: float) -> LinearRealization:
     """The realisation of the module docstring (inputs ``[r, y, v]``, v unused)."""
-    Kpz, az, bz, cz, dz, ez = (float(params[n]) for n in PARAM_NAMES)
-    K_I = (1.0 + bz + cz) / (1.0 + az)
-    K_F = (az * az - bz * az + cz) / -(1.0 + az)
-    K_G = ez - dz * az
-    # states [I, F, G]
-    Ac = np.diag([1.0, -az, -az])
-    Bc = np.array([[1.0, -1.0, 0.0], [1.0, -1.0, 0.0], [1.0, 0.0, 0.0]])
-    Cc = Kpz * np.array([K_I, K_F, -K_G])
-    Dc = Kpz * np.array([1.0 - dz, -1.0, 0.0])
-    fb_num = Kpz * np.array([1.0, bz, cz])          # Eq. 7 numerator
-    fb_den = np.polymul([1.0, -1.0], [1.0, az])     # (z - 1)(z + az)
-    return LinearRealization(Ac=Ac, Bc=Bc, Cc=Cc, Dc=Dc, hold=np.array([1.0, 0.0, 0.0]),
-                             fb_num=fb_num, fb_den=fb_den)
+    return shared_realization(*polynomials(params))
 
 
 STRUCTURE = Structure(name="lpp", param_names=PARAM_NAMES, validate=validate, build=build,

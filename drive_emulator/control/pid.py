@@ -3,15 +3,19 @@
     u = Kp [ Ki T (z + 1) / (2 (z - 1)) (r - y) + ((1 - alpha) r - y)
              + Kd (z - 1) / (T z) ((1 - beta) r - y) ]
 
-trapezoidal integrator, backward-difference derivative. Realisation with states
-``[I[k-1], r[k-1], y[k-1]]``::
+trapezoidal integrator, backward-difference derivative. Over the common denominator
+z (z - 1) the law is u = (num_r r - num_y y) / (z (z - 1)) with (h = Ki T / 2,
+g = Kd / T)::
 
-    I[k] = I[k-1] + (Ki T / 2) (e[k] + e[k-1]),   e = r - y
-    D[k] = (Kd / T) ((1 - beta)(r[k] - r[k-1]) - (y[k] - y[k-1]))
-    u[k] = Kp (I[k] + (1 - alpha) r[k] - y[k] + D[k])
+    num(a, b) = Kp [ h z (z + 1) + (1 - a) z (z - 1) + g (1 - b) (z - 1)^2 ]
+    num_r = num(alpha, beta),   num_y = num(0, 0)
 
-Anti-windup: integrator clamping, I is held in a sample whose command is saturated. The derivative uses the signals, not (1 - beta) r - y, so a new alpha /
-beta takes over without a derivative kick.
+realised as ONE two-state system shared by both paths
+(:func:`drive_emulator.control.base.shared_realization`): the integrator and the
+one-sample memory of the derivative. Anti-windup: integrator clamping. Any finite set
+is accepted when the loop with the declared model is stable; a set change is bumpless
+(the drive sets the new states so that the command continues,
+:func:`drive_emulator.control.base.rest_state`).
 """
 from __future__ import annotations
 
@@ -19,45 +23,40 @@ from typing import Mapping
 
 import numpy as np
 
+from drive_emulator.control.base import (LinearRealization, Structure, register_structure,
+                                         require_finite_params, shared_realization)
 from protocol.paramset import Structure as ParamStructure
-from drive_emulator.control.base import (LinearRealization, Structure, check_param_set,
-                                         register_structure, require_param)
 
 PARAM_NAMES: tuple[str, ...] = ParamStructure.PID.param_names   # protocol.paramset
 
 
 def validate(params: Mapping[str, float], Ts: float) -> None:
-    """Kp in (0, 1e9], Ki in [0, 1e6] 1/s, Kd in [0, 1e3] s, alpha, beta in [-100, 100].
+    """The whole set, finite values.
 
     Raises
     ------
-    ConfigError
-        Naming the offending value and its range.
+    ConfigError / UnknownNameError
+        A missing, unknown or non-finite value (named).
     """
-    check_param_set(params, PARAM_NAMES, "pid")
-    require_param(params, "Kp", 0.0, 1e9, lo_open=True)
-    require_param(params, "Ki", 0.0, 1e6)
-    require_param(params, "Kd", 0.0, 1e3)
-    require_param(params, "alpha", -100.0, 100.0)
-    require_param(params, "beta", -100.0, 100.0)
+    require_finite_params(params, PARAM_NAMES, "pid")
+
+
+def polynomials(params: Mapping[str, float], Ts: float
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(num_r, num_y, den) of the module docstring, descending powers of z."""
+    Kp, Ki, Kd, alpha, beta = (float(params[n]) for n in PARAM_NAMES)
+    h = Ki * Ts / 2.0       # trapezoidal integrator gain
+    g = Kd / Ts             # backward-difference derivative gain
+
+    def num(a: float, b: float) -> np.ndarray:
+        return Kp * (h * np.array([1.0, 1.0, 0.0]) + (1.0 - a) * np.array([1.0, -1.0, 0.0])
+                     + g * (1.0 - b) * np.array([1.0, -2.0, 1.0]))
+    return num(alpha, beta), num(0.0, 0.0), np.array([1.0, -1.0, 0.0])
 
 
 def build(params: Mapping[str, float], Ts: float) -> LinearRealization:
     """The realisation of the module docstring (inputs ``[r, y, v]``, v unused)."""
-    Kp, Ki, Kd, alpha, beta = (float(params[n]) for n in PARAM_NAMES)
-    h = Ki * Ts / 2.0       # trapezoidal integrator gain
-    g = Kd / Ts             # backward-difference derivative gain
-    Cc = Kp * np.array([1.0, h - g * (1.0 - beta), -h + g])
-    Dc = Kp * np.array([h + 1.0 - alpha + g * (1.0 - beta), -h - 1.0 - g, 0.0])
-    Ac = np.array([[1.0, h, -h], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
-    Bc = np.array([[h, -h, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
-    hold = np.array([1.0, 0.0, 0.0])
-    # C(z) = Kp [h (z+1)/(z-1) + 1 + g (z-1)/z] = Kp [h z(z+1) + z(z-1) + g (z-1)^2]/(z(z-1))
-    fb_num = Kp * (h * np.array([1.0, 1.0, 0.0]) + np.array([1.0, -1.0, 0.0])
-                   + g * np.array([1.0, -2.0, 1.0]))
-    fb_den = np.array([1.0, -1.0, 0.0])
-    return LinearRealization(Ac=Ac, Bc=Bc, Cc=Cc, Dc=Dc, hold=hold, fb_num=fb_num,
-                             fb_den=fb_den)
+    return shared_realization(*polynomials(params, Ts))
 
 
 STRUCTURE = Structure(name="pid", param_names=PARAM_NAMES, validate=validate, build=build,

@@ -73,10 +73,12 @@ and each plant output by its PlantModel name (``lens_position``, ``motor_angle``
 ``arm_angle``, ``theta_1``, ``theta_2``, ...): true values, no noise, no quantisation.
 
 Timing and atomicity: every call happens between two samples. ``apply_params`` validates
-the whole set once (finite, ranges, closed-loop stability with delay on the declared
-model) and swaps it in, atomically: the next sample (the next ``advance``) runs it. The
-drive holds no staged set of its own: staging is the CANopen node's (0x2100 / 0x2106,
-committed by 0x2102). ``advance`` is deterministic for a given seed.
+the whole set once (finite values; the eigenvalues of the realised loop with its delay
+on the declared model) and swaps it in, atomically: the next sample (the next
+``advance``) runs it, taking over the loop bumplessly (the command continues, the new
+set's non-integrator states start at rest). The drive holds no staged set of its own:
+staging is the CANopen node's (0x2100 / 0x2106, committed by 0x2102). ``advance`` is
+deterministic for a given seed.
 
 Saturation and anti-windup: ``command = clip(u, -torque_limit, torque_limit)``; the
 controller's integrator states are held in every saturated sample (integrator clamping,
@@ -95,15 +97,15 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from drive_emulator.control.base import (LinearRealization, check_stability, get_structure,
+from drive_emulator.control.base import (LinearRealization, get_structure, rest_state,
                                          structure_names)
 from drive_emulator.control.excitation import ExcitationGenerator
 from drive_emulator.control.minor_pd import MinorPD, cascade, pd_realization
 from drive_emulator.control.trajectory import Hold, Stop, Trajectory, Trapezoid
 from drive_emulator.plants.discrete import DiscretePlant, discretize_zoh, plant_model
 from drive_emulator.plants.perturb import Perturbation
-from drive_emulator.sim.kernel import (KernelFlags, LiftedLoop, build_kernel, closed_loop,
-                                       zero_realization)
+from drive_emulator.sim.kernel import (KernelFlags, LiftedLoop, build_kernel,
+                                       check_stability, closed_loop, zero_realization)
 from drive_emulator.sim.recorder import Recorder
 from protocol.catalog import PaddleParams
 from protocol.errors import ConfigError, require_finite, require_positive
@@ -255,8 +257,7 @@ class ServoDrive:
             raise ConfigError("a plant with direct feedthrough (D != 0) needs delay_samples "
                               ">= 1 (otherwise the loop is algebraic)")
         self._nominal_torque = nominal.with_timing(Ts=Ts, delay_samples=n)
-        nd = discretize_zoh(self._nominal_torque, Ts)
-        self._nom_num, self._nom_den = nd.tf(0)
+        self._nominal_plant = discretize_zoh(self._nominal_torque, Ts)
         # quantisation / noise / limits
         if cfg.encoder_counts_per_rev is not None and cfg.encoder_resolution is not None:
             raise ConfigError("give encoder_counts_per_rev or encoder_resolution, not both")
@@ -362,7 +363,7 @@ class ServoDrive:
         ctrl = s.build(params, self.Ts)
         if s.kind == "linear":
             real = cascade(ctrl, self._pd, self.Ts) if self._pd is not None else ctrl
-            check_stability(real, self._nom_num, self._nom_den, self.delay_samples)
+            check_stability(real, self._nominal_plant, self.delay_samples)
             return real
         return ctrl
 
@@ -393,8 +394,8 @@ class ServoDrive:
         self.active_params = params
         self._compiled.clear()
         if isinstance(ctrl, LinearRealization):
-            if not same or self._xc.size != ctrl.n_states:
-                self._xc = np.zeros(ctrl.n_states)
+            self._xc = self._takeover_state(ctrl) if self._enabled else \
+                np.zeros(ctrl.n_states)
             self._real = ctrl
             self._ctrl = ctrl
         else:
@@ -407,6 +408,21 @@ class ServoDrive:
                                   fb_num=np.zeros(1), fb_den=np.ones(1))
             if self._xc.size != self._real.n_states or not same:
                 self._xc = np.zeros(self._real.n_states)
+
+    def _takeover_state(self, real: LinearRealization) -> np.ndarray:
+        """The new set's controller state when it takes over an enabled loop: the state
+        that keeps the last command for the last reference and measurement with every
+        non-integrator state at rest (:func:`drive_emulator.control.base.rest_state`).
+
+        A set committed at standstill then starts exactly where its design has the loop
+        at rest, whatever the old set's states were (keeping those, as numbers in
+        another set's coordinates, kicked the axis: a transient proportional to the
+        position, and to r / (1 + az) through the feedforward)."""
+        L = self._last
+        exc = L.get("excitation", 0.0) if self.excitation.point == "torque" else 0.0
+        u = L.get("command", 0.0) - exc
+        x = rest_state(real, np.array([L.get("reference", 0.0), L["position"], 0.0]), u)
+        return x if np.all(np.isfinite(x)) else np.zeros(real.n_states)
 
     # ------------------------------------------------------------------ modes
     @property
@@ -446,18 +462,19 @@ class ServoDrive:
 
         Enabling at a position x0 != 0 with zeroed controller memory kicks the plant
         (a 2DOF PID gives u = -Kp x0 (alpha + Kd beta / T) in the first sample). A drive
-        enables bumplessly: the state solves (I - Ac) xc = Bc w, Cc xc = -Dc w for
-        w = [x0, x0, 0] (least squares: the integrator makes I - Ac singular). Zero state
-        when that system has no exact solution or x0 = 0.
+        enables bumplessly: :func:`drive_emulator.control.base.rest_state` for
+        w = [x0, x0, 0] and u = 0; zero state when that has no exact solution (no
+        integrator to hold the output at 0) or x0 = 0.
         """
         n = real.n_states
         if n == 0 or x0 == 0.0 or not math.isfinite(x0):
             return np.zeros(n)
         w = np.array([x0, x0, 0.0])
-        M = np.vstack([np.eye(n) - real.Ac, real.Cc[None, :]])
-        b = np.concatenate([real.Bc @ w, [-(real.Dc @ w)]])
-        xc, *_ = np.linalg.lstsq(M, b, rcond=None)
-        if not np.allclose(M @ xc, b, rtol=0.0, atol=1e-9 * abs(x0) * max(1.0, np.abs(M).max())):
+        xc = rest_state(real, w, 0.0)
+        resid = np.r_[(np.eye(n) - real.Ac) @ xc - real.Bc @ w, real.Cc @ xc + real.Dc @ w]
+        if not np.allclose(resid, 0.0, rtol=0.0,
+                           atol=1e-9 * abs(x0) * max(1.0, float(np.abs(real.Bc).max()),
+                                                     float(np.abs(real.Dc).max()))):
             return np.zeros(n)
         return xc
 

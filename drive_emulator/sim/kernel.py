@@ -33,10 +33,10 @@ import numpy as np
 
 from drive_emulator.control.base import LinearRealization
 from drive_emulator.plants.discrete import DiscretePlant
-from protocol.errors import ConfigError
+from protocol.errors import ConfigError, DesignError
 
-__all__ = ["closed_loop", "LiftedLoop", "build_kernel", "KernelFlags", "zero_realization",
-           "N_INPUTS"]
+__all__ = ["closed_loop", "check_stability", "LiftedLoop", "build_kernel", "KernelFlags",
+           "zero_realization", "N_INPUTS"]
 
 N_INPUTS = 4  # r, exc, noise, d
 
@@ -95,6 +95,29 @@ def closed_loop(plant: DiscretePlant, ctrl: LinearRealization, delay: int
     rows_x = np.vstack([nxp] + ([np.array(ndl)] if n else []) + [nxc])
     rows_z = np.vstack([ym, cmd, up, ys])
     return rows_x[:, :N], rows_x[:, N:], rows_z[:, :N], rows_z[:, N:]
+
+
+def check_stability(real: LinearRealization, plant: DiscretePlant, delay: int) -> float:
+    """Max |eigenvalue| of the loop the drive runs (:func:`closed_loop`) on ``plant``
+    (the declared model): every state of the realisation, plant and delay line.
+
+    Raises
+    ------
+    DesignError
+        ``closed loop unstable on the declared model: max |pole| = ...`` when >= 1 or
+        not finite.
+    """
+    A = closed_loop(plant, real, delay)[0]
+    with np.errstate(all="ignore"):
+        finite = bool(np.all(np.isfinite(A)))
+        eig = np.linalg.eigvals(A) if finite and A.size else np.zeros(0)
+    if not finite or not np.all(np.isfinite(eig)):
+        raise DesignError("closed loop on the declared model has non-finite poles")
+    rmax = float(np.max(np.abs(eig))) if eig.size else 0.0
+    if rmax >= 1.0:
+        raise DesignError(f"closed loop unstable on the declared model: max |pole| = "
+                          f"{rmax:.6g} (must be < 1)")
+    return rmax
 
 
 class LiftedLoop:
