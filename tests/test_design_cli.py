@@ -198,3 +198,21 @@ def test_full_demo_commissions_both_drives_over_can(capsys, tmp_path):
     md = (out / "summary.md").read_text()       # both parts, each once
     assert md.count("# servotwin commissioning report") == 1
     assert md.count("Drive 5: accepted") == 1 and "stability bound" in md
+
+
+def test_readme_design_examples_run(capsys, tmp_path, monkeypatch):
+    """Every command of the README's 'Design on a model' block runs as written."""
+    import pathlib
+    import shlex
+
+    text = (pathlib.Path(__file__).parents[1] / "README.md").read_text()
+    block = text.split("## Design on a model (no bus)", 1)[1].split("```sh", 1)[1]
+    block = block.split("```", 1)[0]
+    lines = [ln.split("#", 1)[0].strip() for ln in block.splitlines()]
+    cmds = [shlex.split(ln) for ln in lines if ln]
+    assert len(cmds) >= 8 and all(c[:2] == ["tuner", "design"] for c in cmds)
+    monkeypatch.chdir(tmp_path)                     # --plot steps.png lands here
+    for c in cmds:
+        assert main(c[1:]) == 0, c
+        capsys.readouterr()
+    assert (tmp_path / "steps.png").stat().st_size > 0

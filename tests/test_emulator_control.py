@@ -338,3 +338,19 @@ def test_paddle_drive_with_minor_pd_tracks_like_the_catalog_pd_model():
     assert np.max(np.abs(s["theta_1"] - s2["theta_1"])) < 0.03
     m = get_model("paddle", "P2")
     assert signal.ss2tf(*m.ss())[0].shape[1] == 5
+
+
+def test_common_factors_are_cancelled_minimal_realisation():
+    """A PID without integral action has no state at z = 1 (nothing would drive it, and
+    the loop matrix would carry a pole on the unit circle): the realisation is minimal."""
+    T = 5e-4
+    p = dict(Kp=0.3, Ki=0.0, Kd=0.1, alpha=0.0, beta=0.0)
+    real = pid.build(p, T)
+    assert real.n_states == 1 and real.hold.tolist() == [0.0]
+    for z in ZS:
+        D = p["Kd"] * (z - 1) / (T * z)
+        assert real_tf(real, z, 1) == pytest.approx(-p["Kp"] * (1 + D), rel=1e-11)
+    assert pid.build(dict(p, Kd=0.0), T).n_states == 0
+    d = ServoDrive(DriveConfig(plant="arm", structure="pid", params=p))
+    d.enable()
+    assert d.state_vector().size == d.plant.n_states + d.delay_samples + 1

@@ -215,6 +215,8 @@ def shared_realization(num_r: np.ndarray, num_y: np.ndarray, den: np.ndarray
     nr = np.r_[np.zeros(m + 1 - nr.size), nr] / d[0]
     ny = np.r_[np.zeros(m + 1 - ny.size), ny] / d[0]
     d = d / d[0]
+    nr, ny, d = _cancel_common(nr, ny, d)
+    m = d.size - 1
     Dc = np.array([nr[0], -ny[0], 0.0])
     rr, ry = nr - nr[0] * d, ny - ny[0] * d            # strictly proper remainders
     rr, ry = rr[1:], ry[1:]                            # degree <= m - 1, length m
@@ -247,6 +249,36 @@ def shared_realization(num_r: np.ndarray, num_y: np.ndarray, den: np.ndarray
         hold = np.ones(m) if repeated else np.zeros(m)
     return LinearRealization(Ac=Ac, Bc=Bc, Cc=Cc, Dc=Dc, hold=hold, fb_num=ny.copy(),
                              fb_den=d.copy())
+
+
+def _cancel_common(nr: np.ndarray, ny: np.ndarray, d: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Divide out the roots of ``d`` that are roots of both numerators (a PID with
+    Ki = 0 has no integrator; its pole at z = 1 would be a state nothing drives), so the
+    realisation is minimal. Same length m + 1 in, shorter out."""
+    while d.size > 1:
+        for p in np.roots(d):
+            p = complex(p)
+            if abs(p.imag) > 1e-9 * max(1.0, abs(p)):
+                factor = np.real(np.poly([p, p.conjugate()]))
+            else:
+                factor = np.array([1.0, -p.real])
+            k = factor.size - 1
+            if d.size - 1 < k:
+                continue
+            scale = max(1.0, abs(p)) ** (d.size - 1)
+            small = all(abs(np.polyval(c, p)) <= 1e-12 * scale * max(1.0, np.max(np.abs(c)))
+                        for c in (nr, ny))
+            if small:
+                d = np.polydiv(d, factor)[0]
+                nr = np.polydiv(nr, factor)[0] if nr.size > k else np.zeros(1)
+                ny = np.polydiv(ny, factor)[0] if ny.size > k else np.zeros(1)
+                nr = np.r_[np.zeros(d.size - nr.size), nr][-d.size:]
+                ny = np.r_[np.zeros(d.size - ny.size), ny][-d.size:]
+                break
+        else:
+            break
+    return nr, ny, d
 
 
 def _observer(q: np.ndarray, sr: np.ndarray, sy: np.ndarray
