@@ -50,8 +50,7 @@ def _ctrl(structure: str, p: dict, Ts: float) -> an.DiscreteController:
     return an.pid_controller(p["Kp"], p["Ki"], p["Kd"], p["alpha"], p["beta"], Ts)
 
 
-def _random_tau(rng, st, slowest: int = 300_000) -> float | None:
-    iv = tau_intervals(st, 1.0)
+def _random_tau(rng, st, iv) -> float | None:
     if iv.n_determined == 0:
         lo, hi = st.tau_range()
         spans = [(lo, hi)]
@@ -74,10 +73,11 @@ def lpp_case(rng: np.random.Generator, ff: bool) -> Case | None:
     m = PlantModel(name="rand", Ts=Ts, delay_samples=delay, num=(g * w * w,),
                    den=(1.0, 2 * z * w, w * w))
     st = lens_structure(m)
+    iv = tau_intervals(st, 1.0)
     sets = []
     for use_ff in (ff, False):
         for _ in range(20):
-            tau = _random_tau(rng, st)
+            tau = _random_tau(rng, st, iv)
             if tau is None:
                 return None
             try:

@@ -101,7 +101,7 @@ def test_staged_set_commit_crc_and_refusals(rig):
     assert [drive.sdo[0x2104][i].raw for i in range(1, len(vals) + 1)] == vals
     # the packed DOMAIN in one segmented transfer, then refusals leave the set untouched
     for bad, code in ((dict(p, az=float("nan")), SdoAbort.INVALID_VALUE),
-                      (dict(p, Kpz=-1.0), SdoAbort.INVALID_VALUE),
+                      (dict(p, Kpz=-1.0), SdoAbort.CANNOT_STORE),     # unstable
                       (dict(p, Kpz=p["Kpz"] * 40.0), SdoAbort.CANNOT_STORE)):
         drive.sdo[0x2106].raw = paramset.pack([bad[n] for n in names])
         with pytest.raises(canopen.SdoAbortedError) as ei:

@@ -146,9 +146,10 @@ def test_random_frames_never_crash(frames):
 @pytest.mark.parametrize("mutate,code", [
     (lambda p: {**p, "bz": math.nan}, SdoAbort.INVALID_VALUE),
     (lambda p: {**p, "cz": math.inf}, SdoAbort.INVALID_VALUE),
-    (lambda p: {**p, "az": 1e6}, SdoAbort.INVALID_VALUE),           # out of range
-    (lambda p: {**p, "Kpz": 0.0}, SdoAbort.INVALID_VALUE),
-    (lambda p: {**p, "Kpz": p["Kpz"] * 50}, SdoAbort.CANNOT_STORE),  # unstable loop
+    # no coefficient ranges: a finite set is refused for the loop it makes
+    (lambda p: {**p, "az": 1e6}, SdoAbort.CANNOT_STORE),            # unstable loop
+    (lambda p: {**p, "Kpz": -1.0}, SdoAbort.CANNOT_STORE),
+    (lambda p: {**p, "Kpz": p["Kpz"] * 50}, SdoAbort.CANNOT_STORE),
 ])
 def test_staged_sets_refused_with_the_right_code(mutate, code):
     node = _fresh()

@@ -15,17 +15,17 @@ Pure: no bus, no clock.
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from protocol.errors import ConfigError, DesignError
+from protocol.errors import ConfigError
 from protocol.paramset import ParamSet
 from protocol.plant import PlantModel
 from tuner.design import analysis as an
 from tuner.design.cdm import DEFAULT_GAMMA
+from tuner.design.constrained import lowfreq_onemass
 from tuner.design.discrete import zoh
 from tuner.design.lpp import design_digital_pid, lens_structure, stability_bound
 from tuner.design.pzc import digital_pzc
@@ -141,36 +141,16 @@ def design_lpp_pzc(model: PlantModel, radius: float = 0.9, tau: float | None = N
 
 
 def onemass_reduction(model: PlantModel) -> tuple[float, float]:
-    """(Gp, T0) of the low-frequency asymptote Gp/(s(T0 s+1)) of an integrating plant.
-
-    From s G(s) = N(s)/D1(s): Gp = N(0)/D1(0) and 1/(s G) = (T0 s + 1)/Gp to first
-    order, so T0 = Gp d/ds[D1/N](0).
+    """(Gp, T0) of the low-frequency asymptote Gp/(s(T0 s+1)) of an integrating plant
+    (:func:`tuner.design.constrained.lowfreq_onemass`).
 
     Raises
     ------
     DesignError
         The plant has no single integrator, or the asymptote is not of that form.
     """
-    num, den = model.tf(0)
-    num = np.trim_zeros(np.asarray(num, float), "f")
-    den = np.trim_zeros(np.asarray(den, float), "f")
-    scale = float(np.max(np.abs(den)))
-    if den.size < 2 or abs(den[-1]) > 1e-9 * scale or abs(den[-2]) <= 1e-12 * scale:
-        raise DesignError(f"plant {model.name!r} must have exactly one integrator for the "
-                          "2DOF PID design (denominator "
-                          f"{den.tolist()})")
-    D1 = den[:-1]
-    n0, d0 = float(num[-1]), float(D1[-1])
-    n1 = float(num[-2]) if num.size > 1 else 0.0
-    d1 = float(D1[-2]) if D1.size > 1 else 0.0
-    if n0 == 0.0:
-        raise DesignError(f"plant {model.name!r} has a zero at s = 0")
-    Gp = n0 / d0
-    T0 = Gp * (d1 * n0 - d0 * n1) / (n0 * n0)
-    if not (math.isfinite(Gp) and math.isfinite(T0)) or Gp <= 0 or T0 <= 0:
-        raise DesignError(f"plant {model.name!r}: low-frequency asymptote Gp = {Gp:g}, "
-                          f"T0 = {T0:g} s is not Gp/(s(T0 s+1)) with Gp, T0 > 0")
-    return Gp, T0
+    one = lowfreq_onemass(model)
+    return one.params["Gp"], one.params["T0"]
 
 
 def design_pid_pzc(model: PlantModel, pole: float = -200.0, pzc: bool = True) -> Design:
@@ -185,11 +165,8 @@ def design_pid_pzc(model: PlantModel, pole: float = -200.0, pzc: bool = True) ->
     pzc : bool
         Cancel the least damped closed-loop pair (else the double zero on the pole).
     """
-    Gp, T0 = onemass_reduction(model)
-    one = PlantModel(name=f"{model.name}-lowfreq", Ts=model.Ts,
-                     delay_samples=model.delay_samples, num=(Gp,), den=(T0, 1.0, 0.0),
-                     input_unit=model.input_unit, output_units=model.output_units[:1],
-                     output_names=model.output_names[:1])
+    one = lowfreq_onemass(model)
+    Gp, T0 = one.params["Gp"], one.params["T0"]
     base = design_digital_pid(one, pole)
     T = base.Ts
     plant = zoh(model)
