@@ -200,6 +200,7 @@ def test_full_demo_commissions_both_drives_over_can(capsys, tmp_path):
     assert md.count("Drive 5: accepted") == 1 and "stability bound" in md
 
 
+@pytest.mark.slow
 def test_readme_design_examples_run(capsys, tmp_path, monkeypatch):
     """Every command of the README's 'Design on a model' block runs as written."""
     import pathlib

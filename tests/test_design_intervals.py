@@ -19,7 +19,7 @@ from tuner.cli import main
 from tuner.design import analysis as an
 from tuner.design.cdm import cdm_unit_poles
 from tuner.design.discrete import zoh
-from tuner.design.lpp import design_lens, lens_structure, stability_bound, tau_intervals
+from tuner.design.lpp import lens_structure, stability_bound, tau_intervals
 
 MW = PlantModel.from_json('{"schema":"servotwin.plant/1","name":"mw","Ts":2e-4,'
                           '"delay_samples":4,"num":[601155],"den":[1,1241.56,3489021]}')
@@ -148,6 +148,7 @@ def test_table1_row_22ms_keeps_its_values_and_warns(capsys):
     assert r6["warnings"] == [] and r6["violations"] == []
 
 
+@pytest.mark.slow
 def test_pfc_conventional_without_lead_fails_cleanly(capsys):
     cap = run(capsys, "design", "pfc", "--method", "conventional", "--iterations", "30",
               rc=2)

@@ -46,6 +46,7 @@ def loops():
     return out
 
 
+@pytest.mark.slow
 @pytest.mark.filterwarnings("ignore::UserWarning")
 @pytest.mark.parametrize("k", range(5))
 def test_margins_match_python_control(k):
@@ -229,6 +230,7 @@ def test_lens_bootstrap_meets_the_constraints_on_the_corners():
             assert not c.violations(r), p.label()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("chooser", [choose_pid_pole, bootstrap_pid_pole])
 def test_pid_automatic_pole_on_the_arm(chooser):
     arm = get_model("arm")
@@ -246,6 +248,7 @@ def test_pid_automatic_pole_on_the_arm(chooser):
         assert MarginConstraints().violations(r)
 
 
+@pytest.mark.slow
 def test_cli_reports_margins_everywhere(capsys):
     def j(*argv):
         assert main(list(argv) + ["--json"]) == 0

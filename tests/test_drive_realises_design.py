@@ -207,6 +207,7 @@ def test_drive_matches_the_prediction_on_random_plants():
     assert {c.model.delay_samples for c in cs} == {0, 1, 2, 3, 4}
 
 
+@pytest.mark.slow
 def test_drive_matches_the_prediction_quick_subset():
     for c in cases(11, 6):
         err, _ = run_case(c, n=300)

@@ -27,7 +27,7 @@ from typing import Any, Callable, Mapping, Protocol
 
 import numpy as np
 
-from protocol.errors import ConfigError, DesignError, UnknownNameError
+from protocol.errors import ConfigError, UnknownNameError
 
 __all__ = ["LinearRealization", "SampleController", "Structure", "register_structure",
            "get_structure", "structure_names", "closed_loop_poly", "shared_realization",
@@ -221,11 +221,11 @@ def shared_realization(num_r: np.ndarray, num_y: np.ndarray, den: np.ndarray
     rr, ry = nr - nr[0] * d, ny - ny[0] * d            # strictly proper remainders
     rr, ry = rr[1:], ry[1:]                            # degree <= m - 1, length m
     scale = max(1.0, float(np.max(np.abs(d))))
-    split = m >= 1 and abs(np.polyval(d, 1.0)) <= 1e-12 * scale
+    split = bool(m >= 1 and abs(np.polyval(d, 1.0)) <= 1e-12 * scale)
     if split:
         q, _ = np.polydiv(d, [1.0, -1.0])
         q1 = float(np.polyval(q, 1.0))
-        split = abs(q1) > 1e-9 * max(1.0, float(np.max(np.abs(q))))
+        split = bool(abs(q1) > 1e-9 * max(1.0, float(np.max(np.abs(q)))))
     if split:
         rho_r, rho_y = np.polyval(rr, 1.0) / q1, np.polyval(ry, 1.0) / q1
         # S = (R - rho q) / (z - 1), exact: R(1) = rho q(1)
@@ -326,4 +326,4 @@ def closed_loop_poly(fb_num: np.ndarray, fb_den: np.ndarray, plant_num: np.ndarr
     a = np.polymul(np.polymul(fb_den, plant_den),
                    np.r_[1.0, np.zeros(int(delay_samples))])
     b = np.polymul(fb_num, plant_num)
-    return np.polyadd(a, b)
+    return np.asarray(np.polyadd(a, b), dtype=float)

@@ -25,7 +25,7 @@ _NEG_VALUE = re.compile(r"^-\d*\.?\d+([eE][-+]?\d+)?(,[-+]?\d*\.?\d+([eE][-+]?\d
 
 def allow_negative_lists(parser: argparse.ArgumentParser) -> None:
     """Let ``--zeros -2.76,101.18`` (a negative number list) be parsed as a value."""
-    parser._negative_number_matcher = _NEG_VALUE  # type: ignore[attr-defined]
+    parser._negative_number_matcher = _NEG_VALUE
 
 
 def add_plant_arguments(p: argparse.ArgumentParser, default: str) -> None:

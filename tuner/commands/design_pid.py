@@ -169,6 +169,7 @@ def move_responses(data: dict[str, Any]) -> dict[str, Any]:
     Kp, Ki, Kd = data["gains"]
     model = data["plant"]
     out: dict[str, Any] = {}
+    res: Any
     for key, (a, b) in (("multiple", data["multiple"]), ("pzc", data["pzc"])):
         if data["Ts"] is not None:
             T = data["Ts"]

@@ -58,8 +58,8 @@ def compute(model: Any, tau: float | None, gamma: tuple[float, ...], zeros: comp
     z = digital_pzc(d, zeros)
     no_ff = simulate_lens_loop(model, d.Kpz, d.az, d.bz, d.cz, duration=duration)
     ff = simulate_lens_loop(model, d.Kpz, d.az, d.bz, d.cz, z.dz, z.ez, duration=duration)
-    out = {"plant": {"name": model.name, "variant": model.variant, "Ts": model.Ts,
-                     "delay_samples": model.delay_samples}}
+    out: dict[str, Any] = {"plant": {"name": model.name, "variant": model.variant,
+                                     "Ts": model.Ts, "delay_samples": model.delay_samples}}
     out.update(how)
     out.update(design_entries(model, d, c))
     out.update({"dz": z.dz, "ez": z.ez, "dz_scaled": z.dz_scaled, "ez_scaled": z.ez_scaled,

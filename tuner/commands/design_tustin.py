@@ -81,7 +81,8 @@ def human(r: dict[str, Any]) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    tau = check_tau_arg(args.tau)
+    tau: float = args.tau                    # default 0.006: the paper's comparison
+    check_tau_arg(tau)
     constraints = constraints_from_args(args)
     model = load_plant(args)
     r, resp = compute(model, tau, parse_gamma(args.gamma), args.duration, constraints)

@@ -1,1 +1,2 @@
-"""Pure design math: direct method, CDM, LPP, PZC, Tustin baseline, analysis, PFC, identification."""
+"""Pure design math: direct method, CDM, LPP, PZC, Tustin baseline, analysis, PFC,
+identification."""

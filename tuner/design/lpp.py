@@ -760,7 +760,7 @@ def tau_intervals(structure: LensStructure, radius: float = 1.0,
     # either side of it, so that the spike is seen as outside
     pts = [(float(grid[0]), fs[0][0])]
     for i in range(n - 1):
-        (fa, sa), (fb, sb) = fs[i], fs[i + 1]
+        (_, sa), (fb, sb) = fs[i], fs[i + 1]
         if sa * sb < 0:
             a, b = float(grid[i]), float(grid[i + 1])
             for _ in range(200):

@@ -35,7 +35,7 @@ from typing import Sequence
 import numpy as np
 
 from protocol.errors import ConfigError, DesignError, UnknownNameError
-from tuner.design.poly import as_poly
+from tuner.design.poly import Coeffs, as_poly
 
 __all__ = [
     "PAPER_FREQS_HZ", "paper_desired_model", "paper_initial_pfc", "InitialPFCError",
@@ -81,7 +81,7 @@ class PFCSolverError(DesignError):
 
 
 # ------------------------------------------------------------------- helpers
-def _asc(p: Sequence[float]) -> np.ndarray:
+def _asc(p: Coeffs) -> np.ndarray:
     """Descending numpy polynomial -> ascending coefficients (leading zeros trimmed)."""
     a = np.trim_zeros(np.atleast_1d(np.asarray(p, dtype=float)), "f")
     if a.size == 0:
@@ -104,7 +104,7 @@ def _polyadd_asc(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return out
 
 
-def _check_tf(name: str, num: Sequence[float], den: Sequence[float]
+def _check_tf(name: str, num: Coeffs, den: Coeffs
               ) -> tuple[np.ndarray, np.ndarray]:
     n = as_poly(f"{name} num", num)
     d = as_poly(f"{name} den", den)
@@ -141,8 +141,8 @@ def _pfc_from_x(x: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
     return _desc(b), _desc(a)
 
 
-def augmented_numerator(gp_num: Sequence[float], gp_den: Sequence[float],
-                        gf_num: Sequence[float], gf_den: Sequence[float]) -> np.ndarray:
+def augmented_numerator(gp_num: Coeffs, gp_den: Coeffs,
+                        gf_num: Coeffs, gf_den: Coeffs) -> np.ndarray:
     """``na = df np + dp nf`` of Eq. 13 (descending powers, not normalised)."""
     na = _polyadd_asc(_polymul_asc(_asc(gf_den), _asc(gp_num)),
                       _polymul_asc(_asc(gp_den), _asc(gf_num)))
@@ -150,9 +150,9 @@ def augmented_numerator(gp_num: Sequence[float], gp_den: Sequence[float],
 
 
 # ------------------------------------------------------------- frequency data
-def frequency_data(gp_num: Sequence[float], gp_den: Sequence[float],
-                   gr_num: Sequence[float], gr_den: Sequence[float],
-                   d: Sequence[float], freqs_hz: Sequence[float], n: int
+def frequency_data(gp_num: Coeffs, gp_den: Coeffs,
+                   gr_num: Coeffs, gr_den: Coeffs,
+                   d: Coeffs, freqs_hz: Coeffs, n: int
                    ) -> tuple[np.ndarray, np.ndarray]:
     """H and g of Eqs. 22/33 for ``x = [a_0..a_{n-1}, b_0..b_{n-1}]``.
 
@@ -186,10 +186,10 @@ def frequency_data(gp_num: Sequence[float], gp_den: Sequence[float],
     return np.vstack([Hc.real, Hc.imag]), np.concatenate([gc.real, gc.imag])
 
 
-def pfc_cost(gp_num: Sequence[float], gp_den: Sequence[float],
-             gr_num: Sequence[float], gr_den: Sequence[float],
-             gf_num: Sequence[float], gf_den: Sequence[float],
-             d: Sequence[float], freqs_hz: Sequence[float]) -> float:
+def pfc_cost(gp_num: Coeffs, gp_den: Coeffs,
+             gr_num: Coeffs, gr_den: Coeffs,
+             gf_num: Coeffs, gf_den: Coeffs,
+             d: Coeffs, freqs_hz: Coeffs) -> float:
     """J of Eq. 21/33 for a given PFC (den normalised to monic first)."""
     gf_den = np.asarray(gf_den, float)
     n = np.trim_zeros(gf_den, "f").size - 1
@@ -199,9 +199,9 @@ def pfc_cost(gp_num: Sequence[float], gp_den: Sequence[float],
     return float(r @ r)
 
 
-def fitting_rate(gp_num: Sequence[float], gp_den: Sequence[float],
-                 gf_num: Sequence[float], gf_den: Sequence[float],
-                 gr_num: Sequence[float], gr_den: Sequence[float],
+def fitting_rate(gp_num: Coeffs, gp_den: Coeffs,
+                 gf_num: Coeffs, gf_den: Coeffs,
+                 gr_num: Coeffs, gr_den: Coeffs,
                  f_lo: float = 0.01, f_hi: float = 100.0, n_points: int = 2000) -> float:
     """Fitting rate [%] of the gain of ``Ga = Gp + Gf`` to ``Gr`` (PFC.md, Table 3).
 
@@ -214,13 +214,14 @@ def fitting_rate(gp_num: Sequence[float], gp_den: Sequence[float],
                           f"{n_points!r}) needs 0 < f_lo < f_hi and n_points >= 2")
     s = 2j * np.pi * np.logspace(math.log10(f_lo), math.log10(f_hi), int(n_points))
     y = 20 * np.log10(np.abs(np.polyval(gr_num, s) / np.polyval(gr_den, s)))
-    ga = np.polyval(gp_num, s) / np.polyval(gp_den, s) + np.polyval(gf_num, s) / np.polyval(gf_den, s)
+    ga = np.polyval(gp_num, s) / np.polyval(gp_den, s) \
+        + np.polyval(gf_num, s) / np.polyval(gf_den, s)
     yhat = 20 * np.log10(np.abs(ga))
     return float((1.0 - np.linalg.norm(y - yhat) / np.linalg.norm(y - y.mean())) * 100.0)
 
 
-def steady_state_offset(gp_num: Sequence[float], gp_den: Sequence[float],
-                        gf_num: Sequence[float], gf_den: Sequence[float]) -> float:
+def steady_state_offset(gp_num: Coeffs, gp_den: Coeffs,
+                        gf_num: Coeffs, gf_den: Coeffs) -> float:
     """``Gp(0) / Ga(0)``: SAC drives ``e_a = y_p + y_f - y_m`` to 0, so ``y_p`` settles at
     this fraction of ``y_m`` (PFC.md). Raises DesignError when Ga(0) = 0."""
     gp0 = np.polyval(gp_num, 0.0) / np.polyval(gp_den, 0.0)
@@ -239,8 +240,8 @@ class MizumotoPFC:
     order: int
 
 
-def mizumoto_pfc(gp_num: Sequence[float], gp_den: Sequence[float],
-                 gr_num: Sequence[float], gr_den: Sequence[float],
+def mizumoto_pfc(gp_num: Coeffs, gp_den: Coeffs,
+                 gr_num: Coeffs, gr_den: Coeffs,
                  tol: float = 1e-6) -> MizumotoPFC:
     """``Gf = Gr - Gp = (nr dp - np dr) / (dr dp)`` in minimal form (pole-zero pairs
     closer than ``tol`` relative are cancelled)."""
@@ -581,8 +582,8 @@ def fit_failure(res: PFCResult, min_fit_percent: float = DEFAULT_MIN_FIT_PERCENT
     return msg
 
 
-def aspr_certificate(gp_num: Sequence[float], gp_den: Sequence[float],
-                     gf_num: Sequence[float], gf_den: Sequence[float],
+def aspr_certificate(gp_num: Coeffs, gp_den: Coeffs,
+                     gf_num: Coeffs, gf_den: Coeffs,
                      lmi_min_phase_max_eig: float = float("nan"),
                      lmi_pfc_max_eig: float = float("nan"),
                      p_min_eig: float = float("nan")) -> ASPRCertificate:
@@ -780,7 +781,8 @@ class PFCDesigner:
                 or lam.value <= 0:
             raise _InfeasibleStart("the descriptor LMI (Eq. 34) has no strictly feasible "
                                    f"point at the initial PFC (status {prob.status})")
-        return np.concatenate([_svec(0.5 * (P.value + P.value.T)), [float(s.value)]])
+        Pv, sv = np.asarray(P.value), float(np.asarray(s.value))
+        return np.concatenate([_svec(0.5 * (Pv + Pv.T)), [sv]])
 
     # ------------------------------------------------------------ step 4 / 4'
     def _build_step4(self, su: _Setup):
@@ -838,7 +840,7 @@ class PFCDesigner:
         cons.append(-(Mf + Mf.T) >> self.margin * np.eye(n))
         params["P_f"] = P_f
         params["w_r"] = w_r
-        prob = cp.Problem(cp.Minimize(t), cons)
+        prob = cp.Problem(cp.Minimize(t), list(cons))
         if not prob.is_dpp():
             raise DesignError("internal: the Step-4 problem is not DPP")
         return prob, xs, params
@@ -879,11 +881,11 @@ class PFCDesigner:
                 pmin)
 
     # ------------------------------------------------------------ public
-    def design(self, gp_num: Sequence[float], gp_den: Sequence[float],
-               gr_num: Sequence[float], gr_den: Sequence[float],
-               gf0_num: Sequence[float], gf0_den: Sequence[float],
-               d: Sequence[float] | None = None,
-               freqs_hz: Sequence[float] = PAPER_FREQS_HZ) -> PFCResult:
+    def design(self, gp_num: Coeffs, gp_den: Coeffs,
+               gr_num: Coeffs, gr_den: Coeffs,
+               gf0_num: Coeffs, gf0_den: Coeffs,
+               d: Coeffs | None = None,
+               freqs_hz: Coeffs = PAPER_FREQS_HZ) -> PFCResult:
         """Design the PFC from an initial PFC ``Gf0`` (Steps 0-5 / 1'-4').
 
         Parameters
@@ -1092,7 +1094,7 @@ class PFCDesigner:
 
     def _finish(self, gp, gr, su, x, x0, J_hist, iterations, status, message, y_a, y_f,
                 statuses, solver_iters, solve_secs, setup_seconds, newton, t_start,
-                t_hist: Sequence[float] = ()) -> PFCResult:
+                t_hist: Coeffs = ()) -> PFCResult:
         num, den = _pfc_from_x(x, su.n)
         witness = None
         if y_a is None or y_f is None:

@@ -1,11 +1,14 @@
 """Polynomial coefficient vectors as the design functions take them (pure)."""
 from __future__ import annotations
 
-from typing import Sequence
+from typing import Sequence, Union
 
 import numpy as np
 
 from protocol.errors import ConfigError
+
+#: a coefficient vector as the design functions take it: a list or an array
+Coeffs = Union[Sequence[float], np.ndarray]
 
 
 def as_poly(name: str, c: Sequence[float] | np.ndarray) -> np.ndarray:

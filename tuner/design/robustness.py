@@ -340,7 +340,7 @@ def loop_robustness(plant: DiscretePlant, ctrl: an.DiscreteController,
     stable = rmax < 1.0
     fn = 0.5 / plant.Ts
     extra = np.concatenate((_angles_hz(np.linalg.eigvals(plant.Ad), plant.Ts),
-                            _angles_hz(np.roots(ctrl.den) if ctrl.order else [], plant.Ts),
+                            _angles_hz(np.roots(ctrl.den) if ctrl.order else np.zeros(0), plant.Ts),
                             _angles_hz(poles, plant.Ts)))
     f = _grid(fn, extra, n_grid)
     L = _OpenLoop(plant, ctrl)
@@ -363,7 +363,6 @@ def continuous_pid_robustness(model: Any, Kp: float, Ki: float, Kd: float,
     """
     A, B, C, _ = (np.asarray(m, dtype=float) for m in model.ss())
     c1 = C[:1]
-    n = A.shape[0]
     poles = an.continuous_pid_poles(model, Kp, Ki, Kd)
     pmax = float(np.max(poles.real))
 

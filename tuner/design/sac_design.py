@@ -13,12 +13,12 @@ and the vibratory-input measure used to compare PFCs.
 from __future__ import annotations
 
 import math
-from typing import Sequence
 
 import numpy as np
 
 from protocol.errors import ConfigError, DesignError
 from tuner.design.pfc import steady_state_offset
+from tuner.design.poly import Coeffs
 
 __all__ = ["paper_reference_model", "sac_parameter_set", "offset_ref_scale",
            "vibratory_rms", "antiresonance"]
@@ -41,7 +41,7 @@ def paper_reference_model(wn: float = 0.8 * 2 * math.pi, zeta: float = 0.707
     return np.array([wn * wn]), np.array([1.0, 2.0 * zeta * wn, wn * wn])
 
 
-def _vec(name: str, v: Sequence[float], size: int) -> np.ndarray:
+def _vec(name: str, v: Coeffs, size: int) -> np.ndarray:
     arr = np.asarray(v, dtype=float).ravel()
     if arr.size != size or not np.all(np.isfinite(arr)):
         raise ConfigError(f"{name} (={list(arr)!r}) must be {size} finite numbers "
@@ -49,12 +49,12 @@ def _vec(name: str, v: Sequence[float], size: int) -> np.ndarray:
     return arr
 
 
-def sac_parameter_set(gf_num: Sequence[float], gf_den: Sequence[float],
-                      gm: tuple[Sequence[float], Sequence[float]] | None = None,
-                      gamma_p: Sequence[float] = (10.0, 1.0, 1.0, 0.1),
-                      gamma_i: Sequence[float] = (100.0, 1.0, 1.0, 1.0),
+def sac_parameter_set(gf_num: Coeffs, gf_den: Coeffs,
+                      gm: tuple[Coeffs, Coeffs] | None = None,
+                      gamma_p: Coeffs = (10.0, 1.0, 1.0, 0.1),
+                      gamma_i: Coeffs = (100.0, 1.0, 1.0, 1.0),
                       sigma_1: float = 1e-2, sigma_2: float = 1e-5,
-                      k_i0: Sequence[float] = (-20.0, 0.0, 0.0, 1.0),
+                      k_i0: Coeffs = (-20.0, 0.0, 0.0, 1.0),
                       ref_scale: float = 1.0) -> dict[str, float]:
     """The flat SAC parameter set (defaults: Eqs. 49-52).
 
@@ -117,8 +117,8 @@ def sac_parameter_set(gf_num: Sequence[float], gf_den: Sequence[float],
     return d
 
 
-def offset_ref_scale(gp_num: Sequence[float], gp_den: Sequence[float],
-                     gf_num: Sequence[float], gf_den: Sequence[float],
+def offset_ref_scale(gp_num: Coeffs, gp_den: Coeffs,
+                     gf_num: Coeffs, gf_den: Coeffs,
                      gm_dc: float = 1.0) -> float:
     """Reference scale ``Ga(0) / (Gp(0) Gm(0))`` so that ``y_p`` settles on the command.
 

@@ -12,17 +12,18 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from tuner.design.pfc import PFCResult  # noqa: E402
+from tuner.design.poly import Coeffs  # noqa: E402
 
 __all__ = ["plot_pfc"]
 
 
-def _freq_resp(num: Sequence[float], den: Sequence[float], w: np.ndarray) -> np.ndarray:
+def _freq_resp(num: Coeffs, den: Coeffs, w: np.ndarray) -> np.ndarray:
     s = 1j * w
     return np.polyval(num, s) / np.polyval(den, s)
 
 
-def plot_pfc(path: str | Path, gp: tuple[Sequence[float], Sequence[float]],
-             gr: tuple[Sequence[float], Sequence[float]], results: Sequence[PFCResult],
+def plot_pfc(path: str | Path, gp: tuple[Coeffs, Coeffs],
+             gr: tuple[Coeffs, Coeffs], results: Sequence[PFCResult],
              labels: Sequence[str] | None = None, f_lo: float = 0.01,
              f_hi: float = 100.0) -> Path:
     """Write a PNG: gain and phase of Gp, Gr and Ga = Gp + Gf for each result, and J per
