@@ -3,7 +3,9 @@ the robustness figures of one loop and one margin-constrained automatic design.
 
 Each figure is printed next to a baseline measured in the same run: a plain
 ``numpy.linalg.solve`` of the 8x8 system of Eq. 11. Targets on the project machine: one
-design < 200 us, one interval search < 200 ms, one constrained design < 1 s.
+design < 1 ms (Eq. 11 is solved in v = (z - 1)/(Ts/tau), built per tau, for its
+conditioning: docs/robust-design.md), one interval search < 200 ms, one constrained
+design < 1 s.
 
     .venv/bin/python bench/design.py
 """
@@ -53,7 +55,7 @@ def main() -> None:
     ch = choose_lens_tau(lens)
     print(f"numpy.linalg.solve 8x8 (baseline)   {t_solve * 1e6:9.1f} us")
     print(f"one LPP design (tau -> parameters)  {t_design * 1e6:9.1f} us   "
-          f"{t_design / t_solve:6.1f} x baseline   target < 200 us")
+          f"{t_design / t_solve:6.1f} x baseline   target < 1 ms")
     print(f"  determined-pole radius only       {t_radius * 1e6:9.1f} us   "
           f"{t_radius / t_solve:6.1f} x baseline")
     print(f"tau-interval search (stability)     {t_bound * 1e3:9.3f} ms   "

@@ -10,6 +10,8 @@
      +-- DesignError                       a design that cannot be carried out
      |    +-- InitialPFCError              the initial PFC is refused (tuner.design.pfc)
      |    +-- PFCSolverError               the LMI solver failed (tuner.design.pfc)
+     |    +-- ConstraintsNotMet            no design meets the margin constraints
+     |                                     (tuner.design.constrained)
      +-- ProtocolError                     a wire-level violation (CAN, CANopen, Zenoh)
      |    +-- SdoAbortError                an SDO access refused with a CiA 301 abort code
      |    +-- DriveRebootedError           the drive rebooted or went silent

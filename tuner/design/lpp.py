@@ -550,7 +550,8 @@ class LensStructure:
     def design(self, tau: float) -> LensDesign:
         """LPP design of the lens controller for the CDM target at ``tau`` [s]."""
         tau = check_tau(tau)
-        s, z, _ = self.assigned(tau)
+        s = self.unit_poles / tau
+        z = np.exp(s * self.plant.Ts)
         alpha, beta, _, q = self._solve(tau, sign=False)
         a1, a0 = alpha                           # Eq. 12 (up to a common factor)
         b2, b1, b0 = beta
