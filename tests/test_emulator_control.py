@@ -15,6 +15,7 @@ from drive_emulator.sim import DriveConfig, RecorderState, ServoDrive
 from drive_emulator.sim.kernel import check_stability, closed_loop
 from drive_emulator.sim.recorder import Recorder
 from protocol.errors import ConfigError, DesignError, UnknownNameError
+from support import lens_params
 
 LPP6 = dict(Kpz=2.6979, az=-0.8214, bz=-1.9653, cz=0.9662, dz=0.8085, ez=-0.7901)
 ZS = np.exp(1j * np.array([0.01, 0.3, 1.0, 2.5])) * np.array([1.0, 0.9, 1.1, 0.7])
@@ -354,3 +355,12 @@ def test_common_factors_are_cancelled_minimal_realisation():
     d = ServoDrive(DriveConfig(plant="arm", structure="pid", params=p))
     d.enable()
     assert d.state_vector().size == d.plant.n_states + d.delay_samples + 1
+
+
+@pytest.mark.parametrize("scale", [1e-100, 1.0, 1e100])
+def test_common_factor_test_is_relative_to_the_gain(scale):
+    """Whether a pole cancels depends on the law's shape, not on its units: an LPP of a
+    plant 1e100 times as stiff (gains 1e-100 times as large) keeps both of its states."""
+    base = lens_params()
+    p = dict(base, Kpz=base["Kpz"] * scale)
+    assert lpp.build(p, 1e-4).n_states == lpp.build(base, 1e-4).n_states == 2

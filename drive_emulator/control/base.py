@@ -267,7 +267,9 @@ def _cancel_common(nr: np.ndarray, ny: np.ndarray, d: np.ndarray
             if d.size - 1 < k:
                 continue
             scale = max(1.0, abs(p)) ** (d.size - 1)
-            small = all(abs(np.polyval(c, p)) <= 1e-12 * scale * max(1.0, np.max(np.abs(c)))
+            # relative to each numerator's own size: a gain scaled by 1e-100 has the
+            # same factors as the unscaled one
+            small = all(abs(np.polyval(c, p)) <= 1e-12 * scale * float(np.max(np.abs(c)))
                         for c in (nr, ny))
             if small:
                 d = np.polydiv(d, factor)[0]
