@@ -8,10 +8,12 @@ Each side has one opener at its I/O edge (the emulator's
 :func:`tuner.master.bus.open_bus`; the two packages never import each other, and this
 one opens nothing). Default:
 ``udp_multicast`` on the project's fixed loopback group, so two processes on one machine
-share a bus with no kernel module.
+share a bus with no kernel module. That interface returns a process's own frames to it:
+:class:`EchoFilter` is how either side drops them.
 """
 from __future__ import annotations
 
+import collections
 import ipaddress
 import socket
 from dataclasses import dataclass
@@ -108,3 +110,40 @@ class BusConfig:
         if family == socket.AF_INET:
             opts.append((socket.IPPROTO_IP, _IP_MULTICAST_ALL, 0))
         return tuple(opts)
+
+
+class EchoFilter:
+    """Drops the echoes of frames we sent (identifier + data), each at most once.
+
+    ``udp_multicast`` delivers every frame a process sends back to that process; both
+    sides (the emulator's runner, the tuner's :func:`tuner.master.bus.open_network` with
+    ``filter_echoes``) record what they send and drop the copies that come back (pure:
+    no lock, the callers serialise)."""
+
+    def __init__(self, horizon: int = 4096) -> None:
+        self._pending: collections.Counter[tuple[int, bytes]] = collections.Counter()
+        self._order: collections.deque[tuple[int, bytes]] = collections.deque()
+        self._horizon = horizon
+
+    def sent(self, can_id: int, data: bytes) -> None:
+        key = (can_id, bytes(data))
+        self._pending[key] += 1
+        self._order.append(key)
+        if len(self._order) > self._horizon:      # echoes that never came (UDP loss)
+            old = self._order.popleft()
+            self._pending[old] -= 1
+            if self._pending[old] <= 0:
+                del self._pending[old]
+
+    def is_echo(self, can_id: int, data: bytes) -> bool:
+        key = (can_id, bytes(data))
+        if self._pending.get(key, 0) > 0:
+            self._pending[key] -= 1
+            if self._pending[key] == 0:
+                del self._pending[key]
+            try:
+                self._order.remove(key)
+            except ValueError:
+                pass
+            return True
+        return False

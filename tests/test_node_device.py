@@ -10,8 +10,8 @@ import can
 import pytest
 
 from drive_emulator.node.device import DriveNode, Frame
-from drive_emulator.node.runner import EchoFilter, NodeRunner
-from protocol.bus import BusConfig
+from drive_emulator.node.runner import NodeRunner
+from protocol.bus import BusConfig, EchoFilter
 from protocol import codecs
 from protocol.errors import ConfigError
 from protocol.od import EmcyCode, NmtState, SdoAbort, State402

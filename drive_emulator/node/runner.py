@@ -20,7 +20,6 @@ A frame that had to wait counts in its node's 0x2400:12.
 """
 from __future__ import annotations
 
-import collections
 import heapq
 import itertools
 import time
@@ -29,7 +28,7 @@ from typing import Any, Callable, Iterable, Sequence
 import can
 
 from drive_emulator.node.device import DriveNode, Frame
-from protocol.bus import BusConfig
+from protocol.bus import BusConfig, EchoFilter
 from protocol.busload import worst_case_bits
 from protocol.errors import ConfigError
 from protocol.threads import StoppableLoop
@@ -57,38 +56,6 @@ def open_bus(config: BusConfig) -> can.BusABC:
             except OSError:
                 pass
     return bus
-
-
-class EchoFilter:
-    """Drops the echoes of frames we sent (identifier + data), each at most once."""
-
-    def __init__(self, horizon: int = 4096) -> None:
-        self._pending: collections.Counter[tuple[int, bytes]] = collections.Counter()
-        self._order: collections.deque[tuple[int, bytes]] = collections.deque()
-        self._horizon = horizon
-
-    def sent(self, can_id: int, data: bytes) -> None:
-        key = (can_id, bytes(data))
-        self._pending[key] += 1
-        self._order.append(key)
-        if len(self._order) > self._horizon:      # echoes that never came (UDP loss)
-            old = self._order.popleft()
-            self._pending[old] -= 1
-            if self._pending[old] <= 0:
-                del self._pending[old]
-
-    def is_echo(self, can_id: int, data: bytes) -> bool:
-        key = (can_id, bytes(data))
-        if self._pending.get(key, 0) > 0:
-            self._pending[key] -= 1
-            if self._pending[key] == 0:
-                del self._pending[key]
-            try:
-                self._order.remove(key)
-            except ValueError:
-                pass
-            return True
-        return False
 
 
 class BitrateGate:

@@ -7,6 +7,12 @@ both open theirs here): :func:`open_bus` takes a :class:`protocol.bus.BusConfig`
 here) and optionally wraps it (e.g. in :class:`LossyBus`); :func:`open_network` starts a
 ``canopen.Network`` on it. The caller closes it with :func:`close_network` (or
 ``network.disconnect()``).
+
+``udp_multicast`` hands a process its own frames back. The tuner's own master only
+listens to the drives' COB-IDs, but a third-party master on canopen does not expect its
+own frames: ``BaseNode402`` "receives" its RPDO1, takes it for a periodic PDO and stops
+sending controlwords. ``open_network(cfg, filter_echoes=True)`` gives such a master an
+:class:`EchoFilteringNetwork`, which drops those copies before canopen sees them.
 """
 from __future__ import annotations
 
@@ -17,7 +23,7 @@ from typing import Any, Callable
 import can
 import canopen
 
-from protocol.bus import BusConfig
+from protocol.bus import BusConfig, EchoFilter
 from protocol.errors import ConfigError
 
 #: receive timeout of the network's notifier thread [s] (bounds the shutdown time)
@@ -99,10 +105,40 @@ def open_bus(cfg: BusConfig, wrap: BusWrapper | None = None) -> can.BusABC:
     return wrap(bus) if wrap is not None else bus
 
 
-def open_network(cfg: BusConfig, wrap: BusWrapper | None = None) -> canopen.Network:
-    """A connected ``canopen.Network`` on the bus of ``cfg`` (notifier thread started)."""
+class EchoFilteringNetwork(canopen.Network):
+    """A ``canopen.Network`` that drops the copies of its own frames a ``udp_multicast``
+    bus hands back (each frame sent through :meth:`send_message` is dropped once when it
+    comes back; frames of periodic tasks are not recorded: canopen ignores a PDO it
+    transmits periodically itself)."""
+
+    def __init__(self, bus: can.BusABC | None = None) -> None:
+        super().__init__(bus)
+        self._echo = EchoFilter()
+        self._echo_lock = threading.Lock()
+
+    def send_message(self, can_id: int, data: Any, remote: bool = False) -> None:
+        if not remote:
+            with self._echo_lock:
+                self._echo.sent(can_id, bytes(data))
+        super().send_message(can_id, data, remote)
+
+    def notify(self, can_id: int, data: Any, timestamp: float) -> None:
+        with self._echo_lock:
+            echo = self._echo.is_echo(can_id, bytes(data))
+        if not echo:
+            super().notify(can_id, data, timestamp)
+
+
+def open_network(cfg: BusConfig, wrap: BusWrapper | None = None,
+                 filter_echoes: bool = False) -> canopen.Network:
+    """A connected ``canopen.Network`` on the bus of ``cfg`` (notifier thread started).
+
+    ``filter_echoes``: an :class:`EchoFilteringNetwork` when the bus echoes
+    (``cfg.echoes``, i.e. udp_multicast) -- what a third-party master such as canopen's
+    ``BaseNode402`` needs there."""
     bus = open_bus(cfg, wrap)
-    net = canopen.Network(bus)
+    net = EchoFilteringNetwork(bus) if filter_echoes and cfg.echoes else \
+        canopen.Network(bus)
     net.NOTIFIER_CYCLE = NOTIFIER_CYCLE
     net.NOTIFIER_SHUTDOWN_TIMEOUT = 2.0
     net.connect()
