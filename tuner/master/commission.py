@@ -4,7 +4,10 @@
 "tuned, verified and saved" (or leaves its previous set active and says why):
 
 1. discover -- identity 0x1000/0x1018, loop 0x2010, declared model 0x2002, active set;
-   the boot-up/heartbeat monitor is armed; the SYNC producer maps its handshake TPDO;
+   the boot-up/heartbeat monitor is armed; the master's heartbeat starts and the drive
+   watches it (0x1016, :mod:`tuner.master.supervision`: a tuner that dies mid-run leaves
+   the drive to its abort connection option 0x6007, not enabled with an unverified
+   set); the SYNC producer maps its handshake TPDO;
 2. model -- ``declared``, ``identify`` (the drive's multisine at the torque command,
    recorder, block upload, H1/instrument FRF, rational fit) or a given PlantModel;
 3. design -- LPP + PZC (tau automatic from the radius), 2DOF PID + PZC, or PFC (descriptor
@@ -17,7 +20,8 @@
    (PFC/SAC: the Sec. 5.4 square wave in CSP, vibratory input u_p and steady-state
    error of theta_1, against the baseline run with the previous set);
 7. accept -> store 0x1010; reject -> commit the previous set back and say why;
-8. the :class:`CommissionResult` (``to_dict()`` for JSON; arrays for the report).
+8. the drive stops watching the master (0x1016 put back), the heartbeat stops;
+   the :class:`CommissionResult` (``to_dict()`` for JSON; arrays for the report).
 
 Any failure after the new set became active commits the previous set back before the
 error is reported; a reboot of the drive stops at once (the drive restarts with its
@@ -58,6 +62,7 @@ from tuner.commissioning.sac import SquareRun, check_sac_override, design_pfc_sa
 from tuner.design.excitation_plan import plan_excitation
 from tuner.design.ident import antiresonances, estimate_frf, fit_plant_model, resonances
 from tuner.master.client import DriveClient, DriveRebootedError
+from tuner.master.supervision import MasterHeartbeat, MasterWatch
 from tuner.master.sync import SyncProducer
 
 Progress = Callable[[str, str], None]
@@ -79,6 +84,8 @@ class _Session:
         self.client = DriveClient(network, node_id, sdo_timeout=opts.sdo_timeout,
                                   retries=opts.retries)
         self.sync: SyncProducer | None = None
+        self.heartbeat: MasterHeartbeat | None = None
+        self.master_watch: MasterWatch | None = None
         self.steps: list[StepRecord] = []
         self.result = CommissionResult(
             node_id=node_id, method=opts.method,
@@ -177,6 +184,12 @@ class _Session:
         if hb_ms:                                    # 3 missed heartbeats = lost
             c.heartbeat_timeout = 3.0 * hb_ms / 1000.0 + 0.5
         c.watch()
+        # the drive watches this master: were the tuner to die mid-run, the drive's
+        # 0x6007 reaction (default fault) ends an unverified set in operation
+        self.heartbeat = MasterHeartbeat.of(self.net)
+        self.heartbeat.acquire()
+        self.master_watch = MasterWatch(c)
+        self.master_watch.arm()
         self.sync = SyncProducer(self.net, [c], loop.cycle, timeout=self.opts.sync_timeout,
                                  realtime=loop.realtime)
         self.sync.setup()
@@ -368,6 +381,10 @@ class _Session:
                 self.sync.close()
             except Exception:  # noqa: BLE001
                 pass
+        if self.master_watch is not None:             # a clean end: stop watching first
+            self.master_watch.release()
+        if self.heartbeat is not None:
+            self.heartbeat.release()
         res = self.result
         try:
             res.active = self.client.active_set()

@@ -17,6 +17,7 @@ from protocol.errors import ConfigError, ServotwinError
 from protocol.od import DEVICE_TYPE, Index, Statistic
 from tuner.commissioning.records import Identity
 from tuner.master.client import DriveClient
+from tuner.master.supervision import MASTER_NODE_ID
 
 
 @dataclass(frozen=True)
@@ -109,7 +110,7 @@ def scan(network: canopen.Network, listen_s: float = 0.5, limit: int = 127,
     network.scanner.search(limit)
     time.sleep(listen_s)
     out = []
-    for nid in sorted(set(network.scanner.nodes)):
+    for nid in sorted(set(network.scanner.nodes) - {MASTER_NODE_ID}):   # not a drive
         cl = DriveClient(network, nid, sdo_timeout=sdo_timeout, retries=1)
         try:
             out.append(_describe(cl))

@@ -36,12 +36,15 @@ import canopen
 
 from protocol.bus import BusConfig
 from protocol.errors import ConfigError
-from protocol.od import NmtCommand
+from protocol.od import FunctionCode, NmtCommand
 from protocol.threads import StoppableLoop
 from tuner.master.bus import open_bus
+from tuner.master.supervision import MASTER_NODE_ID
 from tuner.service.decode import SYNC_ID, BusMonitor, Output, StartNode
 
 SYNC_MODES = ("lockstep", "realtime", "off")
+#: frames of a master, not of a drive: NMT, SYNC, the master heartbeat
+_MASTER_IDS = frozenset({0, SYNC_ID, FunctionCode.HEARTBEAT + MASTER_NODE_ID})
 
 
 @dataclass(frozen=True)
@@ -192,8 +195,9 @@ class BusLoop(StoppableLoop):
         if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
             return
         cid = msg.arbitration_id
-        if cid in (0, SYNC_ID):         # our own NMT / SYNC (udp echo) or another master
-            return
+        if cid in _MASTER_IDS:          # our own NMT / SYNC / heartbeat (udp echo) or
+            return                      # another master's
+
         data = bytes(msg.data)
         self.frames_in += 1
         t = msg.timestamp or self.wall()

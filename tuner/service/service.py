@@ -169,6 +169,7 @@ class TunerService:
         self._lock = threading.RLock()
         self._sdo_locks: dict[int, threading.Lock] = {}
         self._clients: dict[int, Any] = {}
+        self._watches: dict[int, Any] = {}         # node -> MasterWatch (0x1016 entry)
         self.dropped_batches = 0
         self.published_batches = 0
         self.published_samples = 0
@@ -203,6 +204,9 @@ class TunerService:
                                             name="tuner-telemetry", daemon=True)
         self._pub_thread.start()
         self.loop.start()
+        from tuner.master.supervision import MasterHeartbeat
+
+        MasterHeartbeat.of(self.loop.network).acquire()     # the drives watch it (0x1016)
         return self
 
     def __exit__(self, *exc: Any) -> None:
@@ -213,6 +217,7 @@ class TunerService:
             return
         self._closed = True
         if self.loop is not None:
+            self._release_drives()
             self.loop.stop()
         with self._lock:
             for drive, b in self._batchers.items():
@@ -399,7 +404,9 @@ class TunerService:
 
     def _discover(self, node: int) -> None:
         """After a drive appears (and after a job): its heartbeat period, TPDO layout and
-        active set, by SDO."""
+        active set, by SDO; and the drive is told to watch this master's heartbeat
+        (0x1016, :mod:`tuner.master.supervision`)."""
+        from tuner.master.supervision import MasterWatch
         from tuner.service.params import read_active_set, read_tpdo_layout
 
         drive = self.monitor.drive_name(node)
@@ -411,11 +418,34 @@ class TunerService:
                 hb_ms = int.from_bytes(up.upload(0x1017, 0)[:2], "little")
                 layout = read_tpdo_layout(up, node)
                 active = read_active_set(up)
+                watch = self._watches.setdefault(node, MasterWatch(None))
+                watch.client = self.drive_client(node)     # a job may have replaced it
+                watch.arm()
         except Exception as err:  # noqa: BLE001 - logged; the EDS defaults stay in use
             log.warning("%s: discovery by SDO failed: %s", drive, err)
             return
         assert self.loop is not None, "the service is entered"
         self.loop.call_soon(lambda: self._apply_discovery(node, hb_ms, layout, active))
+
+    def _release_drives(self) -> None:
+        """A clean stop: the drives stop watching this master (their 0x1016 entries put
+        back, SDO through the running loop), then its heartbeat stops."""
+        from tuner.master.supervision import MasterHeartbeat
+
+        assert self.loop is not None
+        for node, watch in list(self._watches.items()):
+            lock = self.sdo_lock(node)
+            if not lock.acquire(timeout=1.0):      # a job or a query holds the drive
+                continue
+            try:
+                watch.client = self.drive_client(node)
+                watch.release()
+            except Exception:  # noqa: BLE001 - the drive may be gone
+                pass
+            finally:
+                lock.release()
+        self._watches.clear()
+        MasterHeartbeat.of(self.loop.network).release()
 
     def _apply_discovery(self, node: int, hb_ms: int, layout: Any, active: Any
                          ) -> list[Output]:
