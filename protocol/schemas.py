@@ -272,17 +272,26 @@ class SquareWave:
         return cls(amp, half, n)
 
 
+#: the margin constraints a tune request may set, with their ranges (the design's
+#: MarginConstraints checks them again; max_ms > 1, min_pm_deg < 90)
+CONSTRAINT_RANGES = {"min_gm_db": (0.0, 60.0), "min_pm_deg": (0.0, 90.0),
+                     "max_ms": (1.0, 100.0), "min_delay_margin": (0.0, 1000.0)}
+
+
 @dataclass(frozen=True)
 class TuneRequest:
     """A commissioning request (``tune`` queryable)."""
 
     method: str = "lpp-pzc"
     model: str | Mapping[str, Any] = "declared"   # or an inline PlantModel dict
-    tau: float | None = None                      # [s]; None: automatic from the radius
-    radius: float = 0.9                           # determined poles inside this radius
+    tau: float | None = None                      # [s]; None: automatic (margins)
+    radius: float | None = None                   # override: determined poles inside it
     verify: VerifyThresholds = field(default_factory=VerifyThresholds)
     store: bool = True                            # 0x1010 save when accepted
     square: SquareWave | None = None              # pfc-sac verification reference
+    # margin constraints of the automatic design, any of CONSTRAINT_RANGES (None:
+    # the defaults, GM >= 10 dB, PM >= 40 deg, Ms <= 1.7, delay margin >= 3 samples)
+    constraints: Mapping[str, float] | None = None
 
     def to_dict(self) -> dict[str, Any]:
         d = {"schema": TUNE_REQUEST, "method": self.method,
@@ -291,12 +300,15 @@ class TuneRequest:
              "store": self.store}
         if self.square is not None:
             d["square"] = self.square.to_dict()
+        if self.constraints is not None:
+            d["constraints"] = dict(self.constraints)
         return d
 
     @classmethod
     def from_dict(cls, d: Any) -> "TuneRequest":
         d = _obj(d, TUNE_REQUEST)
-        _no_extra(d, {"method", "model", "tau", "radius", "verify", "store", "square"})
+        _no_extra(d, {"method", "model", "tau", "radius", "verify", "store", "square",
+                      "constraints"})
         model = d.get("model", "declared")
         if isinstance(model, str):
             if model not in MODEL_SOURCES:
@@ -329,13 +341,32 @@ class TuneRequest:
         store = d.get("store", True)
         if not isinstance(store, bool):
             raise SchemaError("store", f"(={store!r}) must be true or false")
-        radius = _num(d, "radius", lo=0, hi=1, required=False, default=0.9)
-        if radius <= 0:
+        radius = _num(d, "radius", lo=0, hi=1, required=False)
+        if radius is not None and radius <= 0:
             raise SchemaError("radius", f"(={radius!r}) must be in (0, 1]")
+        if tau is not None and radius is not None:
+            raise SchemaError("radius", "and tau both choose tau: give one of them")
         square = SquareWave.from_dict(d["square"]) if d.get("square") is not None else None
+        constraints = None
+        c = d.get("constraints")
+        if c is not None:
+            if not isinstance(c, Mapping):
+                raise SchemaError("constraints", "must be an object")
+            _no_extra({f"constraints.{k}": x for k, x in c.items()},
+                      {f"constraints.{k}" for k in CONSTRAINT_RANGES})
+            constraints = {}
+            for k, (lo, hi) in CONSTRAINT_RANGES.items():
+                v = _num(c, k, lo=lo, hi=hi, required=False)
+                if v is not None:
+                    if k == "max_ms" and v <= 1.0:
+                        raise SchemaError("constraints.max_ms", f"(={v!r}) must be > 1")
+                    if k == "min_pm_deg" and v >= 90.0:
+                        raise SchemaError("constraints.min_pm_deg",
+                                          f"(={v!r}) must be < 90")
+                    constraints[k] = v
         return cls(method=_str(d, "method", METHODS, required=False, default="lpp-pzc"),
                    model=model, tau=tau, radius=radius, verify=verify, store=store,
-                   square=square)
+                   square=square, constraints=constraints)
 
     @classmethod
     def decode(cls, payload: bytes | str) -> "TuneRequest":

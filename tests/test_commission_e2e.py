@@ -70,7 +70,7 @@ def test_lens_identify_lpp_pzc(emulator, capsys, tmp_path):
 
 
 def test_arm_declared_pid_pzc(emulator, capsys):
-    rc = main(["commission", "--node", "6", "--model", "declared", "--json",
+    rc = main(["commission", "--node", "6", "--model", "declared", "--json", "--pole", "-200",
                "--min-vibration-ratio", "5", "--max-overshoot", "10"] + _bus_args())
     d = json.loads(capsys.readouterr().out)
     assert rc == 0, d["reason"]

@@ -8,7 +8,7 @@ import threading
 import pytest
 
 from drive_emulator.testing import wait_until
-from protocol.schemas import TuneRequest, VerifyThresholds
+from protocol.schemas import SchemaError, TuneRequest, VerifyThresholds
 from tuner.service.backend import options_from_request
 
 pytestmark = [pytest.mark.bus, pytest.mark.zenoh]
@@ -137,12 +137,22 @@ def test_remote_tuning_is_off_unless_enabled(servotwin_virtual_drives, servotwin
 
 
 def test_request_maps_onto_the_commissioning_options():
-    req = TuneRequest.from_dict({**REQ, "tau": 0.006, "radius": 0.8, "store": False,
-                                 "verify": {"max_overshoot_pct": 2.0}})
+    req = TuneRequest.from_dict({**REQ, "tau": 0.006, "store": False,
+                                 "verify": {"max_overshoot_pct": 2.0},
+                                 "constraints": {"min_pm_deg": 50, "max_ms": 1.5}})
     o = options_from_request(req)
     assert (o.method, o.model, o.tau, o.radius, o.store) == ("lpp-pzc", "declared", 0.006,
-                                                             0.8, False)
+                                                             None, False)
     assert o.verify == VerifyThresholds(max_overshoot_pct=2.0)
+    assert o.constraints.as_dict() == {"min_gm_db": 10.0, "min_pm_deg": 50.0, "max_ms": 1.5,
+                                       "min_delay_margin": 3.0}
+    assert options_from_request(TuneRequest.from_dict({**REQ, "radius": 0.8})).radius == 0.8
+    for bad, field in (({"tau": 0.006, "radius": 0.8}, "radius"),
+                       ({"constraints": {"max_ms": 0.9}}, "max_ms"),
+                       ({"constraints": {"min_gm": 10}}, "constraints.min_gm")):
+        with pytest.raises(SchemaError) as ei:
+            TuneRequest.from_dict({**REQ, **bad})
+        assert field in str(ei.value)
     from protocol.catalog import get_model
 
     inline = TuneRequest.from_dict({**REQ, "model": get_model("lens").to_dict()})

@@ -3,7 +3,8 @@
 ::
 
     tuner commission --node 5 [--method lpp-pzc|pid-pzc|pfc-sac]
-                     [--model declared|identify|FILE] [--tau S] [--radius R]
+                     [--model declared|identify|FILE] [--tau S | --radius R] [--pole P]
+                     [--min-gm DB] [--min-pm DEG] [--max-ms MS] [--min-delay-margin N]
                      [--interface udp_multicast --channel 239.74.163.12 --port 43114]
                      [--max-overshoot PCT] [--max-settling S] [--min-vibration-ratio X]
                      [--no-store] [--json] [--report DIR]
@@ -24,6 +25,8 @@ from protocol.bus import INTERFACES, BusConfig
 from protocol.errors import ConfigError
 from protocol.od import DEFAULT_UDP_GROUP, DEFAULT_UDP_PORT
 from protocol.schemas import jsonable
+from tuner.commands.design_common import add_constraint_arguments, check_tau_arg, \
+    constraints_from_args
 
 
 def add_bus_arguments(p: argparse.ArgumentParser) -> None:
@@ -52,12 +55,15 @@ def register(subparsers: Any, group: str) -> None:
     p.add_argument("--model", default="declared",
                    help="declared (the drive's nominal model), identify, or a plant model "
                         "JSON file (servotwin.plant/1)")
-    p.add_argument("--tau", type=float, default=None, help="LPP tau [s] (default: the "
-                   "smallest tau whose determined poles stay inside --radius)")
-    p.add_argument("--radius", type=float, default=0.9,
-                   help="determined-pole radius for the automatic tau (default 0.9)")
-    p.add_argument("--pole", type=float, default=-200.0,
-                   help="PID triple pole [rad/s] (default -200)")
+    p.add_argument("--tau", type=float, default=None, help="LPP tau [s], an override "
+                   "(default: the fastest tau meeting the margin constraints)")
+    p.add_argument("--radius", type=float, default=None,
+                   help="override: the smallest tau whose determined poles stay inside "
+                        "this radius")
+    p.add_argument("--pole", type=float, default=None,
+                   help="PID triple pole [rad/s], an override (default: the fastest pole "
+                        "meeting the margin constraints)")
+    add_constraint_arguments(p)
     p.add_argument("--max-overshoot", type=float, default=None, help="verify: %% limit")
     p.add_argument("--max-settling", type=float, default=None, help="verify: [s] limit")
     p.add_argument("--min-vibration-ratio", type=float, default=None,
@@ -114,8 +120,12 @@ def options_from_args(args: argparse.Namespace) -> Any:
         if args.max_prediction_error is not None:
             kw["max_prediction_error"] = args.max_prediction_error
         verify = replace(base, **kw) if isinstance(base, VerifyThresholds) else None
-    return CommissionOptions(method=args.method, model=model, tau=args.tau,
-                             radius=args.radius, pole=args.pole, verify=verify,
+    if args.tau is not None and args.radius is not None:
+        raise ConfigError(f"--tau (={args.tau!r}) and --radius (={args.radius!r}) both "
+                          "choose tau: give one of them")
+    return CommissionOptions(method=args.method, model=model, tau=check_tau_arg(args.tau),
+                             radius=args.radius, pole=args.pole,
+                             constraints=constraints_from_args(args), verify=verify,
                              store=not args.no_store, baseline=not args.no_baseline,
                              ident_samples=args.ident_samples,
                              sac_amplitude=args.sac_amplitude,
@@ -131,7 +141,15 @@ def human(d: dict[str, Any]) -> str:
         lines.append(f"  {des['method']} set: " + ", ".join(
             f"{k} = {v:.6g}" for k, v in des["params"].items()))
         if des.get("tau") is not None:
-            lines.append(f"  tau = {des['tau'] * 1e3:.4f} ms")
+            lines.append(f"  tau = {des['tau'] * 1e3:.4f} ms ({des.get('rule', 'given')})")
+        elif des.get("pole") is not None:
+            lines.append(f"  pole = {des['pole']:.4g} rad/s ({des.get('rule', 'given')})")
+        if des.get("margins"):
+            from tuner.design.robustness import format_margins
+
+            lines.append("  predicted margins: " + format_margins(des["margins"]))
+        for w in des.get("warnings", []):
+            lines.append(f"  warning: {w}")
     ident = d.get("identification")
     if ident:
         lines.append(f"  identified: resonances {[round(f, 2) for f in ident['resonances_hz']]}"

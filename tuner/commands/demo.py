@@ -200,8 +200,10 @@ def commissioning(port: int | None = None, progress: Any = None) -> list[Any]:
             try:
                 r1 = commission(net, LENS_NODE, CommissionOptions(model="identify"),
                                 progress)
-                r2 = commission(net, ARM_NODE, CommissionOptions(model="declared"),
-                                progress)
+                # the paper's pole for Fig. 21 (the automatic pole meeting the default
+                # margins on the arm is slower and cancels less of the vibration)
+                r2 = commission(net, ARM_NODE, CommissionOptions(model="declared",
+                                                                 pole=ARM_POLE), progress)
             finally:
                 close_network(net)
     return [r1, r2]

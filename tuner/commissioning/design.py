@@ -3,14 +3,20 @@
 Pure: no bus, no clock.
 
 * :func:`design_lpp_pzc` -- LPP (Urakawa Eqs. 6-14) with tau chosen automatically as
-  the smallest tau whose determined poles stay inside ``radius`` (bisection of
-  :func:`tuner.design.lpp.stability_bound`), then PZC (Eqs. 15-17) cancelling the
-  oscillatory assigned pair.
+  the fastest tau meeting the margin constraints on the model and stable over its
+  uncertainty set (:func:`tuner.design.constrained.choose_lens_tau`; ``radius``: the
+  older rule, the smallest tau whose determined poles stay inside it; ``tau``: given),
+  then PZC (Eqs. 15-17) cancelling the oscillatory assigned pair.
 * :func:`design_pid_pzc` -- the sec. 4.2 digital 2DOF PID by LPP on the model's
-  low-frequency asymptote Gp/(s(T0 s+1)) (triple pole ``pole``), then alpha, beta
+  low-frequency asymptote Gp/(s(T0 s+1)) (triple pole ``pole``, automatic by the same
+  constraints: :func:`tuner.design.constrained.choose_pid_pole`), then alpha, beta
   cancelling the least damped closed-loop pair of the loop on the whole model (PZC).
-* :func:`bootstrap_design` -- a conservative set to close the loop for identification
-  when a drive has none.
+* :func:`bootstrap_design` -- the set that closes the loop for identification when a
+  drive has none: the same constraints on the declared model, met on the worst corners
+  of its uncertainty set (:func:`tuner.design.constrained.bootstrap_lens_tau`).
+
+Every design carries its robustness figures on the model (``info["margins"]``,
+:func:`tuner.design.robustness.loop_robustness`) and the constraints it was judged by.
 * :func:`controller` -- the analysis controller of a drive structure's set.
 """
 from __future__ import annotations
@@ -25,10 +31,14 @@ from protocol.paramset import ParamSet
 from protocol.plant import PlantModel
 from tuner.design import analysis as an
 from tuner.design.cdm import DEFAULT_GAMMA
-from tuner.design.constrained import lowfreq_onemass
-from tuner.design.discrete import zoh
+from tuner.design.constrained import DEFAULT_CONSTRAINTS, MarginConstraints, \
+    bootstrap_lens_tau, bootstrap_pid_pole, choose_lens_tau, choose_pid_pole, \
+    lowfreq_onemass
+from tuner.design.discrete import DiscretePlant, zoh
 from tuner.design.lpp import design_digital_pid, lens_structure, stability_bound
 from tuner.design.pzc import digital_pzc
+from tuner.design.robustness import loop_robustness
+from tuner.design.uncertainty import DEFAULT_UNCERTAINTY, UncertaintySet
 
 METHODS = ("lpp-pzc", "pid-pzc", "pfc-sac")
 STRUCTURE_OF = {"lpp-pzc": "lpp", "pid-pzc": "pid", "pfc-sac": "sac"}
@@ -99,26 +109,57 @@ def controller(structure: str, params: Mapping[str, float], Ts: float
                       "(allowed: lpp, pid)")
 
 
-def design_lpp_pzc(model: PlantModel, radius: float = 0.9, tau: float | None = None,
-                   gamma: Sequence[float] = DEFAULT_GAMMA, pzc: bool = True) -> Design:
+def _robust_info(plant: DiscretePlant, ctrl: an.DiscreteController,
+                 constraints: MarginConstraints) -> dict[str, Any]:
+    """The ``margins`` of a loop on the model and the constraints it misses."""
+    rob = loop_robustness(plant, ctrl)
+    return {"margins": rob.as_dict(), "constraints": constraints.as_dict(),
+            "violations": list(constraints.violations(rob)),
+            "gain_margin_db": rob.gain_margin_db, "phase_margin_deg": rob.phase_margin_deg}
+
+
+def design_lpp_pzc(model: PlantModel, radius: float | None = None, tau: float | None = None,
+                   gamma: Sequence[float] = DEFAULT_GAMMA, pzc: bool = True,
+                   constraints: MarginConstraints = DEFAULT_CONSTRAINTS,
+                   uncertainty: UncertaintySet = DEFAULT_UNCERTAINTY,
+                   bootstrap: bool = False) -> Design:
     """LPP + PZC for the Fig. 6 structure on ``model`` (Ts and delay of the drive).
 
     Parameters
     ----------
     model : PlantModel
         Plant with the drive's Ts and delay (feedback = output 0).
-    radius : float
-        Determined poles must stay inside this radius, (0, 1].
+    radius : float, optional
+        The radius rule instead of the margins: the smallest tau whose determined poles
+        stay inside this radius, (0, 1].
     tau : float, optional
-        CDM equivalent time constant [s]; default: the smallest tau for ``radius``.
+        CDM equivalent time constant [s] (an override: no search).
     pzc : bool
         With the feedforward of Eqs. 16/17 (False: dz = ez = 0).
+    constraints, uncertainty
+        What the automatic tau must meet (neither ``tau`` nor ``radius`` given).
+    bootstrap : bool
+        The automatic tau by the bootstrap rule (the constraints on the worst corners of
+        ``uncertainty`` as well).
+
+    Raises
+    ------
+    ConstraintsNotMet
+        No tau meets the constraints (the message names the best reachable margins).
     """
     st = lens_structure(model, gamma)
-    bound = None
-    if tau is None:
+    rule: dict[str, Any]
+    if tau is not None:
+        rule = {"rule": "tau"}
+    elif radius is not None:
         bound = stability_bound(st, radius)
         tau = bound.tau_bound
+        rule = {"rule": "radius", "tau_bound": bound.tau_bound}
+    else:
+        pick = bootstrap_lens_tau if bootstrap else choose_lens_tau
+        ch = pick(model, constraints, uncertainty, gamma=tuple(gamma))
+        tau = ch.value
+        rule = {"rule": "margins", "automatic": ch.as_dict()}
     d = st.design(tau)
     dz = ez = 0.0
     zeros = np.zeros(0, dtype=complex)
@@ -129,13 +170,13 @@ def design_lpp_pzc(model: PlantModel, radius: float = 0.9, tau: float | None = N
     plant = zoh(model)
     ctrl = controller("lpp", params, plant.Ts)
     poles = an.closed_loop_poles(plant, ctrl)
-    mg = an.margins(plant, ctrl)
-    info = {"tau": tau, "radius": radius, "tau_bound": None if bound is None else
-            bound.tau_bound, "gamma": list(d.gamma), "assigned_poles": d.assigned_poles,
+    info = {"tau": tau, "radius": radius, **rule, "gamma": list(d.gamma),
+            "assigned_poles": d.assigned_poles,
             "determined_poles": d.determined_poles,
             "max_determined_radius": d.max_determined_radius, "pzc_zeros": zeros,
             "dz_scaled": d.Kpz * dz, "ez_scaled": d.Kpz * ez,
-            "gain_margin_db": mg.gain_margin_db, "phase_margin_deg": mg.phase_margin_deg,
+            "warnings": list(st.warnings(d)),
+            **_robust_info(plant, ctrl, constraints),
             "max_pole_radius": float(np.max(np.abs(poles)))}
     return Design("lpp-pzc", "lpp", params, info, poles, an.reference_zeros(plant, ctrl))
 
@@ -153,20 +194,37 @@ def onemass_reduction(model: PlantModel) -> tuple[float, float]:
     return one.params["Gp"], one.params["T0"]
 
 
-def design_pid_pzc(model: PlantModel, pole: float = -200.0, pzc: bool = True) -> Design:
+def design_pid_pzc(model: PlantModel, pole: float | None = None, pzc: bool = True,
+                   constraints: MarginConstraints = DEFAULT_CONSTRAINTS,
+                   uncertainty: UncertaintySet = DEFAULT_UNCERTAINTY,
+                   bootstrap: bool = False) -> Design:
     """2DOF digital PID (sec. 4.2) + PZC on ``model`` (feedback = output 0).
 
     Parameters
     ----------
     model : PlantModel
         Integrating plant at the drive's Ts and delay (e.g. the two-mass arm).
-    pole : float
-        Continuous triple pole of the one-mass design [rad/s].
+    pole : float, optional
+        Continuous triple pole of the one-mass design [rad/s] (an override); default
+        the fastest pole meeting ``constraints`` over ``uncertainty``.
     pzc : bool
         Cancel the least damped closed-loop pair (else the double zero on the pole).
+    bootstrap : bool
+        The automatic pole by the bootstrap rule.
+
+    Raises
+    ------
+    ConstraintsNotMet
+        No pole meets the constraints.
     """
     one = lowfreq_onemass(model)
     Gp, T0 = one.params["Gp"], one.params["T0"]
+    rule: dict[str, Any] = {"rule": "pole"}
+    if pole is None:
+        pick = bootstrap_pid_pole if bootstrap else choose_pid_pole
+        ch = pick(model, constraints, uncertainty, design_model=one)
+        pole = ch.value
+        rule = {"rule": "margins", "automatic": ch.as_dict()}
     base = design_digital_pid(one, pole)
     T = base.Ts
     plant = zoh(model)
@@ -176,30 +234,33 @@ def design_pid_pzc(model: PlantModel, pole: float = -200.0, pzc: bool = True) ->
     dp = design_digital_pid(one, pole, zeros=osc) if pzc else base
     params = {"Kp": dp.Kp, "Ki": dp.Ki, "Kd": dp.Kd, "alpha": dp.alpha, "beta": dp.beta}
     ctrl = controller("pid", params, T)
-    mg = an.margins(plant, ctrl)
-    info = {"pole": -abs(pole), "Gp": Gp, "T0": T0, "oscillating_pole": osc,
+    info = {"pole": -abs(pole), **rule, "Gp": Gp, "T0": T0, "oscillating_pole": osc,
             "zeros": dp.zeros, "multiple_alpha_beta": [base.alpha, base.beta],
             "assigned_poles": dp.assigned_poles, "determined_poles": dp.determined_poles,
-            "gain_margin_db": mg.gain_margin_db, "phase_margin_deg": mg.phase_margin_deg,
+            **_robust_info(plant, ctrl, constraints),
             "max_pole_radius": float(np.max(np.abs(cl)))}
     return Design("pid-pzc", "pid", params, info, cl, an.reference_zeros(plant, ctrl))
 
 
-def bootstrap_design(method: str, declared: PlantModel, radius: float = 0.9,
-                     pole: float = -200.0) -> Design:
-    """A conservative set from the declared model that closes the loop for
-    identification when the drive has none: LPP at three times the smallest tau for
-    ``radius``, or the PID at a quarter of ``pole``, both without PZC.
+def bootstrap_design(method: str, declared: PlantModel,
+                     constraints: MarginConstraints = DEFAULT_CONSTRAINTS,
+                     uncertainty: UncertaintySet = DEFAULT_UNCERTAINTY) -> Design:
+    """The set that closes the loop for identification when the drive has none: the
+    margin constraints on the declared model, held on the worst corners of its
+    uncertainty set (the declared model may be off by that much), without PZC.
 
     Raises
     ------
     ConfigError
         ``method`` identifies no model (``pfc-sac``).
+    ConstraintsNotMet
+        No set meets the constraints on the corners.
     """
     if method == "lpp-pzc":
-        tau = 3.0 * design_lpp_pzc(declared, radius).info["tau"]
-        return design_lpp_pzc(declared, radius, tau=tau, pzc=False)
+        return design_lpp_pzc(declared, pzc=False, constraints=constraints,
+                              uncertainty=uncertainty, bootstrap=True)
     if method == "pid-pzc":
-        return design_pid_pzc(declared, pole / 4.0, pzc=False)
+        return design_pid_pzc(declared, pzc=False, constraints=constraints,
+                              uncertainty=uncertainty, bootstrap=True)
     raise ConfigError(f"method {method!r} has no identification set (allowed: lpp-pzc, "
                       "pid-pzc)")

@@ -15,6 +15,8 @@ from protocol.schemas import TuneRequest, VerifyThresholds
 from tuner.commissioning.design import METHODS
 from tuner.commissioning.move import MoveSpec
 from tuner.commissioning.sac import square_wave
+from tuner.design.constrained import DEFAULT_CONSTRAINTS, MarginConstraints
+from tuner.design.uncertainty import DEFAULT_UNCERTAINTY, UncertaintySet
 
 
 @dataclass(frozen=True)
@@ -30,11 +32,20 @@ class CommissionOptions:
         ``"declared"``, ``"identify"`` or a model (e.g. read from a file); ``pfc-sac``
         takes ``declared`` or a model only.
     tau : float, optional
-        LPP tau [s]; default the smallest tau for ``radius``.
-    radius : float
-        Determined poles inside this radius (LPP), (0, 1].
-    pole : float
-        Triple pole of the PID design [rad/s].
+        LPP tau [s] (an override); default the fastest tau meeting ``constraints``
+        on the model and stable over ``uncertainty``.
+    radius : float, optional
+        The older automatic rule (an override): the smallest tau whose determined
+        poles stay inside this radius, (0, 1].
+    pole : float, optional
+        Triple pole of the PID design [rad/s] (an override); default the fastest pole
+        meeting ``constraints``.
+    constraints : MarginConstraints
+        GM, PM, Ms and delay margin the automatic design (and the bootstrap set, on
+        the worst corners of ``uncertainty``) must meet on the model
+        (``docs/robust-design.md``).
+    uncertainty : UncertaintySet
+        The model error the automatic design must stay stable over.
     verify : VerifyThresholds, optional
         Pass/fail limits; default per method (:func:`default_thresholds`).
     store : bool
@@ -81,8 +92,10 @@ class CommissionOptions:
     method: str | None = None
     model: str | PlantModel = "declared"
     tau: float | None = None
-    radius: float = 0.9
-    pole: float = -200.0
+    radius: float | None = None
+    pole: float | None = None
+    constraints: MarginConstraints = DEFAULT_CONSTRAINTS
+    uncertainty: UncertaintySet = DEFAULT_UNCERTAINTY
     verify: VerifyThresholds | None = None
     store: bool = True
     move: MoveSpec | None = None
@@ -114,10 +127,21 @@ class CommissionOptions:
                               "plant model file")
         if not isinstance(self.model, (str, PlantModel)):
             raise ConfigError("model must be 'declared', 'identify' or a PlantModel")
-        if not (isinstance(self.radius, (int, float)) and 0 < self.radius <= 1):
+        if self.radius is not None and not (isinstance(self.radius, (int, float))
+                                            and 0 < self.radius <= 1):
             raise ConfigError(f"radius (={self.radius!r}) must be in (0, 1]")
-        if self.tau is not None and not (math.isfinite(self.tau) and 0 < self.tau <= 10):
+        if self.tau is not None and not (isinstance(self.tau, (int, float))
+                                         and math.isfinite(self.tau) and 0 < self.tau <= 10):
             raise ConfigError(f"tau (={self.tau!r}) must be in (0, 10] s")
+        if self.tau is not None and self.radius is not None:
+            raise ConfigError(f"tau (={self.tau!r}) and radius (={self.radius!r}) both "
+                              "choose tau: give one of them")
+        if self.pole is not None and not (isinstance(self.pole, (int, float))
+                                          and math.isfinite(self.pole) and self.pole != 0):
+            raise ConfigError(f"pole (={self.pole!r}) must be a finite non-zero number "
+                              "[rad/s]")
+        if not isinstance(self.constraints, MarginConstraints):
+            raise ConfigError("constraints must be a MarginConstraints")
         if isinstance(self.ident_samples, bool) or not isinstance(self.ident_samples, int) \
                 or not 256 <= self.ident_samples <= 200000:
             raise ConfigError(f"ident_samples (={self.ident_samples!r}) must be in "
@@ -147,14 +171,18 @@ class CommissionOptions:
 def options_from_request(req: TuneRequest) -> CommissionOptions:
     """The options of a Zenoh ``tune`` request (:class:`protocol.schemas.TuneRequest`):
     method, model (``declared`` / ``identify`` / an inline plant model), tau, radius,
-    verification thresholds, store and the pfc-sac square wave."""
+    the margin constraints, verification thresholds, store and the pfc-sac square
+    wave."""
     model: str | PlantModel = req.model if isinstance(req.model, str) else \
         PlantModel.from_dict(req.model)
     sq: dict[str, Any] = {} if req.square is None else {
         "sac_amplitude": req.square.amplitude, "sac_half_period_s": req.square.half_period_s,
         "sac_half_periods": req.square.half_periods}
+    c = {} if req.constraints is None else dict(req.constraints)
+    constraints = MarginConstraints(**{**DEFAULT_CONSTRAINTS.as_dict(), **c})
     return CommissionOptions(method=req.method, model=model, tau=req.tau,
-                             radius=req.radius, verify=req.verify, store=req.store, **sq)
+                             radius=req.radius, constraints=constraints, verify=req.verify,
+                             store=req.store, **sq)
 
 
 def default_thresholds(method: str) -> VerifyThresholds:

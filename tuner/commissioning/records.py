@@ -116,6 +116,8 @@ class CommissionResult:
     model, plan, frf, fit : PlantModel, ExcitationPlan, FrfEstimate, ModelFit
         The design model; the identification's plan, FRF and fit when identified.
     design : Design
+    bootstrap : Design
+        The set committed to enable a drive that had none (identification only).
     previous, committed, active : ActiveSet
         The active set found, the set written, the set active at the end.
     before, after : MoveRecord
@@ -147,6 +149,7 @@ class CommissionResult:
     frf: FrfEstimate | None = None
     fit: ModelFit | None = None
     design: Design | None = None
+    bootstrap: Design | None = None
     previous: ActiveSet | None = None
     committed: ActiveSet | None = None
     active: ActiveSet | None = None
@@ -203,6 +206,11 @@ class CommissionResult:
                     "params": dict(self.design.params), **dict(self.design.info),
                     "set": self.design.param_set(
                         None if self.model is None else self.model.name).to_dict()},
+                "bootstrap": None if self.bootstrap is None else {
+                    "params": dict(self.bootstrap.params),
+                    **{k: self.bootstrap.info[k] for k in (
+                        "tau", "pole", "rule", "automatic", "margins", "violations")
+                       if k in self.bootstrap.info}},
                 "previous": pset(self.previous), "committed": pset(self.committed),
                 "active": pset(self.active), "before": mv(self.before),
                 "after": mv(self.after),

@@ -225,11 +225,13 @@ class _Session:
         if declared is None:
             raise ProtocolError(f"drive {self.client.node_id} has no controller set and "
                                 "declares no model: commit a stabilising set first")
-        d = bootstrap_design(self.flow.method, declared, self.opts.radius, self.opts.pole)
+        d = bootstrap_design(self.flow.method, declared, self.opts.constraints,
+                             self.opts.uncertainty)
         p = self.client.apply_set(1, d.values(self.loop.param_names))
-        self.result.previous = p
-        self.progress("model", f"no active set: committed a conservative identification "
-                               f"set (id {p.set_id})")
+        self.result.previous, self.result.bootstrap = p, d
+        self.progress("model", f"no active set: committed an identification set chosen "
+                               f"by the margins on the declared model's uncertainty "
+                               f"corners (id {p.set_id})")
 
     def identify(self) -> PlantModel:
         c, o, res, loop = self.client, self.opts, self.result, self.loop
@@ -441,13 +443,15 @@ class _MoveWorkflow(_Workflow):
             d = Design.given(self.method, o.params)
             d.values(s.loop.param_names)
         elif self.method == "lpp-pzc":
-            d = design_lpp_pzc(s.model, o.radius, o.tau)
+            d = design_lpp_pzc(s.model, o.radius, o.tau, constraints=o.constraints,
+                               uncertainty=o.uncertainty)
         else:
-            d = design_pid_pzc(s.model, o.pole)
+            d = design_pid_pzc(s.model, o.pole, constraints=o.constraints,
+                               uncertainty=o.uncertainty)
         s.result.design = d
         return {"params": dict(d.params),
-                **{k: d.info[k] for k in ("tau", "gain_margin_db", "phase_margin_deg")
-                   if k in d.info}}
+                **{k: d.info[k] for k in ("tau", "pole", "rule", "margins", "violations",
+                                          "warnings") if k in d.info}}
 
     def predict(self) -> Detail:
         s, res = self.s, self.s.result

@@ -1,0 +1,150 @@
+"""The autotuner a servo engineer signs off, on the virtual bus (drives in-process):
+the automatic design and the bootstrap set meet the margin constraints, judged on the
+TRUE plant by python-control here, independently of the design code path."""
+from __future__ import annotations
+
+import itertools
+import math
+import warnings
+
+import can
+import control
+import numpy as np
+import pytest
+
+from drive_emulator.node.device import DriveNode, NodeConfig
+from drive_emulator.node.drive_port import servo_drive_factory
+from drive_emulator.node.runner import NodeRunner
+from drive_emulator.node.store import MemoryStore
+from drive_emulator.sim.drive import DriveConfig
+from protocol.bus import BusConfig
+from protocol.catalog import get_model
+from protocol.plant import PlantModel
+from tuner.commissioning.options import CommissionOptions
+from tuner.master.bus import close_network, open_network
+from tuner.master.commission import commission
+
+pytestmark = pytest.mark.bus
+
+_chan = itertools.count()
+
+
+# ------------------------------------------------------------ independent judgement
+def true_loop(model: PlantModel, structure: str, params: dict[str, float]
+              ) -> control.TransferFunction:
+    """Open loop C_y(z) P(z) z^-d of a drive set on ``model``, built here from the
+    structures' feedback laws (Fig. 6 lens, sec. 4.2 PID) and python-control's ZOH."""
+    Ts, d = model.Ts, model.delay_samples
+    num, den = model.tf(0)
+    P = control.c2d(control.tf(list(num), list(den)), Ts, "zoh")
+    if d:
+        P = P * control.tf([1.0], [1.0] + [0.0] * d, Ts)
+    z = control.tf([1.0, 0.0], [1.0], Ts)
+    if structure == "lpp":
+        p = params
+        C = p["Kpz"] * (z * z + p["bz"] * z + p["cz"]) / ((z - 1) * (z + p["az"]))
+    else:
+        p = params
+        C = p["Kp"] * (p["Ki"] * Ts * (z + 1) / (2 * (z - 1)) + 1 + p["Kd"] * (z - 1) / (Ts * z))
+    return control.minreal(C * P, verbose=False)
+
+
+def true_margins(model: PlantModel, structure: str, params: dict[str, float]) -> dict[str, float]:
+    """GM [dB], PM [deg], Ms, delay margin [samples] and closed-loop stability."""
+    L = true_loop(model, structure, params)
+    Ts = model.Ts
+    cl = control.feedback(L, 1)
+    stable = bool(np.all(np.abs(cl.poles()) < 1.0))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        gm, pm, _, _, _, _ = control.stability_margins(L)
+    w = np.geomspace(1e-3, math.pi / Ts * (1 - 1e-9), 40000)
+    Lw = np.asarray(L(np.exp(1j * w * Ts))).ravel()
+    ms = float(np.max(np.abs(1.0 / (1.0 + Lw))))
+    # delay margin: the smallest over every gain crossover of PM_i / (w_i Ts)
+    mag = np.abs(Lw)
+    idx = np.nonzero(np.diff(np.sign(mag - 1.0)))[0]
+    dm = math.inf
+    for i in idx:
+        ph = math.degrees(np.angle(-Lw[i]))           # distance to -180 deg
+        dm = min(dm, abs(math.radians(ph)) / (w[i] * Ts))
+    return {"stable": stable, "gm_db": 20 * math.log10(gm) if gm and math.isfinite(gm)
+            else math.inf, "pm_deg": pm, "ms": ms, "delay_margin": dm}
+
+
+def assert_meets(m: dict[str, float], gm=10.0, pm=40.0, ms=1.7, dm=3.0, tol=0.02) -> None:
+    assert m["stable"], m
+    assert m["gm_db"] >= gm * (1 - tol), m
+    assert m["pm_deg"] >= pm * (1 - tol), m
+    assert m["ms"] <= ms * (1 + tol), m
+    assert m["delay_margin"] >= dm * (1 - tol), m
+
+
+# ------------------------------------------------------------ bench
+class Bench:
+    def __init__(self, nodes: list[DriveNode]) -> None:
+        self.channel = f"autotune-test-{next(_chan)}"
+        self.bus = can.Bus(interface="virtual", channel=self.channel)
+        self.runner = NodeRunner(self.bus, nodes).start_thread()
+        self.net = open_network(BusConfig("virtual", self.channel))
+
+    def close(self) -> None:
+        close_network(self.net)
+        self.runner.stop()
+        self.bus.shutdown()
+
+
+@pytest.fixture
+def bench_factory():
+    made: list[Bench] = []
+
+    def make(nodes: list[DriveNode]) -> Bench:
+        b = Bench(nodes)
+        made.append(b)
+        return b
+
+    yield make
+    for b in made:
+        b.close()
+
+
+def drive(nid: int, plant: str | PlantModel, structure: str = "lpp",
+          params: dict[str, float] | None = None, increments: float = 100.0,
+          cycle_ratio: int = 100, **kw) -> DriveNode:
+    cfg = DriveConfig(plant=plant, structure=structure, params=params,
+                      cycle_ratio=cycle_ratio, **kw)
+    return DriveNode(NodeConfig(nid, increments_per_unit=increments),
+                     servo_drive_factory(cfg), MemoryStore())
+
+
+# ------------------------------------------------------------ tests
+def test_lens_without_a_set_bootstraps_by_the_margins(bench_factory):
+    """A drive with no set: the identification set is chosen by the margin constraints
+    on the declared model's worst uncertainty corners, so it meets them on the true
+    plant; the final set meets them too."""
+    lens = get_model("lens")
+    b = bench_factory([drive(5, "lens")])
+    res = commission(b.net, 5, CommissionOptions(model="identify", store=False))
+    assert res.bootstrap is not None
+    assert res.bootstrap.info["rule"] == "margins"
+    assert res.bootstrap.info["automatic"]["bootstrap"] is True
+    assert_meets(true_margins(lens, "lpp", dict(res.bootstrap.params)))
+    assert res.status == "accepted", res.reason
+    assert_meets(true_margins(lens, "lpp", dict(res.design.params)))
+    d = res.to_dict()
+    assert d["bootstrap"]["margins"]["gain_margin_db"] >= 10.0
+
+
+def test_independent_margins_reproduce_the_former_rule():
+    """Item 1 of the issue, by the test's own margins: the former radius-0.9 rule's lens
+    set has GM 7.2 dB, PM 27 deg, Ms 2.35 on the plant; the automatic one meets them."""
+    from tuner.commissioning.design import design_lpp_pzc
+
+    lens = get_model("lens")
+    old = true_margins(lens, "lpp", dict(design_lpp_pzc(lens, radius=0.9).params))
+    assert old["gm_db"] == pytest.approx(7.2, abs=0.1)
+    assert old["pm_deg"] == pytest.approx(27.0, abs=1.0)
+    assert old["ms"] == pytest.approx(2.35, abs=0.05)
+    with pytest.raises(AssertionError):
+        assert_meets(old)
+    assert_meets(true_margins(lens, "lpp", dict(design_lpp_pzc(lens).params)))
