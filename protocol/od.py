@@ -6,7 +6,9 @@ says so), PDO mappability and whether ``0x1010`` "save" persists the entry. The 
 ``protocol/servotwin.eds`` is generated from this table by :func:`generate_eds` and
 committed; a test checks that the two agree and that ``canopen.import_od`` reads it.
 
-Profiles: CiA 301 (communication) and CiA 402 (drives, position modes PP and CSP).
+Profiles: CiA 301 (communication) and CiA 402 (drives): profile position (1),
+profile velocity (3), cyclic synchronous position (8), velocity (9) and torque (10);
+software position limits 0x607D, max torque 0x6072 and max motor speed 0x6080.
 Device type ``0x1000 = 0x00020192`` (CiA 402, servo drive).
 
 Manufacturer objects (0x2000-0x5FFF) -- each is documented in its :class:`ODObject`
@@ -26,6 +28,8 @@ Manufacturer objects (0x2000-0x5FFF) -- each is documented in its :class:`ODObje
 0x2104  active controller set (REAL64 array, read back)
 0x2105  following error actual, INTEGER16 saturated (fits TPDO1 with 0x6041+0x6064)
 0x2106  staged set, packed (DOMAIN: n little-endian REAL64, one segmented transfer)
+0x2110  the velocity loop's set, the same objects as 0x2100-0x2106 at 0x2110-0x2116
+        (staged, names, commit, active id, active set, packed; no 0x2115)
 0x2200  recorder: signals, length, decimation, trigger, control, state, count
 0x2201  recorder data (DOMAIN, header + samples, see codecs)
 0x2300  excitation generator: type, band, amplitude, injection point, duration,...
@@ -35,12 +39,13 @@ Manufacturer objects (0x2000-0x5FFF) -- each is documented in its :class:`ODObje
 
 Fault reactions: heartbeat consumer 0x1016 (EMCY 0x8130) and the abort connection
 option code 0x6007 (also applied on NMT STOP while enabled), software position limits
-0x607D and a runaway / non-finite loop state (FAULT, EMCY 0x8500 / 0x6100), a corrupt
-store (defaults, EMCY 0x6310).
+0x607D and a runaway / non-finite loop state (FAULT, EMCY 0x8500 /
+0x6100), a corrupt store (defaults, EMCY 0x6310).
 
 Units on the bus: positions in increments (``0x2010:7`` increments per plant output
-unit), velocities in increments/s, accelerations in increments/s^2, times as CiA 301/402
-say (ms, or 100 us for the TPDO inhibit time).
+unit), velocities in increments/s (0x6080 too: the emulated axes include a linear one,
+so not rpm), accelerations in increments/s^2, torques in thousandths of the rated torque
+0x6076, times as CiA 301/402 say (ms, or 100 us for the TPDO inhibit time).
 """
 from __future__ import annotations
 
@@ -206,7 +211,8 @@ class Statusword(enum.IntFlag):
     REMOTE = 0x0200
     TARGET_REACHED = 0x0400
     INTERNAL_LIMIT = 0x0800
-    SETPOINT_ACK = 0x1000        # PP: set-point acknowledge; CSP: follows the command
+    SETPOINT_ACK = 0x1000        # PP: set-point acknowledge; CSx: follows the command
+    SPEED_ZERO = 0x1000          # PV: |velocity| below 0x606F for 0x6070
     FOLLOWING_ERROR = 0x2000
 
 
@@ -240,11 +246,19 @@ class ModeOfOperation(enum.IntEnum):
 
     NO_MODE = 0
     PROFILE_POSITION = 1
+    PROFILE_VELOCITY = 3
     CYCLIC_SYNC_POSITION = 8
+    CYCLIC_SYNC_VELOCITY = 9
+    CYCLIC_SYNC_TORQUE = 10
+
+    @property
+    def supported_bit(self) -> int:
+        """The bit of 0x6502 that shows this mode (CiA 402: bit ``code - 1``)."""
+        return 1 << (int(self) - 1) if self > 0 else 0
 
 
-#: 0x6502 supported drive modes: bit 0 PP, bit 7 CSP.
-SUPPORTED_MODES = 0x00000081
+#: 0x6502 supported drive modes: one bit per mode of :class:`ModeOfOperation`.
+SUPPORTED_MODES = sum(m.supported_bit for m in ModeOfOperation)
 
 
 class EmcyCode(enum.IntEnum):
@@ -379,6 +393,12 @@ class Index(enum.IntEnum):
     ACTIVE_SET = 0x2104
     FOLLOWING_ERROR_16 = 0x2105
     STAGED_SET_PACKED = 0x2106
+    VELOCITY_STAGED_SET = 0x2110         # the velocity loop's set: 0x2100 + 0x10
+    VELOCITY_PARAMETER_NAMES = 0x2111
+    VELOCITY_COMMIT = 0x2112
+    VELOCITY_ACTIVE_SET_ID = 0x2113
+    VELOCITY_ACTIVE_SET = 0x2114
+    VELOCITY_STAGED_SET_PACKED = 0x2116
     RECORDER = 0x2200
     RECORDER_DATA = 0x2201
     EXCITATION = 0x2300
@@ -397,21 +417,61 @@ class Index(enum.IntEnum):
     FOLLOWING_ERROR_TIMEOUT = 0x6066
     POSITION_WINDOW = 0x6067
     POSITION_WINDOW_TIME = 0x6068
+    VELOCITY_DEMAND = 0x606B
     VELOCITY_ACTUAL = 0x606C
+    VELOCITY_WINDOW = 0x606D
+    VELOCITY_WINDOW_TIME = 0x606E
+    VELOCITY_THRESHOLD = 0x606F
+    VELOCITY_THRESHOLD_TIME = 0x6070
+    TARGET_TORQUE = 0x6071
+    MAX_TORQUE = 0x6072
     TORQUE_DEMAND = 0x6074
     RATED_TORQUE = 0x6076
+    TORQUE_ACTUAL = 0x6077
     TARGET_POSITION = 0x607A
     SOFTWARE_POSITION_LIMIT = 0x607D
+    MAX_MOTOR_SPEED = 0x6080
     PROFILE_VELOCITY = 0x6081
     PROFILE_ACCELERATION = 0x6083
     PROFILE_DECELERATION = 0x6084
     QUICK_STOP_DECELERATION = 0x6085
+    VELOCITY_OFFSET = 0x60B1
+    TORQUE_OFFSET = 0x60B2
     FOLLOWING_ERROR_ACTUAL = 0x60F4
+    TARGET_VELOCITY = 0x60FF
     SUPPORTED_MODES = 0x6502
 
 
 #: Number of RPDOs and of TPDOs.
 PDO_COUNT = 4
+
+
+class Loop(str, enum.Enum):
+    """The servo loops of the drive: each has its own controller set."""
+
+    POSITION = "position"      # PP, CSP
+    VELOCITY = "velocity"      # PV, CSV on an integrating plant
+    TORQUE = "torque"          # CST: the torque demand goes to the plant, no set
+
+
+@dataclass(frozen=True)
+class ControllerObjects:
+    """The objects of one loop's controller set (the position loop's at 0x2100, the
+    velocity loop's 0x10 above)."""
+
+    staged: int
+    names: int
+    commit: int
+    active_id: int
+    active: int
+    packed: int
+
+
+#: The controller set objects of each loop that has a set.
+CONTROLLER_OBJECTS: Mapping[Loop, ControllerObjects] = {
+    Loop.POSITION: ControllerObjects(0x2100, 0x2101, 0x2102, 0x2103, 0x2104, 0x2106),
+    Loop.VELOCITY: ControllerObjects(0x2110, 0x2111, 0x2112, 0x2113, 0x2114, 0x2116),
+}
 
 
 class PdoComm(enum.IntEnum):
@@ -443,6 +503,8 @@ class LoopSub(enum.IntEnum):
     MODE = 6
     INCREMENTS_PER_UNIT = 7
     STRUCTURE_NAME = 8
+    VELOCITY_STRUCTURE = 9
+    VELOCITY_STRUCTURE_NAME = 10
 
 
 class ActiveSetSub(enum.IntEnum):
@@ -810,6 +872,42 @@ def _array_real64(index: int, name: str, n: int, access: Access, doc: str,
     return ODObject(index, name, ObjectType.ARRAY, tuple(subs), doc)
 
 
+def _controller_objects(loop: Loop) -> tuple[ODObject, ...]:
+    """Staged set, names, commit, active id, active set and packed set of ``loop``."""
+    o = CONTROLLER_OBJECTS[loop]
+    which = "" if loop is Loop.POSITION else "Velocity "
+    lw = loop.value
+    return (
+        _array_real64(o.staged, f"{which}Staged controller parameter", MAX_PARAMS, RW,
+                      f"staged {lw} loop set: write entries (or 0x{o.packed:04X} at once), "
+                      f"then commit 0x{o.commit:04X}"),
+        _var(o.names, f"{which}Controller parameter names", T.VISIBLE_STRING, RO, "",
+             f"comma separated names of the entries of 0x{o.staged:04X} / "
+             f"0x{o.active:04X}"),
+        _var(o.commit, f"{which}Commit staged set", T.UNSIGNED32, RW, 0,
+             doc="write the new set id (>= 1, 0 is refused with 0x06090032): the whole "
+                 f"staged {lw} loop set is validated (finite, closed loop stable on 0x2002"
+                 + (", the declared plant integrates" if loop is Loop.VELOCITY else "")
+                 + ") and swapped in between two samples. Aborts: 0x06090030 value not "
+                   "finite / out of range, 0x08000020 unstable or rejected, 0x08000022 "
+                   "device state (fault reaction, profile move running). Reads the id of "
+                   "the last commit."),
+        _record(o.active_id, f"{which}Active controller set", (
+            _e(o.active_id, 1, "Set id", T.UNSIGNED32, RO, 0, pdo=True,
+               doc="id given at the last successful commit (0 = power-on defaults)"),
+            _e(o.active_id, 2, "CRC-32", T.UNSIGNED32, RO, 0, pdo=True,
+               doc="CRC-32 (zlib) of the packed REAL64 values of the active set"),
+            _e(o.active_id, 3, "Number of parameters", T.UNSIGNED8, RO, 0),
+        ), doc=f"identity of the active {lw} loop set"),
+        _array_real64(o.active, f"{which}Active controller parameter", MAX_PARAMS, RO,
+                      f"active {lw} loop set, read back (same order as "
+                      f"0x{o.names:04X})"),
+        _var(o.packed, f"{which}Staged set packed", T.DOMAIN, RW, b"",
+             f"the whole staged {lw} loop set as n little-endian REAL64 (n = "
+             f"0x{o.staged:04X}:0), one transfer"),
+    )
+
+
 def _build() -> ObjectDictionary:
     objs: list[ODObject] = []
     add = objs.append
@@ -930,31 +1028,16 @@ def _build() -> ObjectDictionary:
         _e(IX.LOOP, 7, "Increments per unit", T.REAL64, RO, 1.0,
            doc="position increments per plant output unit (um, rad, ...)"),
         _e(IX.LOOP, 8, "Controller structure name", T.VISIBLE_STRING, RO, ""),
-    ), doc="the digital servo loop: sample period, delay, structure, cycle ratio, scaling"))
-    add(_array_real64(IX.STAGED_SET, "Staged controller parameter", MAX_PARAMS, RW,
-                      "staged set: write entries (or 0x2106 at once), then commit 0x2102"))
-    add(_var(IX.PARAMETER_NAMES, "Controller parameter names", T.VISIBLE_STRING, RO, "",
-             "comma separated names of the entries of 0x2100 / 0x2104"))
-    add(_var(IX.COMMIT, "Commit staged set", T.UNSIGNED32, RW, 0,
-             doc="write the new set id (>= 1, 0 is refused with 0x06090032): the whole "
-                 "staged set is validated (finite, in range, closed loop stable on 0x2002) "
-                 "and swapped in between two "
-                 "samples. Aborts: 0x06090030 value not finite / out of range, "
-                 "0x08000020 unstable or rejected, 0x08000022 device state (fault reaction,"
-                 " profile move running). Reads the id of the last commit."))
-    add(_record(IX.ACTIVE_SET_ID, "Active controller set", (
-        _e(IX.ACTIVE_SET_ID, 1, "Set id", T.UNSIGNED32, RO, 0, pdo=True,
-           doc="id given at the last successful commit (0 = power-on defaults)"),
-        _e(IX.ACTIVE_SET_ID, 2, "CRC-32", T.UNSIGNED32, RO, 0, pdo=True,
-           doc="CRC-32 (zlib) of the packed REAL64 values of the active set"),
-        _e(IX.ACTIVE_SET_ID, 3, "Number of parameters", T.UNSIGNED8, RO, 0),
-    ), doc="identity of the active controller set"))
-    add(_array_real64(IX.ACTIVE_SET, "Active controller parameter", MAX_PARAMS, RO,
-                      "active set, read back (same order as 0x2101)"))
+        _e(IX.LOOP, 9, "Velocity controller structure", T.UNSIGNED8, RO, 0,
+           doc="4 velocity PI on the backward-difference velocity (the velocity loop of "
+               "PV and CSV, set at 0x2110)"),
+        _e(IX.LOOP, 10, "Velocity controller structure name", T.VISIBLE_STRING, RO, ""),
+    ), doc="the digital servo loop: sample period, delay, structures, cycle ratio, "
+           "scaling"))
+    objs.extend(_controller_objects(Loop.POSITION))
+    objs.extend(_controller_objects(Loop.VELOCITY))
     add(_var(IX.FOLLOWING_ERROR_16, "Following error actual 16 bit", T.INTEGER16, RO, 0, pdo=True,
              doc="0x60F4 saturated to INTEGER16 [increments] (fits TPDO1)"))
-    add(_var(IX.STAGED_SET_PACKED, "Staged set packed", T.DOMAIN, RW, b"",
-             "the whole staged set as n little-endian REAL64 (n = 0x2100:0), one transfer"))
     add(_record(IX.RECORDER, "Recorder", (
         _e(IX.RECORDER, 1, "Signals", T.VISIBLE_STRING, RW, "reference,position,error,command",
            persist=True, doc="comma separated signal names (reference, position, error, "
@@ -1033,15 +1116,18 @@ def _build() -> ObjectDictionary:
              doc="2: stop on the quick stop ramp, then switch on disabled; 6: stop on the "
                  "quick stop ramp and stay in quick stop active"))
     add(_var(IX.MODES_OF_OPERATION, "Modes of operation", T.INTEGER8, RW, 0, pdo=True,
-             doc="0 no mode, 1 profile position, 8 cyclic synchronous position"))
+             doc="0 no mode, 1 profile position, 3 profile velocity, 8 / 9 / 10 cyclic "
+                 "synchronous position / velocity / torque; a velocity mode without a "
+                 "committed velocity loop set is refused with 0x08000022 while enabled"))
     add(_var(IX.MODES_DISPLAY, "Modes of operation display", T.INTEGER8, RO, 0, pdo=True))
     add(_var(IX.POSITION_DEMAND, "Position demand value", T.INTEGER32, RO, 0, pdo=True,
-             doc="reference of the servo loop [inc]"))
+             doc="reference of the servo loop [inc] (velocity modes: the integral of the "
+                 "velocity demand)"))
     add(_var(IX.POSITION_ACTUAL, "Position actual value",
              T.INTEGER32, RO, 0, pdo=True, doc="[inc]"))
     add(_var(IX.FOLLOWING_ERROR_WINDOW, "Following error window",
              T.UNSIGNED32, RW, 0xFFFFFFFF, persist=True,
-             doc="[inc]; 0xFFFFFFFF switches the monitor off"))
+             doc="[inc]; 0xFFFFFFFF switches the monitor off (position modes only)"))
     add(_var(IX.FOLLOWING_ERROR_TIMEOUT, "Following error time out",
              T.UNSIGNED16, RW, 10, persist=True,
              doc="[ms] the error must exceed the window this long to fault"))
@@ -1049,13 +1135,31 @@ def _build() -> ObjectDictionary:
              doc="target reached window [inc]"))
     add(_var(IX.POSITION_WINDOW_TIME, "Position window time",
              T.UNSIGNED16, RW, 0, persist=True, doc="[ms]"))
+    add(_var(IX.VELOCITY_DEMAND, "Velocity demand value", T.INTEGER32, RO, 0, pdo=True,
+             doc="velocity of the demand (the profile or the set-point) [inc/s]"))
     add(_var(IX.VELOCITY_ACTUAL, "Velocity actual value",
-             T.INTEGER32, RO, 0, pdo=True, doc="[inc/s]"))
+             T.INTEGER32, RO, 0, pdo=True, doc="[inc/s], over the last cycle"))
+    add(_var(IX.VELOCITY_WINDOW, "Velocity window", T.UNSIGNED16, RW, 1000, persist=True,
+             doc="PV target reached: |velocity actual - target velocity| within it [inc/s]"))
+    add(_var(IX.VELOCITY_WINDOW_TIME, "Velocity window time", T.UNSIGNED16, RW, 0,
+             persist=True, doc="... for this long [ms]"))
+    add(_var(IX.VELOCITY_THRESHOLD, "Velocity threshold", T.UNSIGNED16, RW, 100, persist=True,
+             doc="PV speed = 0 (statusword bit 12): |velocity actual| within it [inc/s]"))
+    add(_var(IX.VELOCITY_THRESHOLD_TIME, "Velocity threshold time", T.UNSIGNED16, RW, 0,
+             persist=True, doc="... for this long [ms]"))
+    add(_var(IX.TARGET_TORQUE, "Target torque", T.INTEGER16, RW, 0, pdo=True,
+             doc="CST: torque demand each cycle [0.1 % of 0x6076]"))
+    add(_var(IX.MAX_TORQUE, "Max torque", T.UNSIGNED16, RW, 32767, persist=True, pdo=True,
+             doc="the torque command of every mode is limited to it [0.1 % of 0x6076] "
+                 "(statusword bit 11 while it limits)"))
     add(_var(IX.TORQUE_DEMAND, "Torque demand", T.INTEGER16, RO, 0, pdo=True,
              doc="torque command of the servo loop (after saturation) in thousandths of "
                  "the motor rated torque 0x6076, saturated to INTEGER16"))
     add(_var(IX.RATED_TORQUE, "Motor rated torque", T.UNSIGNED32, RW, 1000, low=1, persist=True,
              doc="[milli plant-input units]: 1000 = 1 A for the lens, 1 cmd for the arm"))
+    add(_var(IX.TORQUE_ACTUAL, "Torque actual value", T.INTEGER16, RO, 0, pdo=True,
+             doc="the torque reaching the plant (after the computation delay) [0.1 % of "
+                 "0x6076]; the current loop is ideal"))
     add(_var(IX.TARGET_POSITION, "Target position", T.INTEGER32, RW, 0, pdo=True,
              doc="PP: latched on the new set-point edge; CSP: reference each cycle [inc]"))
     add(_record(IX.SOFTWARE_POSITION_LIMIT, "Software position limit", (
@@ -1065,29 +1169,85 @@ def _build() -> ObjectDictionary:
            (1 << 31) - 1, persist=True,
            doc="[inc]; the actual position above it faults (EMCY 0x8500)"),
     ), doc="software position limits, min <= max", object_type=ObjectType.ARRAY))
+    add(_var(IX.MAX_MOTOR_SPEED, "Max motor speed", T.UNSIGNED32, RW, 0x7FFFFFFF,
+             persist=True, doc="velocity demands of every mode are limited to it [inc/s] "
+                               "(statusword bit 11 while it limits)"))
     add(_var(IX.PROFILE_VELOCITY, "Profile velocity", T.UNSIGNED32, RW, 100000, low=1, pdo=True,
-             persist=True, doc="trapezoid cruise velocity [inc/s]"))
+             persist=True, doc="PP trapezoid cruise velocity [inc/s]"))
     add(_var(IX.PROFILE_ACCELERATION, "Profile acceleration",
              T.UNSIGNED32, RW, 10000000, low=1, pdo=True,
-             persist=True, doc="[inc/s^2]"))
+             persist=True, doc="PP and PV acceleration [inc/s^2]"))
     add(_var(IX.PROFILE_DECELERATION, "Profile deceleration",
              T.UNSIGNED32, RW, 10000000, low=1, pdo=True,
-             persist=True, doc="[inc/s^2] used by halt (bit 8); the PP trapezoid of the "
-                               "servo core is symmetric and uses 0x6083 for both ramps"))
+             persist=True, doc="PP and PV deceleration, and halt (bit 8) [inc/s^2]"))
     add(_var(IX.QUICK_STOP_DECELERATION, "Quick stop deceleration",
              T.UNSIGNED32, RW, 50000000, low=1,
              persist=True, doc="[inc/s^2]"))
+    add(_var(IX.VELOCITY_OFFSET, "Velocity offset", T.INTEGER32, RW, 0, pdo=True,
+             doc="CSV: added to the target velocity; CSP: the position demand moves at it "
+                 "between two set-points [inc/s]"))
+    add(_var(IX.TORQUE_OFFSET, "Torque offset", T.INTEGER16, RW, 0, pdo=True,
+             doc="CSP, CSV, CST: added to the torque command (feedforward) [0.1 % of "
+                 "0x6076]"))
     add(_var(IX.FOLLOWING_ERROR_ACTUAL, "Following error actual value",
              T.INTEGER32, RO, 0, pdo=True,
              doc="position demand - position actual [inc]"))
+    add(_var(IX.TARGET_VELOCITY, "Target velocity", T.INTEGER32, RW, 0, pdo=True,
+             doc="PV: the ramp target; CSV: the velocity demand each cycle [inc/s]"))
     add(_var(IX.SUPPORTED_MODES, "Supported drive modes", T.UNSIGNED32, RO, SUPPORTED_MODES,
-             "bit 0 profile position, bit 7 cyclic synchronous position"))
+             "bit (mode - 1) for each mode of 0x6060"))
     objs.sort(key=lambda o: o.index)
     return ObjectDictionary(tuple(objs))
 
 
 #: The servotwin drive's object dictionary.
 OD: ObjectDictionary = _build()
+
+M = ModeOfOperation
+#: The objects each mode of operation uses besides the device control (0x6040, 0x6041,
+#: 0x6060, 0x6061, 0x605A, 0x6085, 0x6072, 0x607D): set-points
+#: and parameters first, then the values it shows. The EDS comments and the README
+#: carry this table (:func:`mode_object_table`).
+MODE_OBJECTS: Mapping[ModeOfOperation, tuple[int, ...]] = {
+    M.PROFILE_POSITION: (IX.TARGET_POSITION, IX.PROFILE_VELOCITY, IX.PROFILE_ACCELERATION,
+                         IX.PROFILE_DECELERATION, IX.POSITION_WINDOW,
+                         IX.POSITION_WINDOW_TIME, IX.FOLLOWING_ERROR_WINDOW,
+                         IX.POSITION_DEMAND, IX.POSITION_ACTUAL, IX.FOLLOWING_ERROR_ACTUAL),
+    M.PROFILE_VELOCITY: (IX.TARGET_VELOCITY, IX.PROFILE_ACCELERATION,
+                         IX.PROFILE_DECELERATION, IX.MAX_MOTOR_SPEED, IX.VELOCITY_WINDOW,
+                         IX.VELOCITY_WINDOW_TIME, IX.VELOCITY_THRESHOLD,
+                         IX.VELOCITY_THRESHOLD_TIME, IX.VELOCITY_DEMAND,
+                         IX.VELOCITY_ACTUAL),
+    M.CYCLIC_SYNC_POSITION: (IX.TARGET_POSITION, IX.VELOCITY_OFFSET, IX.TORQUE_OFFSET,
+                             IX.FOLLOWING_ERROR_WINDOW, IX.POSITION_DEMAND,
+                             IX.POSITION_ACTUAL, IX.FOLLOWING_ERROR_ACTUAL),
+    M.CYCLIC_SYNC_VELOCITY: (IX.TARGET_VELOCITY, IX.VELOCITY_OFFSET, IX.TORQUE_OFFSET,
+                             IX.MAX_MOTOR_SPEED, IX.VELOCITY_DEMAND, IX.VELOCITY_ACTUAL),
+    M.CYCLIC_SYNC_TORQUE: (IX.TARGET_TORQUE, IX.TORQUE_OFFSET, IX.TORQUE_DEMAND,
+                           IX.TORQUE_ACTUAL, IX.VELOCITY_ACTUAL),
+}
+del M
+
+#: Short names of the modes in the table.
+MODE_LABELS: Mapping[ModeOfOperation, str] = {
+    ModeOfOperation.PROFILE_POSITION: "PP", ModeOfOperation.PROFILE_VELOCITY: "PV",
+    ModeOfOperation.CYCLIC_SYNC_POSITION: "CSP", ModeOfOperation.CYCLIC_SYNC_VELOCITY: "CSV",
+    ModeOfOperation.CYCLIC_SYNC_TORQUE: "CST"}
+
+
+def mode_object_table(od: ObjectDictionary = OD) -> list[tuple[str, ...]]:
+    """The mode x object table: a header row (``object``, then the mode labels with
+    their 0x6060 value) and one row per object of :data:`MODE_OBJECTS` in index order
+    (``0xIIII name``, then ``x`` where the mode uses it, else an empty cell)."""
+    modes = list(MODE_OBJECTS)
+    rows: list[tuple[str, ...]] = [("object",) + tuple(
+        f"{MODE_LABELS[m]} ({int(m)})" for m in modes)]
+    for index in sorted({i for objs in MODE_OBJECTS.values() for i in objs}):
+        o = od.object(index)
+        name = o.name if o is not None else "?"
+        rows.append((f"0x{index:04X} {name}",) + tuple(
+            "x" if index in MODE_OBJECTS[m] else "" for m in modes))
+    return rows
 
 
 # ------------------------------------------------------------------ EDS
@@ -1162,6 +1322,9 @@ def generate_eds(od: ObjectDictionary = OD, file_name: str = "servotwin.eds") ->
         "Dummy0005=0", "Dummy0006=0", "Dummy0007=0", "",
     ]
     notes = [f"0x{o.index:04X} {o.name}: {_eds_text(o.doc)}" for o in manufacturer]
+    table = mode_object_table(od)
+    notes.append("Modes of operation x objects (x: the mode uses the object):")
+    notes.extend(" | ".join(row) for row in table)
     out.append("[Comments]")
     out.append(f"Lines={len(notes)}")
     out.extend(f"Line{i}={line}" for i, line in enumerate(notes, 1))

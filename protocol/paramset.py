@@ -39,6 +39,7 @@ from dataclasses import dataclass, field
 from typing import Any, Mapping, Sequence
 
 from protocol.errors import ConfigError, ProtocolError, UnknownNameError
+from protocol.od import CONTROLLER_OBJECTS, ControllerObjects, Loop
 
 SCHEMA = "servotwin.params/1"
 
@@ -47,17 +48,29 @@ _CRC_RE = re.compile(r"0x[0-9A-Fa-f]{8}")
 
 
 class Structure(enum.IntEnum):
-    """The controller structures of the drive; the value is the code in 0x2010:3 and
-    :attr:`label` the name (0x2010:8, the JSON ``structure``)."""
+    """The controller structures of the drive; the value is the code in 0x2010:3 (the
+    position loop's) or 0x2010:9 (the velocity loop's) and :attr:`label` the name
+    (0x2010:8 / 0x2010:10, the JSON ``structure``)."""
 
     LPP = 1      # Kpz (z^2 + bz z + cz) / ((z - 1)(z + az)) + PZC feedforward
     PID = 2      # digital 2DOF PID (trapezoidal I, backward-difference D)
     SAC = 3      # simple adaptive control with a parallel feedforward compensator
+    VELOCITY_PI = 4   # PI on the backward-difference velocity (the velocity loop)
 
     @property
     def label(self) -> str:
-        """The one name of the structure (``lpp``, ``pid``, ``sac``)."""
-        return self.name.lower()
+        """The one name of the structure (``lpp``, ``pid``, ``sac``, ``velocity-pi``)."""
+        return self.name.lower().replace("_", "-")
+
+    @property
+    def loop(self) -> Loop:
+        """The loop a set of this structure runs (and the objects it is written to)."""
+        return Loop.VELOCITY if self is Structure.VELOCITY_PI else Loop.POSITION
+
+    @property
+    def objects(self) -> ControllerObjects:
+        """Staged, names, commit, active objects of :attr:`loop` (0x2100 / 0x2110)."""
+        return CONTROLLER_OBJECTS[self.loop]
 
     @property
     def param_names(self) -> tuple[str, ...]:
@@ -126,6 +139,8 @@ _LAYOUT: Mapping[Structure, tuple[tuple[str, str], ...]] = {
         + tuple((f"Gf_b{i}", f"y/u/s^{_SAC_F - i}") for i in range(_SAC_F))
         + tuple((f"Gf_a{i}", f"1/s^{_SAC_F - i}") for i in range(_SAC_F))
         + (("ref_scale", "1"),)),
+    # u = Kp (e + Ki I), e = r_v - (y[k] - y[k-1]) / T, I[k] = I[k-1] + T e[k]
+    Structure.VELOCITY_PI: (("Kp", "u/(y/s)"), ("Ki", "1/s")),
 }
 _DESCRIPTION: Mapping[Structure, str] = {
     Structure.LPP: "Kpz (z^2 + bz z + cz) / ((z - 1)(z + az)), PZC feedforward "
@@ -133,6 +148,8 @@ _DESCRIPTION: Mapping[Structure, str] = {
     Structure.PID: "digital 2DOF PID, trapezoidal integrator, backward-difference "
                    "derivative, reference weights alpha, beta",
     Structure.SAC: "simple adaptive control with a parallel feedforward compensator",
+    Structure.VELOCITY_PI: "velocity PI Kp (1 + Ki T z / (z - 1)) on the velocity "
+                           "reference minus the backward-difference velocity",
 }
 
 

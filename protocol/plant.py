@@ -238,6 +238,26 @@ class PlantModel:
         return A, B, C, D
 
     @property
+    def integrating(self) -> bool:
+        """The feedback output integrates the input: its transfer function has a pole
+        at s = 0 that no zero cancels (an arm's motor angle; not the position of a
+        spring-held lens). A velocity loop is closed only on such a plant."""
+        num, den = self.tf(0)
+        return bool(den[-1] == 0.0 and num.size and num[-1] != 0.0)
+
+    @property
+    def acceleration_per_input(self) -> float:
+        """d^2 y / dt^2 per unit input at rest: the first Markov parameter C A B of the
+        feedback when C B = 0 (a relative degree of at least two; 1 / inertia for a
+        torque-driven axis), else NaN."""
+        A, B, C, _ = self.ss()
+        cb = float((C[:1] @ B)[0, 0])
+        scale = float(np.max(np.abs(C[:1] @ A @ B))) if A.size else 0.0
+        if abs(cb) > 1e-12 * max(1.0, scale):
+            return math.nan
+        return float((C[:1] @ A @ B)[0, 0])
+
+    @property
     def order(self) -> int:
         if self.is_tf:
             assert self.den is not None

@@ -55,12 +55,12 @@ def test_lens_zoh_is_eq5():
 
 def test_paddle_is_the_torque_input_two_mass_plant():
     m = plant_model("paddle", "P2")
-    A, B, C, D = PaddleParams(**m.params).ss_open()
+    A, B, C, D = PaddleParams.from_params(m.params).ss_open()
     np.testing.assert_array_equal(np.array(m.A), A)
     assert m.output_names[0] == "theta_1"
     # paddle-pd is the catalog model with the continuous minor PD loop closed
     pd = plant_model("paddle-pd", "P2")
-    Ap, Bp, _, _ = PaddleParams(**pd.params).ss()
+    Ap, Bp, _, _ = PaddleParams.from_params(pd.params).ss()
     np.testing.assert_allclose(np.array(pd.A), Ap)
     # Eq. 41's gain kp/J1 at high frequency: num leading coefficient
     num, _ = pd.tf(0)

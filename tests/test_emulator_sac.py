@@ -36,7 +36,7 @@ def test_sac_drive_matches_the_sac_harness(variant):
     from drive_emulator.control.sac import SACParams
 
     ref = simulate_sac_discrete(SACParams.from_dict(params),
-                                PaddleParams(**get_model("paddle", variant).params),
+                                PaddleParams.from_params(get_model("paddle", variant).params),
                                 t_end=n * 2e-3)
     np.testing.assert_allclose(s["theta_1"], ref.y_p, rtol=0, atol=1e-9)
     np.testing.assert_allclose(s["command"], ref.u, rtol=0, atol=1e-9)

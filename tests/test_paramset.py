@@ -19,14 +19,17 @@ LENS = {"Kpz": 2.6979, "az": -0.8214, "bz": -1.9653, "cz": 0.9662, "dz": 0.8085,
 
 
 def test_one_enum_one_name_one_code_and_the_drive_uses_the_same_names():
-    assert [(int(s), s.label) for s in Structure] == [(1, "lpp"), (2, "pid"), (3, "sac")]
+    assert [(int(s), s.label) for s in Structure] == [(1, "lpp"), (2, "pid"), (3, "sac"),
+                                                        (4, "velocity-pi")]
     for s in Structure:
         assert Structure.from_name(s.label) is s and Structure.from_code(int(s)) is s
         assert get_structure(s.label).param_names == s.param_names
         assert len(s.units) == len(s.param_names)
+        assert get_structure(s.label).loop == s.loop.value
     assert Structure.LPP.param_names == ("Kpz", "az", "bz", "cz", "dz", "ez")
     assert Structure.PID.units == ("u/y", "1/s", "s", "1", "1")
-    with pytest.raises(UnknownNameError, match="allowed: \\['lpp', 'pid', 'sac'\\]"):
+    with pytest.raises(UnknownNameError,
+                       match="allowed: \\['lpp', 'pid', 'sac', 'velocity-pi'\\]"):
         Structure.from_name("pzc")
     with pytest.raises(ProtocolError, match="code 9"):
         Structure.from_code(9)

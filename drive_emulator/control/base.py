@@ -82,6 +82,9 @@ class Structure:
         Finite / range checks; raises :class:`ConfigError` naming the value.
     build : callable(params, Ts) -> LinearRealization | SampleController
     kind : "linear" | "sample"
+    loop : "position" | "velocity"
+        The loop a set of this structure closes: its reference is the position or the
+        velocity demand (the measured input is the position in both).
     description : str
     """
 
@@ -90,19 +93,23 @@ class Structure:
     validate: Callable[[Mapping[str, float], float], None]
     build: Callable[[Mapping[str, float], float], Any]
     kind: str = "linear"
+    loop: str = "position"
     description: str = ""
 
 
 _STRUCTURES: dict[str, Structure] = {}
 _LAZY: dict[str, str] = {"lpp": "drive_emulator.control.lpp",
                          "pid": "drive_emulator.control.pid",
-                         "sac": "drive_emulator.control.sac_structure"}
+                         "sac": "drive_emulator.control.sac_structure",
+                         "velocity-pi": "drive_emulator.control.velocity_pi"}
 
 
 def register_structure(s: Structure) -> None:
     """Add (or replace) a structure in the registry."""
     if s.kind not in ("linear", "sample"):
         raise ConfigError(f"structure kind (={s.kind!r}) must be 'linear' or 'sample'")
+    if s.loop not in ("position", "velocity"):
+        raise ConfigError(f"structure loop (={s.loop!r}) must be 'position' or 'velocity'")
     _STRUCTURES[s.name] = s
 
 

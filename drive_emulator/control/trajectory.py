@@ -1,5 +1,6 @@
-"""Reference trajectories: hold / step, trapezoidal velocity profile, square wave, and the
-quick-stop ramp. Pure functions of time since the move start, vectorised over numpy
+"""Reference trajectories: hold / step, trapezoidal velocity profile, velocity ramp
+(profile velocity), linear segment (interpolated position), square wave, constant
+velocity, and the stop ramp. Pure functions of time since the move start, vectorised over numpy
 arrays so a block of reference samples is known in advance.
 """
 from __future__ import annotations
@@ -13,7 +14,8 @@ import numpy as np
 from protocol.errors import ConfigError, require_finite as _finite, \
     require_positive as _positive
 
-__all__ = ["Trajectory", "Hold", "Trapezoid", "Square", "Ramp", "Stop"]
+__all__ = ["Trajectory", "Hold", "Trapezoid", "VelocityRamp", "Segment", "Square",
+           "Ramp", "Stop"]
 
 
 class Trajectory(Protocol):
@@ -56,53 +58,156 @@ class Trapezoid:
     v_max : float
         Velocity limit [unit/s], > 0.
     a_max : float
-        Acceleration = deceleration limit [unit/s^2], > 0.
+        Acceleration limit [unit/s^2], > 0.
+    d_max : float, optional
+        Deceleration limit [unit/s^2], > 0 (default ``a_max``: a symmetric profile).
     """
 
     x0: float
     distance: float
     v_max: float
     a_max: float
+    d_max: float | None = None
 
     def __post_init__(self) -> None:
         _finite("x0", self.x0)
         _finite("distance", self.distance)
         _positive("v_max", self.v_max)
         _positive("a_max", self.a_max)
-        D = abs(self.distance)
-        if D <= self.v_max ** 2 / self.a_max:      # triangular profile
-            ta = math.sqrt(D / self.a_max)
-            vp, tc = self.a_max * ta, 0.0
+        d = self.a_max if self.d_max is None else _positive("d_max", self.d_max)
+        object.__setattr__(self, "d_max", float(d))
+        a, D, v = self.a_max, abs(self.distance), self.v_max
+        if D <= 0.5 * v * v * (1.0 / a + 1.0 / d):      # triangular profile
+            vp = math.sqrt(2.0 * D * a * d / (a + d))
+            tc = 0.0
         else:
-            ta = self.v_max / self.a_max
-            vp, tc = self.v_max, (D - self.v_max ** 2 / self.a_max) / self.v_max
-        object.__setattr__(self, "_ta", ta)
+            vp = v
+            tc = (D - 0.5 * v * v * (1.0 / a + 1.0 / d)) / v
+        object.__setattr__(self, "_ta", vp / a)
+        object.__setattr__(self, "_td", vp / d)
         object.__setattr__(self, "_tc", tc)
         object.__setattr__(self, "_vp", vp)
 
     @property
     def duration(self) -> float:
-        return 2.0 * self._ta + self._tc  # type: ignore[attr-defined]
+        return self._ta + self._tc + self._td  # type: ignore[attr-defined]
 
     def position(self, t: np.ndarray) -> np.ndarray:
         t = np.asarray(t, dtype=float)
-        ta, tc, vp, a = self._ta, self._tc, self._vp, self.a_max  # type: ignore[attr-defined]
-        T = 2.0 * ta + tc
+        ta, tc, td, vp = self._ta, self._tc, self._td, self._vp  # type: ignore[attr-defined]
+        a, d = self.a_max, float(self.d_max)  # type: ignore[arg-type]
+        T = ta + tc + td
         D = abs(self.distance)
         s = np.where(t < ta, 0.5 * a * t * t,
                      np.where(t < ta + tc, 0.5 * a * ta * ta + vp * (t - ta),
-                              np.where(t < T, D - 0.5 * a * (T - t) ** 2, D)))
+                              np.where(t < T, D - 0.5 * d * (T - t) ** 2, D)))
         s = np.where(t <= 0.0, 0.0, s)
         return self.x0 + math.copysign(1.0, self.distance) * s
 
     def velocity(self, t: np.ndarray) -> np.ndarray:
         t = np.asarray(t, dtype=float)
-        ta, tc, vp, a = self._ta, self._tc, self._vp, self.a_max  # type: ignore[attr-defined]
-        T = 2.0 * ta + tc
+        ta, tc, td, vp = self._ta, self._tc, self._td, self._vp  # type: ignore[attr-defined]
+        a, d = self.a_max, float(self.d_max)  # type: ignore[arg-type]
+        T = ta + tc + td
         v = np.where(t < ta, a * t, np.where(t < ta + tc, vp,
-                                             np.where(t < T, a * (T - t), 0.0)))
+                                             np.where(t < T, d * (T - t), 0.0)))
         v = np.where(t <= 0.0, 0.0, v)
         return math.copysign(1.0, self.distance) * v
+
+
+@dataclass(frozen=True)
+class VelocityRamp:
+    """From ``x0`` at velocity ``v0``, ramp the velocity to ``v1`` and hold it (the
+    profile velocity mode): at ``accel`` while |v| grows, at ``decel`` while it
+    shrinks, through zero (decel, then accel) when the sign changes.
+
+    Parameters
+    ----------
+    x0, v0, v1 : float
+        Start position [unit], start and target velocity [unit/s].
+    accel, decel : float
+        [unit/s^2], > 0.
+    """
+
+    x0: float
+    v0: float
+    v1: float
+    accel: float
+    decel: float
+
+    def __post_init__(self) -> None:
+        for name in ("x0", "v0", "v1"):
+            _finite(name, getattr(self, name))
+        _positive("accel", self.accel)
+        _positive("decel", self.decel)
+        v0, v1 = float(self.v0), float(self.v1)
+        phases: list[tuple[float, float]] = []        # (velocity at start, acceleration)
+        if v0 * v1 < 0.0:
+            phases += [(v0, -math.copysign(self.decel, v0)), (0.0, math.copysign(
+                self.accel, v1))]
+        elif v1 != v0:
+            grows = abs(v1) > abs(v0)
+            phases.append((v0, math.copysign(self.accel if grows else self.decel, v1 - v0)))
+        rows = []                                     # (t0, x_start, v_start, a, duration)
+        t, x = 0.0, float(self.x0)
+        for i, (vs, a) in enumerate(phases):
+            ve = v1 if i + 1 == len(phases) else 0.0  # a sign change passes through 0
+            dur = abs(ve - vs) / abs(a)
+            rows.append((t, x, vs, a, dur))
+            x += vs * dur + 0.5 * a * dur * dur
+            t += dur
+        object.__setattr__(self, "_rows", tuple(rows))
+        object.__setattr__(self, "_end", (t, x))
+
+    @property
+    def duration(self) -> float:
+        return float(self._end[0])  # type: ignore[attr-defined]
+
+    def position(self, t: np.ndarray) -> np.ndarray:
+        t = np.asarray(t, dtype=float)
+        t_end, x_end = self._end  # type: ignore[attr-defined]
+        out = x_end + self.v1 * (t - t_end)
+        for t0, x0, vs, a, dur in self._rows:  # type: ignore[attr-defined]
+            tau = t - t0
+            out = np.where((tau >= 0.0) & (tau < dur), x0 + vs * tau + 0.5 * a * tau * tau,
+                           out)
+        return np.where(t <= 0.0, self.x0 + self.v0 * t, out)
+
+    def velocity(self, t: np.ndarray) -> np.ndarray:
+        t = np.asarray(t, dtype=float)
+        out = np.full(np.shape(t), float(self.v1))
+        for t0, _, vs, a, dur in self._rows:  # type: ignore[attr-defined]
+            tau = t - t0
+            out = np.where((tau >= 0.0) & (tau < dur), vs + a * tau, out)
+        return np.where(t <= 0.0, float(self.v0), out)
+
+
+@dataclass(frozen=True)
+class Segment:
+    """From ``x0`` to ``x1`` at constant velocity in ``period`` seconds, then hold
+    ``x1`` (one step of linear interpolation)."""
+
+    x0: float
+    x1: float
+    period: float
+
+    def __post_init__(self) -> None:
+        _finite("x0", self.x0)
+        _finite("x1", self.x1)
+        _positive("period", self.period)
+
+    @property
+    def duration(self) -> float:
+        return float(self.period)
+
+    def position(self, t: np.ndarray) -> np.ndarray:
+        t = np.clip(np.asarray(t, dtype=float), 0.0, self.period)
+        return self.x0 + (self.x1 - self.x0) * t / self.period
+
+    def velocity(self, t: np.ndarray) -> np.ndarray:
+        t = np.asarray(t, dtype=float)
+        v = (self.x1 - self.x0) / self.period
+        return np.where((t >= 0.0) & (t < self.period), v, 0.0)
 
 
 @dataclass(frozen=True)

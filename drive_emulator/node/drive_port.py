@@ -20,7 +20,7 @@ from drive_emulator.sim.drive import CycleResult, DriveConfig, ServoDrive
 from drive_emulator.sim.recorder import TRIGGERS
 from drive_emulator.sim.recorder import RecorderState as CoreRecorderState
 from protocol.codecs import RecorderData
-from protocol.catalog import physical_ranges
+from protocol.catalog import AxisSensors, physical_ranges
 from protocol.errors import ConfigError, UnknownNameError
 from protocol.od import ExcitationKind, InjectionPoint, RecorderState, RecorderTrigger
 from protocol.plant import PlantModel
@@ -70,16 +70,47 @@ class DriveCore(Protocol):
     move_done: bool
     recorder: RecorderCore
     excitation: ExcitationCore
+    # the velocity loop, the torque loop, what the plant offers
+    loop: str
+    velocity_structure: str
+    velocity_params: Mapping[str, float] | None
+    has_velocity_params: bool
+    integrating: bool                   # the declared plant's position integrates
+    acceleration_per_input: float       # C A B of the declared model [unit/s^2 per input]
+    sensors: AxisSensors | None         # the homing sensors of the simulated plant
+    feedback_output: str                # name of the feedback output (sensors act on it)
+    demand_velocity: float
+    torque_limit: float | None
+    saturated: bool
 
-    def param_names(self) -> tuple[str, ...]: ...
+    def param_names(self, structure: str | None = None) -> tuple[str, ...]: ...
 
-    def validate_params(self, params: Mapping[str, float]) -> None: ...
+    def validate_params(self, params: Mapping[str, float],
+                        structure: str | None = None) -> None: ...
 
-    def apply_params(self, params: Mapping[str, float]) -> None: ...
+    def apply_params(self, params: Mapping[str, float],
+                     structure: str | None = None) -> None: ...
 
-    def set_position_setpoint(self, x: float) -> None: ...
+    def set_loop(self, loop: str) -> None: ...
 
-    def start_move(self, target: float, v_max: float, a_max: float) -> None: ...
+    def set_position_setpoint(self, x: float, velocity: float = 0.0) -> None: ...
+
+    def set_velocity_setpoint(self, velocity: float) -> None: ...
+
+    def set_torque_setpoint(self, torque: float) -> None: ...
+
+    def set_torque_offset(self, torque: float) -> None: ...
+
+    def set_torque_limit(self, limit: float | None) -> None: ...
+
+    def start_move(self, target: float, v_max: float, a_max: float,
+                   d_max: float | None = None) -> None: ...
+
+    def jog(self, velocity: float, accel: float, decel: float) -> None: ...
+
+    def interpolate(self, x: float, period: float) -> None: ...
+
+    def hold(self, x: float | None = None) -> None: ...
 
     def quick_stop(self, decel: float) -> None: ...
 
@@ -191,6 +222,17 @@ class ServoDrivePort:
     nominal_model = property(lambda self: self.core.nominal_model)
     active_params = property(lambda self: self.core.active_params)
     move_done = property(lambda self: self.core.move_done)
+    loop = property(lambda self: self.core.loop)
+    velocity_structure = property(lambda self: self.core.velocity_structure)
+    velocity_params = property(lambda self: self.core.velocity_params)
+    has_velocity_params = property(lambda self: self.core.has_velocity_params)
+    integrating = property(lambda self: self.core.integrating)
+    acceleration_per_input = property(lambda self: self.core.acceleration_per_input)
+    sensors = property(lambda self: self.core.sensors)
+    feedback_output = property(lambda self: self.core.output_names[0])
+    demand_velocity = property(lambda self: self.core.demand_velocity)
+    torque_limit = property(lambda self: self.core.torque_limit)
+    saturated = property(lambda self: self.core.saturated)
 
     @property
     def has_params(self) -> bool:
@@ -204,20 +246,47 @@ class ServoDrivePort:
     def enabled(self, on: bool) -> None:
         self.core.enabled = on
 
-    def param_names(self) -> tuple[str, ...]:
-        return self.core.param_names()
+    def param_names(self, structure: str | None = None) -> tuple[str, ...]:
+        return self.core.param_names(structure)
 
-    def validate_params(self, params: Mapping[str, float]) -> None:
-        self.core.validate_params(params)
+    def validate_params(self, params: Mapping[str, float],
+                        structure: str | None = None) -> None:
+        self.core.validate_params(params, structure)
 
-    def apply_params(self, params: Mapping[str, float]) -> None:
-        self.core.apply_params(params)
+    def apply_params(self, params: Mapping[str, float],
+                     structure: str | None = None) -> None:
+        self.core.apply_params(params, structure)
 
-    def set_position_setpoint(self, x: float) -> None:
-        self.core.set_position_setpoint(x)
+    def set_loop(self, loop: str) -> None:
+        self.core.set_loop(loop)
 
-    def start_move(self, target: float, v_max: float, a_max: float) -> None:
-        self.core.start_move(target, v_max, a_max)
+    def set_position_setpoint(self, x: float, velocity: float = 0.0) -> None:
+        self.core.set_position_setpoint(x, velocity)
+
+    def set_velocity_setpoint(self, velocity: float) -> None:
+        self.core.set_velocity_setpoint(velocity)
+
+    def set_torque_setpoint(self, torque: float) -> None:
+        self.core.set_torque_setpoint(torque)
+
+    def set_torque_offset(self, torque: float) -> None:
+        self.core.set_torque_offset(torque)
+
+    def set_torque_limit(self, limit: float | None) -> None:
+        self.core.set_torque_limit(limit)
+
+    def start_move(self, target: float, v_max: float, a_max: float,
+                   d_max: float | None = None) -> None:
+        self.core.start_move(target, v_max, a_max, d_max)
+
+    def jog(self, velocity: float, accel: float, decel: float) -> None:
+        self.core.jog(velocity, accel, decel)
+
+    def interpolate(self, x: float, period: float) -> None:
+        self.core.interpolate(x, period)
+
+    def hold(self, x: float | None = None) -> None:
+        self.core.hold(x)
 
     def quick_stop(self, decel: float) -> None:
         self.core.quick_stop(decel)

@@ -121,7 +121,7 @@ def discretize_zoh(model: PlantModel, Ts: float | None = None) -> DiscretePlant:
 
 def _paddle_torque(variant: str | None, overrides: Mapping[str, float]) -> PlantModel:
     pd = get_model("paddle", variant, **dict(overrides))
-    p = PaddleParams(**pd.params)
+    p = PaddleParams.from_params(pd.params)
     A, B, C, D = p.ss_open()
     return PlantModel(name="paddle", variant=pd.variant, Ts=pd.Ts, delay_samples=0,
                       A=_rows(A), B=_rows(B), C=_rows(C), D=_rows(D), input_unit="N m",

@@ -101,19 +101,29 @@ from drive_emulator.control.base import (LinearRealization, get_structure, rest_
                                          structure_names)
 from drive_emulator.control.excitation import ExcitationGenerator
 from drive_emulator.control.minor_pd import MinorPD, cascade, pd_realization
-from drive_emulator.control.trajectory import Hold, Stop, Trajectory, Trapezoid
+from drive_emulator.control.trajectory import (Hold, Ramp, Segment, Stop, Trajectory,
+                                               Trapezoid, VelocityRamp)
 from drive_emulator.plants.discrete import DiscretePlant, discretize_zoh, plant_model
 from drive_emulator.plants.perturb import Perturbation
 from drive_emulator.sim.kernel import (KernelFlags, LiftedLoop, build_kernel,
                                        check_stability, closed_loop, zero_realization)
 from drive_emulator.sim.recorder import Recorder
-from protocol.catalog import PaddleParams
-from protocol.errors import ConfigError, require_finite, require_positive
+from protocol.catalog import AxisSensors, PaddleParams
+from protocol.errors import ConfigError, DesignError, require_finite, require_positive
 from protocol.plant import PlantModel
 
 __all__ = ["DriveConfig", "ServoDrive", "CycleResult"]
 
-BASE_SIGNALS = ("reference", "position", "error", "command", "plant_input", "excitation")
+BASE_SIGNALS = ("reference", "position", "error", "command", "plant_input", "excitation",
+                "velocity", "velocity_reference")
+#: The loops a drive closes (``ServoDrive.set_loop``): the position loop (the set of
+#: ``structure``), the velocity loop (the ``velocity-pi`` set) and the torque "loop"
+#: (the torque demand goes to the plant: the current loop is ideal).
+LOOPS = ("position", "velocity", "torque")
+#: u = r: the torque loop's realisation
+_TORQUE = LinearRealization(Ac=np.zeros((0, 0)), Bc=np.zeros((0, 3)), Cc=np.zeros(0),
+                            Dc=np.array([1.0, 0.0, 0.0]), hold=np.zeros(0),
+                            fb_num=np.zeros(1), fb_den=np.ones(1))
 FAST_WINDOW = 2048    # samples per fast-path attempt (small: stays in single-threaded BLAS)
 SLOW_SPAN = 1024      # samples on the exact kernel after a saturation
 
@@ -134,6 +144,8 @@ class DriveConfig:
         Controller structure ("lpp", "pid"; "sac" when its module is installed).
     params : mapping, optional
         Initial controller parameter set (validated like ``apply_params``).
+    velocity_params : mapping, optional
+        Initial velocity loop set (``velocity-pi``; only on an integrating plant).
     Ts : float, optional
         Servo sample period [s] (default: the plant model's).
     delay_samples : int, optional
@@ -171,6 +183,7 @@ class DriveConfig:
     overrides: Mapping[str, float] = field(default_factory=dict)
     structure: str = "lpp"
     params: Mapping[str, float] | None = None
+    velocity_params: Mapping[str, float] | None = None
     Ts: float | None = None
     delay_samples: int | None = None
     cycle_ratio: int = 10
@@ -196,6 +209,9 @@ class CycleResult:
     reference: float
     outputs: Mapping[str, float]      # true plant outputs by name
     move_done: bool
+    plant_input: float = 0.0          # the command reaching the plant (after the delay)
+    demand_velocity: float = 0.0      # velocity of the demand at the next sample
+    saturated: bool = False           # the command hit the torque limit in this cycle
 
 
 def _check_same_units(true: PlantModel, declared: PlantModel) -> None:
@@ -322,23 +338,39 @@ class ServoDrive:
         self._real: LinearRealization = zero_realization()
         self._compiled: dict[Any, Any] = {}
         self._set_structure_only(cfg.structure)
+        # the loops: position (the set above), velocity (its own set), torque
+        self.loop = "position"
+        self.velocity_structure = "velocity-pi"
+        self.velocity_params: Mapping[str, float] | None = None
+        self._vreal: LinearRealization | None = None
+        self._torque_demand = 0.0          # the torque loop's reference
+        self._torque_offset = 0.0          # added to the command of every loop
+        self._takeover = False             # a loop switch: new states at the next sample
+        self.saturated = False
+        self.sensors = AxisSensors.from_params(model.params)
+        self.integrating = self._declared.integrating
+        self.acceleration_per_input = self._declared.acceleration_per_input
         if cfg.params is not None:
             self.apply_params(cfg.params, cfg.structure)
+        if cfg.velocity_params is not None:
+            self.apply_params(cfg.velocity_params, self.velocity_structure)
         y = self.plant.Cd @ self._xp
         self._last = {"position": float(self._measure_scalar(y[0])), "reference": 0.0,
-                      "error": 0.0, "command": 0.0}
+                      "error": 0.0, "command": 0.0, "velocity": 0.0, "additive": 0.0}
         self._last.update({nm: float(v) for nm, v in zip(self.output_names, y)})
         self._traj = Hold(self._last["position"])
 
     # ------------------------------------------------------------------ model
     def _declare(self, nominal: PlantModel) -> PlantModel:
         if self._pd is not None and "J1" in nominal.params:
-            p = replace(PaddleParams(**nominal.params), kp=self._pd.kp, kd=self._pd.kd)
+            p = replace(PaddleParams.from_params(nominal.params), kp=self._pd.kp,
+                        kd=self._pd.kd)
             A, B, C, D = p.ss()
             return PlantModel(name=nominal.name, variant=nominal.variant, Ts=self.Ts,
                               delay_samples=self.delay_samples, A=A, B=B, C=C, D=D,
                               input_unit="rad", output_units=nominal.output_units,
-                              output_names=nominal.output_names, params=p.__dict__,
+                              output_names=nominal.output_names,
+                              params={**nominal.params, **p.__dict__},
                               description=nominal.description + ", with minor PD loop")
         return self._nominal_torque
 
@@ -361,6 +393,14 @@ class ServoDrive:
         s = get_structure(structure)
         s.validate(params, self.Ts)
         ctrl = s.build(params, self.Ts)
+        if s.loop == "velocity":
+            if not self.integrating:
+                raise DesignError(
+                    f"a velocity loop set needs a plant whose position integrates; the "
+                    f"declared {self._declared.name!r} is held by a spring (finite DC "
+                    "gain): its velocity modes run through the position loop")
+            check_stability(ctrl, self._nominal_plant, self.delay_samples, free=1)
+            return ctrl
         if s.kind == "linear":
             real = cascade(ctrl, self._pd, self.Ts) if self._pd is not None else ctrl
             check_stability(real, self._nominal_plant, self.delay_samples)
@@ -386,27 +426,40 @@ class ServoDrive:
         it. Nothing changes when validation fails."""
         st = structure or self.structure
         ctrl = self._build(params, st)   # raises before anything is touched
-        self._activate(st, {str(k): float(v) for k, v in params.items()}, ctrl)
+        values = {str(k): float(v) for k, v in params.items()}
+        if get_structure(st).loop == "velocity":
+            self._activate_velocity(values, ctrl)
+        else:
+            self._activate(st, values, ctrl)
+
+    def _activate_velocity(self, params: Mapping[str, float], ctrl: LinearRealization
+                           ) -> None:
+        self.velocity_params = params
+        self._vreal = ctrl
+        self._compiled.clear()
+        if self.loop == "velocity":
+            self._takeover = self._enabled
+            if not self._enabled:
+                self._xc = np.zeros(ctrl.n_states)
 
     def _activate(self, st: str, params: Mapping[str, float], ctrl: Any) -> None:
         same = st == self.structure and self.active_params is not None
         self.structure = st
         self.active_params = params
         self._compiled.clear()
+        position = self.loop == "position"    # else the set waits for its loop
         if isinstance(ctrl, LinearRealization):
-            self._xc = self._takeover_state(ctrl) if self._enabled else \
-                np.zeros(ctrl.n_states)
+            if position:
+                self._xc = self._takeover_state(ctrl) if self._enabled else \
+                    np.zeros(ctrl.n_states)
             self._real = ctrl
             self._ctrl = ctrl
         else:
             if hasattr(ctrl, "reset"):
                 ctrl.reset()
             self._ctrl = ctrl
-            self._real = pd_realization(self._pd, self.Ts) if self._pd is not None else \
-                LinearRealization(Ac=np.zeros((0, 0)), Bc=np.zeros((0, 3)), Cc=np.zeros(0),
-                                  Dc=np.array([0.0, 0.0, 1.0]), hold=np.zeros(0),
-                                  fb_num=np.zeros(1), fb_den=np.ones(1))
-            if self._xc.size != self._real.n_states or not same:
+            self._real = self._per_sample_real()
+            if position and (self._xc.size != self._real.n_states or not same):
                 self._xc = np.zeros(self._real.n_states)
 
     def _takeover_state(self, real: LinearRealization) -> np.ndarray:
@@ -424,6 +477,84 @@ class ServoDrive:
         x = rest_state(real, np.array([L.get("reference", 0.0), L["position"], 0.0]), u)
         return x if np.all(np.isfinite(x)) else np.zeros(real.n_states)
 
+    def _per_sample_real(self) -> LinearRealization:
+        """The linear part around a per-sample law: the minor PD loop, or u = v."""
+        return pd_realization(self._pd, self.Ts) if self._pd is not None else \
+            LinearRealization(Ac=np.zeros((0, 0)), Bc=np.zeros((0, 3)), Cc=np.zeros(0),
+                              Dc=np.array([0.0, 0.0, 1.0]), hold=np.zeros(0),
+                              fb_num=np.zeros(1), fb_den=np.ones(1))
+
+    # ------------------------------------------------------------------ loops
+    def _loop_real(self) -> LinearRealization:
+        """The realisation of the loop that runs now."""
+        if self.loop == "velocity":
+            assert self._vreal is not None, "set_loop checks the velocity set"
+            return self._vreal
+        if self.loop == "torque":
+            return _TORQUE
+        return self._real
+
+    @property
+    def has_velocity_params(self) -> bool:
+        return self.velocity_params is not None
+
+    def set_loop(self, loop: str) -> None:
+        """Close ``loop`` (``position``, ``velocity``, ``torque``) from the next sample;
+        while enabled the new loop takes over bumplessly (its states are set so that the
+        command continues, :func:`drive_emulator.control.base.rest_state`). The
+        trajectory is kept: a mode sets its own after the switch.
+
+        Raises
+        ------
+        ConfigError
+            Unknown loop, or the velocity loop without a velocity set.
+        """
+        if loop not in LOOPS:
+            raise ConfigError(f"loop (={loop!r}) must be one of {list(LOOPS)}")
+        if loop == "velocity" and self._vreal is None:
+            raise ConfigError("cannot close the velocity loop: no velocity-pi set applied")
+        if loop == self.loop:
+            return
+        self.loop = loop
+        if self._enabled:
+            self._takeover = True
+        else:
+            self._xc = np.zeros(self._loop_real().n_states)
+
+    def _take_over(self, r: float) -> None:
+        """The new loop's states: the last command continues (see :meth:`set_loop`)."""
+        self._takeover = False
+        real = self._loop_real()
+        L = self._last
+        u = L.get("command", 0.0) - L.get("additive", 0.0)
+        x = rest_state(real, np.array([r, L["position"], 0.0]), u)
+        self._xc = x if np.all(np.isfinite(x)) else np.zeros(real.n_states)
+        if self.loop == "position" and self._ctrl is not None and \
+                not isinstance(self._ctrl, LinearRealization) and hasattr(self._ctrl, "reset"):
+            self._ctrl.reset()
+
+    def set_torque_limit(self, limit: float | None) -> None:
+        """The limit of the command besides the configured one (0x6072) [input unit];
+        None: the configured limit alone."""
+        cfg = self.config.torque_limit
+        if limit is None:
+            self._limit = cfg
+            return
+        lim = require_positive("torque limit", limit)
+        self._limit = lim if cfg is None else min(float(cfg), lim)
+
+    @property
+    def torque_limit(self) -> float | None:
+        """|command| <= this [input unit] (None: no limit)."""
+        return self._limit
+
+    def set_torque_setpoint(self, torque: float) -> None:
+        """The torque loop's reference from the next sample [input unit]."""
+        self._torque_demand = require_finite("torque", torque)
+
+    def set_torque_offset(self, torque: float) -> None:
+        """Added to the command of every loop (feedforward) [input unit]."""
+        self._torque_offset = require_finite("torque offset", torque)
     # ------------------------------------------------------------------ modes
     @property
     def enabled(self) -> bool:
@@ -449,7 +580,14 @@ class ServoDrive:
             return
         if self.active_params is None:
             raise ConfigError("cannot enable: no controller parameter set applied")
-        self._xc = self._bumpless_state(self._real, self._last["position"])
+        x0 = self._last["position"]
+        self._takeover = False
+        if self.loop == "position":
+            self._xc = self._bumpless_state(self._real, x0)
+        elif self.loop == "velocity":
+            self._xc = rest_state(self._loop_real(), np.array([0.0, x0, 0.0]), 0.0)
+        else:
+            self._xc = np.zeros(0)
         if self._ctrl is not None and not isinstance(self._ctrl, LinearRealization) and \
                 hasattr(self._ctrl, "reset"):
             self._ctrl.reset()
@@ -481,8 +619,9 @@ class ServoDrive:
     def disable(self) -> None:
         """Open the loop: command 0 (pending commands in the delay line dropped)."""
         self._enabled = False
+        self._takeover = False
         self._dl[:] = 0.0
-        self._xc = np.zeros(self._real.n_states)
+        self._xc = np.zeros(self._loop_real().n_states)
 
     def _set_traj(self, traj: Trajectory, event: bool) -> None:
         self._traj = traj
@@ -498,33 +637,71 @@ class ServoDrive:
         """The trajectory's reference at the next sample (without excitation)."""
         return float(self._traj.position(np.array([self._traj_time()]))[0])
 
-    def set_position_setpoint(self, x: float) -> None:
-        """CSP: hold reference ``x`` from the next sample (no recorder trigger)."""
-        self._set_traj(Hold(x), event=False)
-
     def step(self, target: float) -> None:
         """A reference step to ``target`` at the next sample ("move" trigger)."""
         self._set_traj(Hold(target), event=True)
 
-    def start_move(self, target: float, v_max: float, a_max: float) -> None:
-        """PP: trapezoidal profile from the current reference to ``target``."""
+    def start_move(self, target: float, v_max: float, a_max: float,
+                   d_max: float | None = None) -> None:
+        """PP: trapezoidal profile from the current reference to ``target`` (``d_max``
+        the deceleration, default ``a_max``)."""
         x0 = self.reference
         try:
             distance = float(target) - x0
         except (TypeError, ValueError) as err:
             raise ConfigError(f"target (={target!r}) must be a real number") from err
-        self._set_traj(Trapezoid(x0, distance, v_max, a_max), event=True)
+        self._set_traj(Trapezoid(x0, distance, v_max, a_max, d_max), event=True)
+
+    def jog(self, velocity: float, accel: float, decel: float) -> None:
+        """PV: ramp the demand velocity from its present value to ``velocity`` (at
+        ``accel`` while it grows, ``decel`` while it shrinks) and hold it ("move"
+        trigger)."""
+        self._set_traj(VelocityRamp(self.reference, self.demand_velocity, velocity, accel,
+                                    decel), event=True)
+
+    def set_velocity_setpoint(self, velocity: float) -> None:
+        """CSV: the demand moves at ``velocity`` from the next sample (no trigger)."""
+        v = require_finite("velocity", velocity)
+        self._set_traj(Ramp(self.reference, v) if v else Hold(self.reference), event=False)
+
+    def set_position_setpoint(self, x: float, velocity: float = 0.0) -> None:
+        """CSP: reference ``x`` from the next sample, moving on at ``velocity`` (the
+        velocity offset) until the next set-point (no recorder trigger)."""
+        v = require_finite("velocity", velocity)
+        self._set_traj(Ramp(x, v) if v else Hold(x), event=False)
+
+    def interpolate(self, x: float, period: float) -> None:
+        """IP: from the present reference to ``x`` in ``period`` seconds, linearly."""
+        self._set_traj(Segment(self.reference, x, period), event=False)
+
+    def hold(self, x: float | None = None) -> None:
+        """Hold the reference at ``x`` (default: the actual position)."""
+        self._set_traj(Hold(self._last["position"] if x is None else x), event=False)
 
     def start_trajectory(self, traj: Trajectory) -> None:
         """Any trajectory (Square, Ramp, ...), t = 0 at the next sample ("move" trigger)."""
         self._set_traj(traj, event=True)
 
     def quick_stop(self, decel: float) -> None:
-        """Decelerate the reference from its current velocity at ``decel`` to standstill."""
-        t = np.array([self._traj_time()])
-        x0 = float(self._traj.position(t)[0])
-        v0 = float(self._traj.velocity(t)[0])
+        """Decelerate the reference from its current velocity at ``decel`` to standstill.
+        In the torque loop there is no demand to ramp down: the position loop takes
+        over from the actual position and velocity."""
+        if self.loop == "torque":
+            self.set_loop("position")
+            x0, v0 = self._last["position"], self._last.get("velocity", 0.0)
+        else:
+            t = np.array([self._traj_time()])
+            x0 = float(self._traj.position(t)[0])
+            v0 = float(self._traj.velocity(t)[0])
         self._set_traj(Stop(x0, v0, decel) if v0 != 0.0 else Hold(x0), event=False)
+
+    @property
+    def demand_velocity(self) -> float:
+        """The velocity of the demand at the next sample [unit/s] (0 in the torque
+        loop)."""
+        if self.loop == "torque":
+            return 0.0
+        return float(self._traj.velocity(np.array([self._traj_time()]))[0])
 
     @property
     def move_done(self) -> bool:
@@ -547,17 +724,17 @@ class ServoDrive:
         return math.floor(y / self._res + 0.5) * self._res if self._res else y
 
     def _kernel(self, flags: KernelFlags) -> Any:
-        key = ("k", flags, self._enabled)
+        key = ("k", flags, self._enabled, self.loop)
         if key not in self._compiled:
-            real = self._real if self._enabled else zero_realization()
+            real = self._loop_real() if self._enabled else zero_realization()
             self._compiled[key] = build_kernel(self.plant, real, self.sim_delay_samples,
                                                flags)
         return self._compiled[key]
 
     def _lifted(self) -> LiftedLoop:
-        key = ("lifted", self._enabled)
+        key = ("lifted", self._enabled, self.loop)
         if key not in self._compiled:
-            real = self._real if self._enabled else zero_realization()
+            real = self._loop_real() if self._enabled else zero_realization()
             A, B, C, D = closed_loop(self.plant, real, self.sim_delay_samples)
             self._compiled[key] = LiftedLoop(A, B, C, D)
         return self._compiled[key]
@@ -567,12 +744,16 @@ class ServoDrive:
         n = _int_in("n", n, 0, 100_000_000)
         k0 = self.sample_index
         on = self._enabled
+        loop = self.loop
         if on:
             t = (k0 - self._traj_start + np.arange(n)) * self.Ts
             ref = np.asarray(self._traj.position(t), dtype=float)
+            vref = np.asarray(self._traj.velocity(t), dtype=float) if loop != "torque" \
+                else np.zeros(n)
             exc = self.excitation.values(k0, n)
         else:
             ref = np.zeros(n)
+            vref = np.zeros(n)
             exc = None
         exc_t = None
         if exc is not None:
@@ -580,18 +761,31 @@ class ServoDrive:
                 ref = ref + exc
             else:
                 exc_t = exc
+        if on and self._torque_offset != 0.0:
+            exc_t = np.full(n, self._torque_offset) if exc_t is None \
+                else exc_t + self._torque_offset
+        # the loop's reference: the position, the velocity or the torque demand
+        r = ref if loop == "position" else vref if loop == "velocity" else \
+            np.full(n, self._torque_demand)
+        if on and self._takeover and n:
+            self._take_over(float(r[0]))
         noise = self._rng.standard_normal(n) * self._noise_std if self._noise_std > 0 \
             else None
-        external = on and not isinstance(self._ctrl, LinearRealization)
-        Z = self._run(ref, exc_t, noise, external)
+        external = on and loop == "position" and not isinstance(self._ctrl,
+                                                                 LinearRealization)
+        Z = self._run(r, exc_t, noise, external)
         ym = Z[:, 0]
+        tracks = on and loop != "torque"
         sig: dict[str, np.ndarray] = {}
-        sig["reference"] = ref if on else ym.copy()
+        sig["reference"] = ref if tracks else ym.copy()
         sig["position"] = ym
-        sig["error"] = sig["reference"] - ym if on else np.zeros(n)
+        sig["error"] = sig["reference"] - ym if tracks else np.zeros(n)
         sig["command"] = Z[:, 1]
         sig["plant_input"] = Z[:, 2]
         sig["excitation"] = exc if exc is not None else np.zeros(n)
+        sig["velocity"] = np.diff(ym, prepend=self._last.get("position", ym[0] if n else 0.0)
+                                  ) / self.Ts if n else np.zeros(0)
+        sig["velocity_reference"] = vref
         if self._pd is not None:
             sig["u_p"] = np.array(self._ext_out, dtype=float) if external and on \
                 else np.full(n, np.nan)
@@ -600,8 +794,12 @@ class ServoDrive:
             sig[nm] = Z[:, 3 + i]
         self.recorder.feed(k0, sig)
         self.sample_index = k0 + n
+        lim = self._limit
+        self.saturated = bool(on and lim is not None and n and
+                              np.max(np.abs(sig["command"])) >= lim * (1.0 - 1e-9))
         if n:
             self._last = {s: float(v[-1]) for s, v in sig.items()}
+            self._last["additive"] = float(exc_t[-1]) if exc_t is not None else 0.0
         return sig
 
     def _split(self, x: np.ndarray) -> None:
@@ -694,7 +892,8 @@ class ServoDrive:
                            following_error=L["error"], command=L["command"],
                            reference=L["reference"],
                            outputs={nm: L[nm] for nm in self.output_names},
-                           move_done=self.move_done)
+                           move_done=self.move_done, plant_input=L["plant_input"],
+                           demand_velocity=self.demand_velocity, saturated=self.saturated)
 
     # ------------------------------------------------------------------ views
     @property

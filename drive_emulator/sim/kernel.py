@@ -97,9 +97,15 @@ def closed_loop(plant: DiscretePlant, ctrl: LinearRealization, delay: int
     return rows_x[:, :N], rows_x[:, N:], rows_z[:, :N], rows_z[:, N:]
 
 
-def check_stability(real: LinearRealization, plant: DiscretePlant, delay: int) -> float:
+def check_stability(real: LinearRealization, plant: DiscretePlant, delay: int,
+                    free: int = 0) -> float:
     """Max |eigenvalue| of the loop the drive runs (:func:`closed_loop`) on ``plant``
     (the declared model): every state of the realisation, plant and delay line.
+
+    ``free`` eigenvalues at z = 1 are the loop's own and left out: a velocity loop on an
+    integrating plant leaves the position free (shifting the position and every stored
+    position by the same amount changes no command), so its loop has exactly one
+    eigenvalue at 1 whatever the gains (``docs/velocity-loop.md``).
 
     Raises
     ------
@@ -113,6 +119,11 @@ def check_stability(real: LinearRealization, plant: DiscretePlant, delay: int) -
         eig = np.linalg.eigvals(A) if finite and A.size else np.zeros(0)
     if not finite or not np.all(np.isfinite(eig)):
         raise DesignError("closed loop on the declared model has non-finite poles")
+    for _ in range(free):
+        if eig.size:
+            k = int(np.argmin(np.abs(eig - 1.0)))
+            if abs(eig[k] - 1.0) <= 1e-6:
+                eig = np.delete(eig, k)
     rmax = float(np.max(np.abs(eig))) if eig.size else 0.0
     if rmax >= 1.0:
         raise DesignError(f"closed loop unstable on the declared model: max |pole| = "
