@@ -16,10 +16,6 @@ arm            two-mass robot arm, motor + arm angle (variants default,    500 u
 paddle         two-mass paddle with its minor PD loop (Tanemura-Chida       2 ms    0
                Eqs. 39-43), variants P1 / P2 / P3 or any L [m]
 =============  ==========================================================  ======  =====
-
-Every plant also carries the positions of its homing sensors (:class:`AxisSensors`: two
-limit switches and an index pulse) among its parameters, so that a drive shows them in
-0x2001 and a test may move them like any other plant parameter.
 """
 from __future__ import annotations
 
@@ -48,74 +44,6 @@ def _check_params(obj: Any, positive: tuple[str, ...], nonneg: tuple[str, ...] =
             raise ModelError(f"{f.name} (={v!r}) must be > 0")
         if f.name in nonneg and fv < 0.0:
             raise ModelError(f"{f.name} (={v!r}) must be >= 0")
-
-
-# ------------------------------------------------------------------ sensors
-@dataclass(frozen=True)
-class AxisSensors:
-    """The homing sensors of an axis, in the unit of its feedback output.
-
-    The negative limit switch is on while the output is at or below ``limit_neg``, the
-    positive one at or above ``limit_pos``; an index pulse comes at every
-    ``index_offset + k index_pitch`` (once per motor revolution of a rotary encoder, the
-    reference marks of a linear scale). They act on the true (simulated) position.
-    """
-
-    limit_neg: float
-    limit_pos: float
-    index_pitch: float
-    index_offset: float = 0.0
-
-    NAMES: ClassVar[tuple[str, ...]] = ("limit_neg", "limit_pos", "index_pitch",
-                                        "index_offset")
-    RANGES: ClassVar[Mapping[str, tuple[float, float]]] = {
-        "limit_neg": (-1e9, 1e9), "limit_pos": (-1e9, 1e9), "index_pitch": (1e-9, 1e9),
-        "index_offset": (-1e9, 1e9)}
-
-    def __post_init__(self) -> None:
-        _check_params(self, positive=("index_pitch",))
-        if not self.limit_neg < self.limit_pos:
-            raise ModelError(f"limit_neg (={self.limit_neg!r}) must be below limit_pos "
-                             f"(={self.limit_pos!r})")
-
-    @classmethod
-    def from_params(cls, params: Mapping[str, float]) -> "AxisSensors | None":
-        """The sensors named in a plant's parameters (None when it names none)."""
-        if not all(n in params for n in cls.NAMES):
-            return None
-        return cls(**{n: float(params[n]) for n in cls.NAMES})
-
-    def as_params(self) -> dict[str, float]:
-        return {n: float(getattr(self, n)) for n in self.NAMES}
-
-    def first_index(self, a: float, b: float) -> float | None:
-        """The first index pulse position met moving from ``a`` to ``b`` (``a``
-        excluded, ``b`` included), None when there is none."""
-        if a == b:
-            return None
-        k = (b - self.index_offset) / self.index_pitch
-        ka = (a - self.index_offset) / self.index_pitch
-        n = math.floor(ka) + 1 if b > a else math.ceil(ka) - 1
-        x = self.index_offset + n * self.index_pitch
-        within = n <= k if b > a else n >= k
-        return x if within else None
-
-
-#: Default sensors: a linear lens of +/- 25 um stroke with a reference mark every 10 um;
-#: the rotary axes turn +/- 3 rad between their switches (+/- 1 rad for the paddle),
-#: one index pulse per motor revolution.
-LENS_SENSORS = AxisSensors(limit_neg=-25.0, limit_pos=25.0, index_pitch=10.0,
-                           index_offset=3.0)
-ROTARY_SENSORS = AxisSensors(limit_neg=-3.0, limit_pos=3.0, index_pitch=2.0 * math.pi,
-                             index_offset=0.5)
-PADDLE_SENSORS = AxisSensors(limit_neg=-1.0, limit_pos=1.0, index_pitch=2.0 * math.pi,
-                             index_offset=0.2)
-
-
-def _sensors(default: AxisSensors, ov: dict[str, float]) -> AxisSensors:
-    """``default`` with the sensor names of ``ov`` applied (and removed from ``ov``)."""
-    mine = {n: float(ov.pop(n)) for n in AxisSensors.NAMES if n in ov}
-    return replace(default, **mine) if mine else default
 
 
 # ------------------------------------------------------------------------ lens
@@ -245,7 +173,7 @@ class PaddleParams:
 
     @classmethod
     def from_params(cls, params: Mapping[str, float]) -> "PaddleParams":
-        """The paddle of a model's parameters (its sensors left aside)."""
+        """The paddle of a model's parameters (any other entries left aside)."""
         return cls(**{f.name: float(params[f.name]) for f in fields(cls)})
 
     @classmethod
@@ -292,7 +220,7 @@ def _override(base: Any, overrides: dict[str, float]) -> Any:
     bad = sorted(set(overrides) - allowed)
     if bad:
         raise UnknownNameError(f"unknown parameter(s) {bad} for {type(base).__name__}; "
-                               f"allowed: {sorted(allowed | set(AxisSensors.NAMES))}")
+                               f"allowed: {sorted(allowed)}")
     return replace(base, **overrides)
 
 
@@ -301,25 +229,23 @@ def _as_params(p: Any) -> dict[str, float]:
 
 
 def _lens(variant: str, ov: dict[str, float]) -> PlantModel:
-    sens = _sensors(LENS_SENSORS, ov)
     p = _override(LensParams(), ov)
     w = p.w0
     return PlantModel(name="lens", Ts=1e-4, delay_samples=3, num=(p.gain,),
                       den=(1.0, 2.0 * p.zeta * w, w * w), input_unit="A",
                       output_units=("um",), output_names=("lens_position",),
-                      params={**_as_params(p), **sens.as_params()},
+                      params=_as_params(p),
                       description=f"spring-mass lens actuator, {p.f0:g} Hz, zeta {p.zeta:g}")
 
 
 def _onemass(name: str, default: OneMassParams
              ) -> Callable[[str, dict[str, Any]], PlantModel]:
     def build(variant: str, ov: dict[str, float]) -> PlantModel:
-        sens = _sensors(ROTARY_SENSORS, ov)
         p = _override(default, ov)
         return PlantModel(name=name, Ts=5e-4, delay_samples=1, num=(p.Gp,),
                           den=(p.T0, 1.0, 0.0), input_unit="cmd",
                           output_units=("rad",), output_names=("motor_angle",),
-                          params={**_as_params(p), **sens.as_params()},
+                          params=_as_params(p),
                           description=f"one-mass motor Gp/(s(T0 s+1)), Gp={p.Gp:g}, "
                                       f"T0={p.T0:g}")
     return build
@@ -330,13 +256,11 @@ def _arm(variant: str, ov: dict[str, float]) -> PlantModel:
     if key not in ARM_VARIANTS:
         raise UnknownNameError(f"unknown arm variant {variant!r}; allowed: "
                                f"{sorted(ARM_VARIANTS)}")
-    sens = _sensors(ROTARY_SENSORS, ov)
     p = _override(ARM_VARIANTS[key], ov)
     A, B, C, D = p.ss()
     return PlantModel(name="arm", variant=key, Ts=5e-4, delay_samples=1, A=A, B=B, C=C, D=D,
                       input_unit="cmd", output_units=("rad", "rad"),
-                      output_names=("motor_angle", "arm_angle"),
-                      params={**_as_params(p), **sens.as_params()},
+                      output_names=("motor_angle", "arm_angle"), params=_as_params(p),
                       description=f"two-mass robot arm ({key}): anti-resonance "
                                   f"{p.antiresonance_hz:.1f} Hz, resonance "
                                   f"{p.resonance_hz:.1f} Hz")
@@ -361,7 +285,6 @@ def _paddle(variant: str, ov: dict[str, float]) -> PlantModel:
     else:
         raise UnknownNameError(f"unknown paddle variant {variant!r}; allowed: "
                                f"{sorted(PADDLE_VARIANTS)} or L=<metres>")
-    sens = _sensors(PADDLE_SENSORS, ov)
     if "L" in ov and key in PADDLE_VARIANTS:
         # a new L re-derives J2 and K from the smooth model, keeping the other values
         L = float(ov.pop("L"))
@@ -372,8 +295,7 @@ def _paddle(variant: str, ov: dict[str, float]) -> PlantModel:
     A, B, C, D = p.ss()
     return PlantModel(name="paddle", variant=key, Ts=2e-3, delay_samples=0, A=A, B=B, C=C,
                       D=D, input_unit="rad", output_units=("rad", "rad"),
-                      output_names=("theta_1", "theta_2"),
-                      params={**_as_params(p), **sens.as_params()},
+                      output_names=("theta_1", "theta_2"), params=_as_params(p),
                       description=f"two-mass paddle with minor PD loop, L = "
                                   f"{p.L * 1e3:.0f} mm")
 
@@ -412,7 +334,7 @@ def physical_ranges(name: str) -> Mapping[str, tuple[float, float]]:
     """
     if name not in _RANGES:
         raise UnknownNameError(f"unknown plant {name!r}; allowed: {list(_REGISTRY)}")
-    return {**_RANGES[name], **AxisSensors.RANGES}
+    return dict(_RANGES[name])
 
 
 def variants(name: str) -> tuple[str, ...]:

@@ -1030,7 +1030,8 @@ def _build() -> ObjectDictionary:
         _e(IX.LOOP, 8, "Controller structure name", T.VISIBLE_STRING, RO, ""),
         _e(IX.LOOP, 9, "Velocity controller structure", T.UNSIGNED8, RO, 0,
            doc="4 velocity PI on the backward-difference velocity (the velocity loop of "
-               "PV and CSV, set at 0x2110)"),
+               "PV and CSV, set at 0x2110); 0 where the declared plant's position does "
+               "not integrate (its velocity modes run on the position loop)"),
         _e(IX.LOOP, 10, "Velocity controller structure name", T.VISIBLE_STRING, RO, ""),
     ), doc="the digital servo loop: sample period, delay, structures, cycle ratio, "
            "scaling"))
@@ -1213,16 +1214,18 @@ MODE_OBJECTS: Mapping[ModeOfOperation, tuple[int, ...]] = {
                          IX.PROFILE_DECELERATION, IX.POSITION_WINDOW,
                          IX.POSITION_WINDOW_TIME, IX.FOLLOWING_ERROR_WINDOW,
                          IX.POSITION_DEMAND, IX.POSITION_ACTUAL, IX.FOLLOWING_ERROR_ACTUAL),
-    M.PROFILE_VELOCITY: (IX.TARGET_VELOCITY, IX.PROFILE_ACCELERATION,
-                         IX.PROFILE_DECELERATION, IX.MAX_MOTOR_SPEED, IX.VELOCITY_WINDOW,
+    M.PROFILE_VELOCITY: (IX.VELOCITY_STAGED_SET, IX.TARGET_VELOCITY,
+                         IX.PROFILE_ACCELERATION, IX.PROFILE_DECELERATION,
+                         IX.MAX_MOTOR_SPEED, IX.VELOCITY_WINDOW,
                          IX.VELOCITY_WINDOW_TIME, IX.VELOCITY_THRESHOLD,
                          IX.VELOCITY_THRESHOLD_TIME, IX.VELOCITY_DEMAND,
                          IX.VELOCITY_ACTUAL),
     M.CYCLIC_SYNC_POSITION: (IX.TARGET_POSITION, IX.VELOCITY_OFFSET, IX.TORQUE_OFFSET,
                              IX.FOLLOWING_ERROR_WINDOW, IX.POSITION_DEMAND,
                              IX.POSITION_ACTUAL, IX.FOLLOWING_ERROR_ACTUAL),
-    M.CYCLIC_SYNC_VELOCITY: (IX.TARGET_VELOCITY, IX.VELOCITY_OFFSET, IX.TORQUE_OFFSET,
-                             IX.MAX_MOTOR_SPEED, IX.VELOCITY_DEMAND, IX.VELOCITY_ACTUAL),
+    M.CYCLIC_SYNC_VELOCITY: (IX.VELOCITY_STAGED_SET, IX.TARGET_VELOCITY, IX.VELOCITY_OFFSET,
+                             IX.TORQUE_OFFSET, IX.MAX_MOTOR_SPEED, IX.VELOCITY_DEMAND,
+                             IX.VELOCITY_ACTUAL),
     M.CYCLIC_SYNC_TORQUE: (IX.TARGET_TORQUE, IX.TORQUE_OFFSET, IX.TORQUE_DEMAND,
                            IX.TORQUE_ACTUAL, IX.VELOCITY_ACTUAL),
 }
@@ -1248,6 +1251,14 @@ def mode_object_table(od: ObjectDictionary = OD) -> list[tuple[str, ...]]:
         rows.append((f"0x{index:04X} {name}",) + tuple(
             "x" if index in MODE_OBJECTS[m] else "" for m in modes))
     return rows
+
+
+def mode_object_markdown(od: ObjectDictionary = OD) -> str:
+    """:func:`mode_object_table` as a Markdown table (the README's)."""
+    rows = mode_object_table(od)
+    lines = ["| " + " | ".join(rows[0]) + " |", "|" + "---|" * len(rows[0])]
+    lines.extend("| " + " | ".join(r) + " |" for r in rows[1:])
+    return "\n".join(lines)
 
 
 # ------------------------------------------------------------------ EDS

@@ -66,9 +66,28 @@ def lens_node(node_id: int = 5, params: dict[str, float] | None = None) -> Drive
     return build_node(NodeSpec(node_id, "lens", params=params), 1e-3, False)
 
 
+def arm_pid_params(pole: float = -150.0) -> dict[str, float]:
+    """An LPP digital 2DOF PID for the one-mass arm (tuner.design)."""
+    from tuner.design.lpp import design_digital_pid
+
+    d = design_digital_pid(get_model("arm-onemass"), pole)
+    return {"Kp": d.Kp, "Ki": d.Ki, "Kd": d.Kd, "alpha": d.alpha, "beta": d.beta}
+
+
+def arm_velocity_params(tau: float = 0.01) -> dict[str, float]:
+    """A velocity-pi set for the one-mass arm Gp / (s (T0 s + 1)): the PI zero cancels
+    the velocity pole (Ki = 1 / T0), Kp = T0 / (Gp tau) gives the velocity loop the time
+    constant tau."""
+    p = get_model("arm-onemass").params
+    return {"Kp": p["T0"] / (p["Gp"] * tau), "Ki": 1.0 / p["T0"]}
+
+
 def make_node(node_id: int = 5, store=None, realtime: bool = False,
-              params: dict[str, float] | None = None, plant: str = "lens") -> DriveNode:
-    cfg = DriveConfig(plant=plant, structure="lpp", cycle_ratio=10, params=params)
+              params: dict[str, float] | None = None, plant: str = "lens",
+              structure: str = "lpp",
+              velocity_params: dict[str, float] | None = None) -> DriveNode:
+    cfg = DriveConfig(plant=plant, structure=structure, cycle_ratio=10, params=params,
+                      velocity_params=velocity_params)
     return DriveNode(NodeConfig(node_id, increments_per_unit=100.0, realtime=realtime),
                      servo_drive_factory(cfg), store)
 

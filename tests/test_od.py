@@ -127,3 +127,17 @@ def test_recorder_data_rejects_corruption():
 def test_plant_model_declaration_round_trip():
     m = get_model("lens")
     assert codecs.decode_plant_model(codecs.encode_plant_model(m)) == m
+
+
+def test_the_mode_object_table_is_in_the_readme_and_the_eds():
+    from protocol.od import MODE_OBJECTS, mode_object_markdown, mode_object_table
+
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    assert mode_object_markdown() in readme
+    eds = EDS.read_text()
+    for row in mode_object_table():
+        assert " | ".join(row) in eds
+    # every mode of 0x6502 has its row of objects, and every object is in the dictionary
+    assert {int(m) for m in MODE_OBJECTS} == {1, 3, 8, 9, 10}
+    for objs in MODE_OBJECTS.values():
+        assert all(OD.object(i) is not None for i in objs)

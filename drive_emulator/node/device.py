@@ -44,6 +44,8 @@ from drive_emulator.node.features.communication import (
 )
 from drive_emulator.node.features.controller import ControllerSet
 from drive_emulator.node.features.cyclic_position import CyclicSynchronousPosition
+from drive_emulator.node.features.cyclic_torque import CyclicSynchronousTorque
+from drive_emulator.node.features.cyclic_velocity import CyclicSynchronousVelocity
 from drive_emulator.node.features.device_control import DeviceControl
 from drive_emulator.node.features.excitation import Excitation
 from drive_emulator.node.features.modes import OperationMode
@@ -51,6 +53,7 @@ from drive_emulator.node.features.pdo import Pdo
 from drive_emulator.node.features.persistence import Persistence
 from drive_emulator.node.features.plant import Plant
 from drive_emulator.node.features.profile_position import ProfilePosition
+from drive_emulator.node.features.profile_velocity import ProfileVelocity
 from drive_emulator.node.features.recorder import Recorder
 from drive_emulator.node.features.statistics import Statistics
 from drive_emulator.node.frame import Frame
@@ -60,14 +63,16 @@ from protocol.busload import DEFAULT_BITRATE
 from protocol.errors import ConfigError, ServotwinError
 from protocol.od import (
     APPLICATION_AREA, COMMUNICATION_AREA, OD, EmcyCode, Entry, ErrorRegister, FunctionCode,
-    Index, LoopSub, NmtState, ObjectDictionary, SdoAbort, State402, Statistic, decode_value,
+    Index, Loop, LoopSub, NmtState, ObjectDictionary, SdoAbort, State402, Statistic, decode_value,
     encode_value, type_size,
 )
 
 __all__ = ["DriveNode", "Frame", "NodeConfig", "MODES"]
 
-#: The modes of operation a drive runs by default (0x6060 values 1 and 8).
-MODES: tuple[type[OperationMode], ...] = (ProfilePosition, CyclicSynchronousPosition)
+#: The modes of operation a drive runs by default (0x6060 values 1, 3, 8, 9, 10).
+MODES: tuple[type[OperationMode], ...] = (ProfilePosition, ProfileVelocity,
+                                          CyclicSynchronousPosition,
+                                          CyclicSynchronousVelocity, CyclicSynchronousTorque)
 
 
 @dataclass(frozen=True)
@@ -157,14 +162,15 @@ class DriveNode:
         self.pdo = Pdo(self)
         self.control = DeviceControl(self, modes)
         self.controller = ControllerSet(self)
+        self.velocity_controller = ControllerSet(self, Loop.VELOCITY)
         self.recorder = Recorder(self)
         self.excitation = Excitation(self)
         self.plant = Plant(self)
         self.persistence = Persistence(self)
         self.features: tuple[Feature, ...] = (
             self.statistics, self.nmt, self.sync, self.emergency, self.heartbeat, self.pdo,
-            self.control, self.controller, self.recorder, self.excitation, self.plant,
-            self.persistence)
+            self.control, self.controller, self.velocity_controller, self.recorder,
+            self.excitation, self.plant, self.persistence)
         # the features that implement each frequent hook (a cycle calls only those)
         self._hooks = {name: tuple(f for f in self.features
                                    if getattr(type(f), name) is not getattr(Feature, name))

@@ -20,7 +20,7 @@ from drive_emulator.sim.drive import CycleResult, DriveConfig, ServoDrive
 from drive_emulator.sim.recorder import TRIGGERS
 from drive_emulator.sim.recorder import RecorderState as CoreRecorderState
 from protocol.codecs import RecorderData
-from protocol.catalog import AxisSensors, physical_ranges
+from protocol.catalog import physical_ranges
 from protocol.errors import ConfigError, UnknownNameError
 from protocol.od import ExcitationKind, InjectionPoint, RecorderState, RecorderTrigger
 from protocol.plant import PlantModel
@@ -77,8 +77,6 @@ class DriveCore(Protocol):
     has_velocity_params: bool
     integrating: bool                   # the declared plant's position integrates
     acceleration_per_input: float       # C A B of the declared model [unit/s^2 per input]
-    sensors: AxisSensors | None         # the homing sensors of the simulated plant
-    feedback_output: str                # name of the feedback output (sensors act on it)
     demand_velocity: float
     torque_limit: float | None
     saturated: bool
@@ -228,8 +226,6 @@ class ServoDrivePort:
     has_velocity_params = property(lambda self: self.core.has_velocity_params)
     integrating = property(lambda self: self.core.integrating)
     acceleration_per_input = property(lambda self: self.core.acceleration_per_input)
-    sensors = property(lambda self: self.core.sensors)
-    feedback_output = property(lambda self: self.core.output_names[0])
     demand_velocity = property(lambda self: self.core.demand_velocity)
     torque_limit = property(lambda self: self.core.torque_limit)
     saturated = property(lambda self: self.core.saturated)

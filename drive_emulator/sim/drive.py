@@ -108,7 +108,7 @@ from drive_emulator.plants.perturb import Perturbation
 from drive_emulator.sim.kernel import (KernelFlags, LiftedLoop, build_kernel,
                                        check_stability, closed_loop, zero_realization)
 from drive_emulator.sim.recorder import Recorder
-from protocol.catalog import AxisSensors, PaddleParams
+from protocol.catalog import PaddleParams
 from protocol.errors import ConfigError, DesignError, require_finite, require_positive
 from protocol.plant import PlantModel
 
@@ -347,7 +347,6 @@ class ServoDrive:
         self._torque_offset = 0.0          # added to the command of every loop
         self._takeover = False             # a loop switch: new states at the next sample
         self.saturated = False
-        self.sensors = AxisSensors.from_params(model.params)
         self.integrating = self._declared.integrating
         self.acceleration_per_input = self._declared.acceleration_per_input
         if cfg.params is not None:
@@ -515,6 +514,11 @@ class ServoDrive:
             raise ConfigError("cannot close the velocity loop: no velocity-pi set applied")
         if loop == self.loop:
             return
+        if self.loop == "torque":
+            # the torque loop tracks no demand: the new loop's starts where the axis is,
+            # moving as it moves
+            x, v = self._last["position"], self._last.get("velocity", 0.0)
+            self._set_traj(Ramp(x, v) if v else Hold(x), event=False)
         self.loop = loop
         if self._enabled:
             self._takeover = True
@@ -688,11 +692,9 @@ class ServoDrive:
         over from the actual position and velocity."""
         if self.loop == "torque":
             self.set_loop("position")
-            x0, v0 = self._last["position"], self._last.get("velocity", 0.0)
-        else:
-            t = np.array([self._traj_time()])
-            x0 = float(self._traj.position(t)[0])
-            v0 = float(self._traj.velocity(t)[0])
+        t = np.array([self._traj_time()])
+        x0 = float(self._traj.position(t)[0])
+        v0 = float(self._traj.velocity(t)[0])
         self._set_traj(Stop(x0, v0, decel) if v0 != 0.0 else Hold(x0), event=False)
 
     @property

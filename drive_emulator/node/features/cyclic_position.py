@@ -1,5 +1,7 @@
 """Cyclic synchronous position mode (CSP, CiA 402 mode 8): 0x607A is the loop's
-reference at every cycle."""
+reference at every cycle. The velocity offset 0x60B1 is the velocity feedforward: the
+reference moves on from 0x607A at it within the cycle (until the next set-point); the
+torque offset 0x60B2 is added to the command."""
 from __future__ import annotations
 
 from drive_emulator.node.features.modes import OperationMode
@@ -11,10 +13,13 @@ class CyclicSynchronousPosition(OperationMode):
 
     code = ModeOfOperation.CYCLIC_SYNC_POSITION
     label = "CSP"
+    torque_offset = True
 
     def _follow(self) -> None:
-        self.node.drive.set_position_setpoint(self.node.values[(Index.TARGET_POSITION, 0)]
-                                              / self.control.increments)
+        v = self.node.values
+        inc = self.control.increments
+        self.node.drive.set_position_setpoint(v[(Index.TARGET_POSITION, 0)] / inc,
+                                              v[(Index.VELOCITY_OFFSET, 0)] / inc)
 
     def enabled(self) -> None:
         if self.active:

@@ -6,8 +6,13 @@ The state machine itself is the table of :mod:`drive_emulator.node.cia402`; this
 feature applies it to the controlword (0x6040), keeps the drive's loop open or closed
 with the state, and writes the statusword (0x6041). Each mode of operation (0x6060) is
 an :class:`~drive_emulator.node.features.modes.OperationMode` given to the constructor
-(profile position and cyclic synchronous position by default); a new mode is a new
-module with one such class.
+(profile position, profile velocity and the cyclic synchronous position, velocity and
+torque modes by default); a new mode is a new module with one such class. The feature
+closes the loop the active mode runs on (:meth:`DeviceControl.loop_wanted`) and applies
+what every mode shares: the max torque 0x6072, the torque offset 0x60B2 of the cyclic
+synchronous modes, the actual values 0x6064, 0x606B, 0x606C, 0x6074, 0x6077, and
+statusword bit 11 (internal limit active) while the command saturates or a set-point is
+limited.
 
 Fault reactions of the monitors:
 
@@ -15,6 +20,8 @@ Fault reactions of the monitors:
   (internal software), the simulated plant reset to rest;
 * a runaway: |position| or |velocity| past what 0x6064 / 0x606C can show (INTEGER32
   increments): FAULT, EMCY 0x8500 (position control), the plant reset;
+* a following error past 0x6065 for 0x6066 ms in a position mode (PP, CSP): FAULT,
+  EMCY 0x8611;
 * the actual position outside the software position limits 0x607D while enabled: FAULT,
   EMCY 0x8500 (the plant stays where it is);
 * the master lost (heartbeat consumer timeout, or NMT STOP) while enabled: 0x6007.
@@ -28,8 +35,8 @@ from drive_emulator.node import cia402
 from drive_emulator.node.features.base import Feature, Key, Stored, abort
 from drive_emulator.node.frame import Frame
 from protocol.od import (
-    FOLLOWING_ERROR_OFF, EmcyCode, Entry, ErrorRegister, Index, ModeOfOperation, NmtState,
-    SdoAbort, State402, Statusword,
+    FOLLOWING_ERROR_OFF, EmcyCode, Entry, ErrorRegister, Index, Loop, ModeOfOperation,
+    NmtState, SdoAbort, State402, Statusword,
 )
 
 if TYPE_CHECKING:
@@ -46,6 +53,8 @@ _I16 = (-(1 << 15), (1 << 15) - 1)
 ABORT_NONE, ABORT_FAULT, ABORT_DISABLE_VOLTAGE, ABORT_QUICK_STOP = 0, 1, 2, 3
 #: 0x607D sub-indices
 _LIMIT_MIN, _LIMIT_MAX = 1, 2
+#: 0x6072 at this value limits nothing besides the drive's configured torque limit
+MAX_TORQUE_OFF = 0x7FFF
 
 
 def saturate(x: float, lo: int, hi: int) -> int:
@@ -80,6 +89,8 @@ class DeviceControl(Feature):
         self._fe_flag = False
         self._no_set = False            # enable refused for want of a controller set
         self._pos_prev: float | None = None
+        self._torque_limit: float | None = None
+        self._torque_offset = 0.0
         node.add_write_callback(Index.CONTROLWORD, self._write_controlword)
         node.add_write_callback(Index.MODES_OF_OPERATION, self._write_mode)
         node.add_read_callback(Index.SUPPORTED_MODES, self._read_supported_modes)
@@ -101,9 +112,47 @@ class DeviceControl(Feature):
         """The mode shown in 0x6061 (None for no mode)."""
         return self.modes.get(int(self.node.values.get((Index.MODES_DISPLAY, 0), 0)))
 
+    def loop_wanted(self) -> str:
+        """The loop the drive closes now: the active mode's; a velocity mode without a
+        velocity loop set (or on a plant whose position does not integrate) runs the
+        position loop on the integral of its velocity demand; a quick stop out of the
+        torque mode stops on the position loop."""
+        m = self.mode
+        loop = m.loop if m is not None else Loop.POSITION
+        if loop is Loop.VELOCITY and not self.node.drive.has_velocity_params:
+            loop = Loop.POSITION
+        if loop is Loop.TORQUE and self.state is S.QUICK_STOP_ACTIVE:
+            loop = Loop.POSITION
+        return loop.value
+
+    def _apply_loop(self) -> None:
+        d = self.node.drive
+        want = self.loop_wanted()
+        if d.loop != want:
+            d.set_loop(want)
+
+    def _shared_setpoints(self) -> None:
+        """Max torque 0x6072 and the torque offset 0x60B2 into the drive."""
+        v = self.node.values
+        d = self.node.drive
+        rated = v[(Index.RATED_TORQUE, 0)]
+        mt = int(v[(Index.MAX_TORQUE, 0)])
+        limit = None if mt >= MAX_TORQUE_OFF else mt * rated / 1e6
+        if limit != self._torque_limit:
+            d.set_torque_limit(limit if limit is None or limit > 0 else 1e-12)
+            self._torque_limit = limit
+        m = self.mode
+        offset = float(v[(Index.TORQUE_OFFSET, 0)]) * rated / 1e6 \
+            if m is not None and m.torque_offset else 0.0
+        if offset != self._torque_offset:
+            d.set_torque_offset(offset)
+            self._torque_offset = offset
+
     # ----------------------------------------------------------- life cycle
     def drive_built(self) -> None:
         self._pos_prev = None
+        self._torque_limit = None
+        self._torque_offset = 0.0
 
     def drive_rebuilt(self, saved: Mapping[Key, Any]) -> None:
         self.node.drive.enabled = False
@@ -126,6 +175,8 @@ class DeviceControl(Feature):
         self.state = new
         d = self.node.drive
         if new in cia402.ENABLED_STATES and old not in cia402.ENABLED_STATES:
+            self._apply_loop()
+            self._shared_setpoints()
             d.enabled = True
             for m in self.modes.values():
                 m.enabled()
@@ -134,6 +185,7 @@ class DeviceControl(Feature):
         if new is S.QUICK_STOP_ACTIVE and old is not S.QUICK_STOP_ACTIVE:
             d.quick_stop(self.node.values[(Index.QUICK_STOP_DECELERATION, 0)]
                          / self.increments)
+        self._apply_loop()
         self.update_statusword()
 
     def fault(self, code: EmcyCode, register: ErrorRegister) -> list[Frame]:
@@ -174,6 +226,8 @@ class DeviceControl(Feature):
         mode = self.mode
         if mode is not None:
             sw |= mode.status_bits()
+            if self.enabled and (mode.limited() or self.node.drive.saturated):
+                sw |= Statusword.INTERNAL_LIMIT
         if self._fe_flag:
             sw |= Statusword.FOLLOWING_ERROR
         if v.get((Index.ERROR_REGISTER, 0), 0) and self.state is not S.FAULT:
@@ -236,10 +290,23 @@ class DeviceControl(Feature):
         if code != ModeOfOperation.NO_MODE and code not in self.modes:
             known = ", ".join(f"{m.code} {m.label}" for m in self.modes.values())
             raise abort(SdoAbort.INVALID_VALUE, f"mode {value} not supported (0, {known})")
-        self.node.values[(Index.MODES_OF_OPERATION, 0)] = code
-        self.node.values[(Index.MODES_DISPLAY, 0)] = code
+        v = self.node.values
+        changed = code != v.get((Index.MODES_DISPLAY, 0))
+        v[(Index.MODES_OF_OPERATION, 0)] = code
+        v[(Index.MODES_DISPLAY, 0)] = code
         for m in self.modes.values():
             m.selected()
+        if self.enabled and changed:
+            # the new mode takes the running axis over: its loop closes bumplessly; a
+            # position mode first stops the demand on the profile deceleration
+            self._apply_loop()
+            self._shared_setpoints()
+            mode = self.mode
+            if mode is None or mode.position_mode:
+                self.node.drive.quick_stop(v[(Index.PROFILE_DECELERATION, 0)]
+                                           / self.increments)
+            if mode is not None:
+                mode.enabled()
         self.update_statusword()
         return []
 
@@ -262,6 +329,9 @@ class DeviceControl(Feature):
 
     # ----------------------------------------------------------------- cycle
     def before_cycle(self) -> None:
+        if self.enabled:
+            self._apply_loop()
+            self._shared_setpoints()
         for m in self.modes.values():
             m.before_cycle()
 
@@ -283,14 +353,18 @@ class DeviceControl(Feature):
         fe = ref - pos
         v[(Index.POSITION_ACTUAL, 0)] = saturate(pos * inc, *_I32)
         v[(Index.POSITION_DEMAND, 0)] = saturate(ref * inc, *_I32)
-        v[(Index.TORQUE_DEMAND, 0)] = saturate(cmd * 1e6 / v[(Index.RATED_TORQUE, 0)], *_I16)
+        rated = v[(Index.RATED_TORQUE, 0)]
+        v[(Index.TORQUE_DEMAND, 0)] = saturate(cmd * 1e6 / rated, *_I16)
+        v[(Index.TORQUE_ACTUAL, 0)] = saturate(float(result.plant_input) * 1e6 / rated, *_I16)
         v[(Index.VELOCITY_ACTUAL, 0)] = saturate(vel * inc, *_I32)
+        v[(Index.VELOCITY_DEMAND, 0)] = saturate(float(result.demand_velocity) * inc, *_I32)
         v[(Index.FOLLOWING_ERROR_ACTUAL, 0)] = saturate(fe * inc, *_I32)
         v[(Index.FOLLOWING_ERROR_16, 0)] = saturate(fe * inc, *_I16)
         # following error monitor (0x6065 window, 0x6066 time out)
         window = v[(Index.FOLLOWING_ERROR_WINDOW, 0)]
+        mode = self.mode
         if self.state is S.OPERATION_ENABLED and window != FOLLOWING_ERROR_OFF \
-                and abs(fe * inc) > window:
+                and (mode is None or mode.position_mode) and abs(fe * inc) > window:
             self._fe_time += dt
             self._fe_flag = True
             if self._fe_time * 1000.0 >= v[(Index.FOLLOWING_ERROR_TIMEOUT, 0)] - 1e-9:
@@ -302,8 +376,10 @@ class DeviceControl(Feature):
         if self.enabled and not v[(Index.SOFTWARE_POSITION_LIMIT, _LIMIT_MIN)] \
                 <= pos * inc <= v[(Index.SOFTWARE_POSITION_LIMIT, _LIMIT_MAX)]:
             out.extend(self.fault(EmcyCode.POSITION_CONTROL, ErrorRegister.DEVICE_PROFILE))
-        # quick stop completion (transition 12 for option codes 0-4)
+        # quick stop completion (transition 12 for option codes 0-4): the ramp is over
+        # and the axis stands (|0x606C| within the velocity threshold 0x606F)
         if self.state is S.QUICK_STOP_ACTIVE and self.node.drive.move_done \
+                and abs(vel * inc) <= v[(Index.VELOCITY_THRESHOLD, 0)] \
                 and v[(Index.QUICK_STOP_OPTION, 0)] not in cia402.STAY_IN_QUICK_STOP:
             self.set_state(S.SWITCH_ON_DISABLED)
         for m in self.modes.values():

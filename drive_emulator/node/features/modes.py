@@ -3,14 +3,21 @@
 A mode is one class with a ``code`` (the 0x6060 value) and the hooks below; every mode
 sees every hook and acts when it is the one shown in 0x6061 (:attr:`OperationMode.active`)
 where the profile says so. Profile position is :mod:`.profile_position`, cyclic
-synchronous position :mod:`.cyclic_position`; a velocity, torque or homing mode is a new
-module with one such class, given to :class:`~.device_control.DeviceControl`.
+synchronous position :mod:`.cyclic_position`, profile velocity :mod:`.profile_velocity`,
+cyclic synchronous velocity and torque :mod:`.cyclic_velocity` and :mod:`.cyclic_torque`;
+a new mode is a new module with one such class, given to
+:class:`~.device_control.DeviceControl`.
+
+Each mode names the loop the drive closes for it (:attr:`OperationMode.loop`): the
+position loop, the velocity loop (its own set, 0x2110; on a plant without a velocity
+set the position loop follows the integral of the velocity demand) or the torque
+"loop" (the demand goes to the plant).
 """
 from __future__ import annotations
 
 from typing import TYPE_CHECKING, ClassVar
 
-from protocol.od import Index
+from protocol.od import Index, Loop
 
 if TYPE_CHECKING:
     from drive_emulator.node.features.device_control import DeviceControl
@@ -29,6 +36,12 @@ class OperationMode:
     code: ClassVar[int]
     #: short name for messages (PP, CSP, ...)
     label: ClassVar[str]
+    #: the loop the mode runs on (:meth:`DeviceControl.loop_wanted` resolves VELOCITY)
+    loop: ClassVar[Loop] = Loop.POSITION
+    #: the mode commands positions: the following error monitor (0x6065) applies
+    position_mode: ClassVar[bool] = True
+    #: the mode takes the torque offset 0x60B2 (the cyclic synchronous modes)
+    torque_offset: ClassVar[bool] = False
 
     def __init__(self, control: "DeviceControl") -> None:
         self.control = control
@@ -47,7 +60,8 @@ class OperationMode:
         """0x6060 was written (this mode or another one)."""
 
     def enabled(self) -> None:
-        """The drive entered an enabled state (the loop closes)."""
+        """The drive entered an enabled state (the loop closes), or this mode was
+        selected while it was enabled: the mode sets the drive's demand."""
 
     def controlword(self, cw: int, previous: int) -> None:
         """A controlword was applied (after the state machine stepped)."""
@@ -61,3 +75,7 @@ class OperationMode:
     def status_bits(self) -> int:
         """Mode-specific statusword bits (10, 12, 13) while this mode is active."""
         return 0
+
+    def limited(self) -> bool:
+        """A set-point of this mode is being limited (statusword bit 11)."""
+        return False

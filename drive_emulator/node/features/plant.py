@@ -52,6 +52,10 @@ class Plant(Feature):
         v[(loop, LoopSub.MODE)] = 1 if self.node.config.realtime else 0
         v[(loop, LoopSub.INCREMENTS_PER_UNIT)] = self.node.config.increments_per_unit
         v[(loop, LoopSub.STRUCTURE_NAME)] = d.structure
+        # the velocity loop exists where the declared plant's position integrates
+        vs = d.velocity_structure if d.integrating else ""
+        v[(loop, LoopSub.VELOCITY_STRUCTURE)] = int(Structure.from_name(vs)) if vs else 0
+        v[(loop, LoopSub.VELOCITY_STRUCTURE_NAME)] = vs
 
     def save(self, body: dict[str, Any]) -> None:
         body["plant"] = dict(self.node.plant_overrides)

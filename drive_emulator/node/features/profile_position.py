@@ -47,7 +47,8 @@ class ProfilePosition(OperationMode):
             base = self._target if self._target is not None else v[(Index.POSITION_DEMAND, 0)]
             target = saturate(base + target, *_I32)
         self.node.drive.start_move(target / inc, v[(Index.PROFILE_VELOCITY, 0)] / inc,
-                                   v[(Index.PROFILE_ACCELERATION, 0)] / inc)
+                                   v[(Index.PROFILE_ACCELERATION, 0)] / inc,
+                                   v[(Index.PROFILE_DECELERATION, 0)] / inc)
         self._target = target
         self._reached = False
         self._window_time = 0.0

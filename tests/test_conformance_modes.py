@@ -1,0 +1,234 @@
+"""The velocity and torque modes through an independent master: the `canopen` library's
+BaseNode402 runs profile velocity (3), cyclic synchronous velocity (9) and torque (10)
+on a lockstep drive (one cycle per SYNC, the SYNCs sent by the test), the one-mass arm
+Gp / (s (T0 s + 1)) with a position PID and its own velocity-pi set."""
+from __future__ import annotations
+
+import threading
+import time
+from pathlib import Path
+
+import canopen
+import pytest
+from canopen.profiles.p402 import BaseNode402
+
+from protocol.catalog import get_model
+from protocol.od import SUPPORTED_MODES, SdoAbort
+from support import (arm_pid_params, arm_velocity_params, make_node, open_bus, served,
+                     unique_channel)
+
+pytestmark = pytest.mark.bus
+
+EDS = str(Path(__file__).resolve().parents[1] / "protocol" / "servotwin.eds")
+NODE = 6
+INC = 100.0                    # increments per rad (make_node)
+CYCLE = 5e-3                   # 10 samples of 500 us per SYNC
+TAU = 0.01                     # the velocity loop's time constant (arm_velocity_params)
+
+
+@pytest.fixture
+def arm(no_leaks):
+    ch = unique_channel()
+    node = make_node(NODE, plant="arm-onemass", structure="pid")
+    nbus = open_bus(interface="virtual", channel=ch)
+    runner = served(nbus, [node])
+    net = canopen.Network(open_bus(interface="virtual", channel=ch))
+    net.connect()
+    drive = BaseNode402(NODE, EDS)
+    net.add_node(drive)
+    drive.sdo.RESPONSE_TIMEOUT = 2.0
+    for attr in ("TIMEOUT_SWITCH_STATE_SINGLE", "TIMEOUT_SWITCH_STATE_FINAL",
+                 "TIMEOUT_CHECK_TPDO", "TIMEOUT_SWITCH_OP_MODE"):
+        setattr(drive, attr, 3.0)
+    try:
+        yield net, drive, node
+    finally:
+        net.sync.stop()
+        net.disconnect()
+        runner.stop()
+        nbus.shutdown()
+        assert runner.error is None, runner.error
+
+
+def commit(drive, staged: int, params: dict[str, float], set_id: int) -> None:
+    """Write a set entry by entry into ``staged`` (0x2100 / 0x2110), commit it."""
+    names = drive.sdo[staged + 1].raw.split(",")
+    for i, n in enumerate(names, 1):
+        drive.sdo[staged][i].raw = params[n]
+    drive.sdo[staged + 2].raw = set_id
+
+
+def _map(pdo, *objects) -> None:
+    pdo.clear()
+    for o in objects:
+        pdo.add_variable(*o) if isinstance(o, tuple) else pdo.add_variable(o)
+    pdo.trans_type = 1
+    pdo.enabled = True
+    pdo.save()
+
+
+def _enable(net, drive, mode: str) -> None:
+    """Both sets, RPDO2 = target velocity + target torque + torque offset, TPDO3 =
+    velocity demand + torque actual + torque demand, TPDO4 = the SYNC count, then
+    OPERATION ENABLED in ``mode`` with SYNCs on; the test steps the cycles itself after
+    that."""
+    commit(drive, 0x2100, arm_pid_params(), 1)
+    commit(drive, 0x2110, arm_velocity_params(TAU), 2)
+    drive.rpdo.read()
+    drive.tpdo.read()
+    _map(drive.rpdo[2], 0x60FF, 0x6071, 0x60B2)
+    _map(drive.tpdo[3], 0x606B, 0x6077, 0x6074)
+    _map(drive.tpdo[4], (0x2400, 4))
+    drive.sdo[0x1017].raw = 100
+    drive.nmt.wait_for_heartbeat(3.0)
+    drive.setup_402_state_machine()
+    drive.nmt.state = "OPERATIONAL"
+    net.sync.start(0.005)
+    drive.op_mode = mode
+    drive.state = "SWITCH ON DISABLED"
+    drive.state = "OPERATION ENABLED"
+    assert drive.state == "OPERATION ENABLED" and drive.op_mode == mode
+    net.sync.stop()
+    drive.cycles = _Cycles(drive)
+
+
+class _Cycles:
+    """The TPDO values of each cycle. TPDO4 carries the drive's SYNC count (0x2400:4)
+    and is the last one the drive sends on a SYNC: its callback files the values of
+    TPDO1-4 under that count."""
+
+    def __init__(self, drive) -> None:
+        self.lock = threading.Lock()
+        self.values: dict[int, int] = {}
+        self.by_sync: dict[int, dict[int, int]] = {}
+        self.last = drive.sdo[0x2400][4].raw
+        for n in (1, 2, 3, 4):
+            drive.tpdo[n].add_callback(self._got)
+
+    def _got(self, m) -> None:
+        with self.lock:
+            self.values.update({v.index: v.raw for v in m.map if v.index != 0x2400})
+            if m.map[0].index == 0x2400:
+                self.by_sync[m.map[0].raw] = dict(self.values)
+
+    def next(self) -> dict[int, int]:
+        """The values of the SYNC after the last one returned."""
+        self.last += 1
+        deadline = time.monotonic() + 3.0
+        while True:
+            with self.lock:
+                if self.last in self.by_sync:
+                    return self.by_sync[self.last]
+            assert time.monotonic() < deadline, f"no TPDO4 for SYNC {self.last}"
+            time.sleep(0.0005)
+
+
+def _cycle(net, drive, rpdo2: dict[int, int] | None = None) -> dict[int, int]:
+    """One SYNC (after RPDO2 with ``rpdo2``): the TPDO values of that cycle."""
+    if rpdo2:
+        for index, value in rpdo2.items():
+            [v for v in drive.rpdo[2].map if v.index == index][0].raw = value
+        drive.rpdo[2].transmit()
+    net.sync.transmit()
+    return drive.cycles.next()
+
+
+def test_supported_modes_and_the_velocity_set_objects(arm):
+    net, drive, node = arm
+    assert drive.sdo[0x6502].raw == SUPPORTED_MODES == 0b11_1000_0101   # 1, 3, 8, 9, 10
+    for mode in ("PROFILED POSITION", "PROFILED VELOCITY", "CYCLIC SYNCHRONOUS POSITION",
+                 "CYCLIC SYNCHRONOUS VELOCITY", "CYCLIC SYNCHRONOUS TORQUE"):
+        assert drive.is_op_mode_supported(mode)
+    assert drive.sdo[0x2010][9].raw == 4 and drive.sdo[0x2010][10].raw == "velocity-pi"
+    assert drive.sdo[0x2111].raw == "Kp,Ki"
+    p = arm_velocity_params(TAU)
+    cases = [(lambda: drive.sdo.download(0x6060, 0, b"\x06"), SdoAbort.INVALID_VALUE),
+             (lambda: drive.sdo.upload(0x2110, 3), SdoAbort.NO_SUBINDEX),
+             (lambda: commit(drive, 0x2110, dict(p, Kp=float("nan")), 3),
+              SdoAbort.INVALID_VALUE),
+             (lambda: commit(drive, 0x2110, dict(p, Kp=-p["Kp"]), 3),      # Kp > 0
+              SdoAbort.INVALID_VALUE),
+             (lambda: commit(drive, 0x2110, dict(p, Kp=100 * p["Kp"]), 3),  # unstable
+              SdoAbort.CANNOT_STORE)]
+    for call, code in cases:
+        with pytest.raises(canopen.SdoAbortedError) as ei:
+            call()
+        assert ei.value.code == code, (hex(ei.value.code), hex(code))
+    assert drive.sdo[0x2113][1].raw == 0            # nothing committed by the refusals
+
+
+def test_profile_velocity_step_reaches_the_target_within_the_window(arm):
+    net, drive, node = arm
+    drive.sdo[0x606D].raw = 5                       # velocity window 0.05 rad/s
+    drive.sdo[0x606E].raw = 10                      # ... for 10 ms
+    drive.sdo[0x606F].raw = 2                       # speed = 0 below 0.02 rad/s
+    drive.sdo[0x6083].raw = 20000                   # 200 rad/s^2: a 10 ms ramp to 2 rad/s
+    drive.sdo[0x6084].raw = 10000
+    _enable(net, drive, "PROFILED VELOCITY")
+    assert _cycle(net, drive)[0x6041] & 0x1000       # speed = 0 at rest
+    target = 200                                     # 2 rad/s
+    rows = [_cycle(net, drive, {0x60FF: target})]
+    while not rows[-1][0x6041] & 0x0400 and len(rows) < 100:
+        rows.append(_cycle(net, drive))
+    reached = len(rows)
+    for _ in range(20):
+        rows.append(_cycle(net, drive))
+    v = [r[0x606C] for r in rows]
+    rise = next(k for k, x in enumerate(v) if x >= 0.9 * target) + 1
+    # the demand ramps in 10 ms, the loop follows with tau = 10 ms: target reached in
+    # ramp + a few tau, and it stays within the window
+    assert rows[1][0x606B] > 0 and rows[-1][0x606B] == target
+    assert rise * CYCLE <= 0.01 + 3 * TAU, rise
+    assert reached * CYCLE <= 0.01 + 6 * TAU + 0.01, reached
+    assert all(abs(x - target) <= 5 for x in v[reached:]), v[reached:]
+    assert all(r[0x6041] & 0x0400 for r in rows[reached:])
+    assert not rows[-1][0x6041] & 0x1000             # moving: speed = 0 is off
+    # position keeps integrating the velocity (0x6064 in increments)
+    assert rows[-1][0x6064] > rows[reached][0x6064] + 0.9 * target * 19 * CYCLE
+    # back to 0 on 0x6084: half the acceleration, twice the ramp time
+    rows = [_cycle(net, drive, {0x60FF: 0})]
+    while not rows[-1][0x6041] & 0x1000 and len(rows) < 100:
+        rows.append(_cycle(net, drive))
+    assert rows[-1][0x6041] & 0x1000 and abs(rows[-1][0x606C]) <= 2
+    assert len(rows) * CYCLE >= target / 10000 - CYCLE
+
+
+def test_cyclic_synchronous_velocity_follows_target_plus_offset(arm):
+    net, drive, node = arm
+    drive.sdo[0x60B1].raw = 50                       # velocity offset 0.5 rad/s
+    _enable(net, drive, "CYCLIC SYNCHRONOUS VELOCITY")
+    rows = [_cycle(net, drive, {0x60FF: min(k, 20) * 5}) for k in range(80)]
+    assert rows[-1][0x6041] & 0x1000                 # the drive follows the command value
+    assert rows[-1][0x606B] == 150
+    assert abs(rows[-1][0x606C] - 150) <= 2
+    # the demand is a ramp of 1 rad/s^2 per cycle: the loop lags by about tau
+    assert abs(rows[10][0x606C] - rows[10][0x606B]) <= 5 * 1000 * TAU + 5
+
+
+def test_cyclic_synchronous_torque_gives_the_torque_demanded(arm):
+    net, drive, node = arm
+    drive.sdo[0x6072].raw = 40                       # max torque 4 % of 0x6076
+    _enable(net, drive, "CYCLIC SYNCHRONOUS TORQUE")
+    gp = get_model("arm-onemass").params["Gp"]
+    demanded = 25                                    # 2.5 % of the rated torque (1 cmd)
+    rows = [_cycle(net, drive, {0x6071: demanded}) for _ in range(300)]
+    last = rows[-1]
+    assert last[0x6074] == demanded and last[0x6077] == demanded
+    assert not last[0x6041] & 0x0800
+    # at 1.5 s = 7 T0 the one-mass arm turns at Gp u [rad/s]
+    v_expected = gp * demanded / 1000 * INC
+    assert abs(last[0x606C] - v_expected) <= 0.01 * v_expected, (last[0x606C], v_expected)
+    # the torque offset adds; max torque 0x6072 clips the sum, bit 11 shows it
+    rows = [_cycle(net, drive, {0x6071: demanded, 0x60B2: 30}) for _ in range(3)]
+    assert rows[-1][0x6074] == 40 and rows[-1][0x6077] == 40
+    assert rows[-1][0x6041] & 0x0800
+    # a quick stop out of torque mode stops the axis on 0x6085 on the position loop,
+    # then (option code 2) disables at standstill
+    drive.sdo[0x6085].raw = 10000                   # 100 rad/s^2
+    drive.rpdo[1]["Controlword"].raw = 0x0B
+    drive.rpdo[1].transmit()
+    drive.sdo[0x6072].raw = 0x7FFF                  # the position loop gets full torque
+    drive.sdo[0x606F].raw = 2                       # standstill: below 0.02 rad/s
+    rows = [_cycle(net, drive) for _ in range(40)]
+    assert abs(rows[-1][0x606C]) <= 2
+    assert drive.state == "SWITCH ON DISABLED"
