@@ -67,7 +67,7 @@ def _read_refusal(node: DriveNode, index: int, sub: int) -> int | None:
         return SdoAbort.NO_DATA                       # nothing recorded yet
     if index == 0x1003 and sub > node.values[(0x1003, 0)]:
         return SdoAbort.NO_DATA
-    if index in (0x2001, 0x2100, 0x2104) and sub > node.values[(index, 0)]:
+    if index in (0x2001, 0x2100, 0x2104, 0x2110, 0x2114) and sub > node.values[(index, 0)]:
         return SdoAbort.NO_SUBINDEX
     return None
 
@@ -258,11 +258,11 @@ def test_writing_back_the_current_value_is_accepted_or_refused_by_rule():
         c = _abort_code(out)
         if c is not None:
             refused[(e.index, e.subindex)] = c
-    # the only refusals: signatures (0x1010/0x1011 read 1), commit id 0 (no set yet),
+    # the only refusals: signatures (0x1010/0x1011 read 1), commit ids 0 (no set yet),
     # mapping entries of valid PDOs, inhibit time / SYNC start value of valid TPDOs
     for (i, s), c in refused.items():
         assert (i in (0x1010, 0x1011) and c == SdoAbort.CANNOT_STORE) or \
-            (i == 0x2102 and c == SdoAbort.VALUE_TOO_LOW) or \
+            (i in (0x2102, 0x2112) and c == SdoAbort.VALUE_TOO_LOW) or \
             ((0x1600 <= i < 0x1800 or 0x1A00 <= i < 0x1C00) and c == SdoAbort.DEVICE_STATE) or \
             (0x1800 <= i < 0x1A00 and s in (3, 6) and c == SdoAbort.UNSUPPORTED_ACCESS), \
             (hex(i), s, hex(c))
