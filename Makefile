@@ -1,7 +1,7 @@
 # Two commands do all set-up on a fresh clone: `make demo` and `make test`.
 #   make test       lint, then the whole suite (what CI runs)
 #   make test-fast  the pure suite: no bus, no Zenoh, nothing slow (a quick loop)
-#   make lint       ruff, the import-layer contracts, mypy (strict on protocol/)
+#   make lint       ruff, the import-layer contracts, mypy (strict on protocol/ and tuner/design/)
 #   make bench      every benchmark in bench/ (by hand; prints ratios to baselines)
 PYTHON ?= python3
 VENV   := .venv
@@ -29,6 +29,7 @@ lint: $(VENV)/.installed-test
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/lint-imports
 	$(VENV)/bin/mypy --strict protocol
+	$(VENV)/bin/mypy --strict tuner/design
 	$(VENV)/bin/mypy drive_emulator tuner
 
 test: lint

@@ -65,7 +65,8 @@ def cdm_coefficients(tau: float, gamma: Sequence[float] = DEFAULT_GAMMA) -> np.n
         ``a[i]`` multiplies s^i; a_0 = 1.
     """
     t = check_tau(tau)
-    return _unit_coefficients(check_gamma(gamma)) * t ** np.arange(len(gamma) + 2)
+    a: np.ndarray = _unit_coefficients(check_gamma(gamma)) * t ** np.arange(len(gamma) + 2)
+    return a
 
 
 @lru_cache(maxsize=64)
@@ -139,7 +140,7 @@ def least_damped_pair(poles: np.ndarray, Ts: float | None = None) -> complex:
     """
     from protocol.errors import DesignError
 
-    vals = np.asarray(poles, dtype=complex).ravel().tolist()
+    vals: list[complex] = np.asarray(poles, dtype=complex).ravel().tolist()
     cands = [x for x in vals if x.imag > 1e-12 * max(1.0, abs(x))]
     if not cands:
         raise DesignError(f"the poles (={vals!r}) have no complex pair (nothing oscillates "

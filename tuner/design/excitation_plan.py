@@ -369,7 +369,8 @@ def excitation_period(plan: ExcitationPlan) -> np.ndarray:
         spec = np.zeros(N // 2 + 1, dtype=complex)
         spec[k] = np.exp(1j * phi)
         x = np.fft.irfft(spec, n=N)          # sum_k cos(2 pi k n / N + phi_k), scaled
-        return plan.amplitude * x / np.max(np.abs(x))
+        u: np.ndarray = plan.amplitude * x / np.max(np.abs(x))
+        return u
     t = n * plan.Ts
     Tp = N * plan.Ts
     if plan.kind == "chirp-lin":

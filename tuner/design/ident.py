@@ -220,7 +220,9 @@ class ModelFit:
     implementation: str = "vf-z-relaxed+zoh-ls"
 
     def to_dict(self) -> dict[str, Any]:
-        c = lambda v: [[x.real, x.imag] for x in v]  # noqa: E731
+        def c(v: Sequence[complex]) -> list[list[float]]:
+            return [[x.real, x.imag] for x in v]
+
         return {"model": self.model.to_dict(), "poles": c(self.poles), "zeros": c(self.zeros),
                 "poles_z": c(self.poles_z),
                 "resonances": [m.to_dict() for m in self.resonances],
@@ -300,7 +302,8 @@ def _finish(f: np.ndarray, H: np.ndarray, g: np.ndarray, n_avg: int, method: str
 
 
 def estimate_frf_periodic(u: Any, y: Any, Ts: float, period_samples: int, *,
-                          transient_periods: int = 1, harmonics: Sequence[int] | None = None,
+                          transient_periods: int = 1,
+                          harmonics: Sequence[int] | np.ndarray | None = None,
                           r: Any | None = None) -> FrfEstimate:
     """FRF of a periodic excitation by per-period averaging (rectangular window).
 
@@ -517,8 +520,10 @@ def model_frf(model: PlantModel, f: Any, *, output: int = 0, io_delay_samples: i
     if sampled:
         Ad, Bd, Cd, Dd, _ = signal.cont2discrete((A, B, C, D), model.Ts, method="zoh")
         x = np.exp(2j * np.pi * fa * model.Ts)
-        return (_resolvent(x, Ad, Bd, Cd) + Dd[0, 0]) * x ** (-int(io_delay_samples))
-    return _resolvent(2j * np.pi * fa, A, B, C) + D[0, 0]
+        Hd: np.ndarray = (_resolvent(x, Ad, Bd, Cd) + Dd[0, 0]) * x ** (-int(io_delay_samples))
+        return Hd
+    Hc: np.ndarray = _resolvent(2j * np.pi * fa, A, B, C) + D[0, 0]
+    return Hc
 
 
 def _resolvent(x: np.ndarray, A: np.ndarray, B: np.ndarray, C: np.ndarray | None
@@ -544,7 +549,7 @@ def fit_error(model: PlantModel, frf: FrfEstimate, *, io_delay_samples: int = 0)
     return float(np.sqrt(np.sum(g * rel) / np.sum(g)))
 
 
-def _modes(roots: Sequence[complex], max_zeta: float) -> tuple[Mode, ...]:
+def _modes(roots: Sequence[complex] | np.ndarray, max_zeta: float) -> tuple[Mode, ...]:
     out = []
     for s in roots:
         if s.imag <= 0:
@@ -678,7 +683,8 @@ def _initial_poles(n_free: int, f_lo: float, f_hi: float, Ts: float) -> np.ndarr
     n_c, n_r = divmod(n_free, 2)
     s: list[complex] = []
     if n_c:
-        beta = 2 * math.pi * np.geomspace(f_lo, f_hi, n_c + 2)[1:-1] if n_c > 0 else []
+        beta: np.ndarray | list[float] = \
+            2 * math.pi * np.geomspace(f_lo, f_hi, n_c + 2)[1:-1] if n_c > 0 else []
         s += [complex(-b / 100.0, b) for b in beta]
     if n_r:
         s.append(complex(-2 * math.pi * math.sqrt(f_lo * f_hi), 0.0))
@@ -689,11 +695,14 @@ def _weights(frf: FrfEstimate, weighting: str) -> np.ndarray:
     mag = np.maximum(np.abs(frf.H), 1e-300)
     if weighting == "none":
         return np.ones(frf.f.size)
+    w: np.ndarray
     if weighting == "relative":
-        return 1.0 / mag
-    g = np.clip(frf.coherence, 0.0, COHERENCE_CLIP)
-    # inverse standard deviation of H: var(H) ~ |H|^2 (1 - g) / (2 n g)
-    return np.sqrt(g / (1.0 - g)) / mag
+        w = 1.0 / mag
+    else:
+        g = np.clip(frf.coherence, 0.0, COHERENCE_CLIP)
+        # inverse standard deviation of H: var(H) ~ |H|^2 (1 - g) / (2 n g)
+        w = np.sqrt(g / (1.0 - g)) / mag
+    return w
 
 
 def _zoh_numerator_fit(x: np.ndarray, H: np.ndarray, w: np.ndarray, den: np.ndarray,
@@ -896,7 +905,7 @@ def fit_plant_model(frf: FrfEstimate, order: int, *, integrators: int = 0,
                                    f"relative degree {rd}, {data.method}, "
                                    f"{data.f[0]:.3g}-{data.f[-1]:.3g} Hz")
     zeros = tuple(complex(z) for z in (np.roots(num) if num.size > 1 else []))
-    err = fit_error(model, data, io_delay_samples=io_d)
+    rel_err = fit_error(model, data, io_delay_samples=io_d)
     res, anti = _modes(list(roots), max_zeta), _modes(list(zeros), max_zeta)
     res_k, anti_k = _uncancelled(res, anti), _uncancelled(anti, res)
     for m in [m for m in res if m not in res_k] + [m for m in anti if m not in anti_k]:
@@ -904,6 +913,6 @@ def fit_plant_model(frf: FrfEstimate, order: int, *, integrators: int = 0,
                      "not reported as a mode")
     return ModelFit(model=model, poles=tuple(complex(r) for r in roots), zeros=zeros,
                     poles_z=tuple(complex(np.exp(r * Ts)) for r in roots),
-                    resonances=res_k, antiresonances=anti_k, fit_error=err,
+                    resonances=res_k, antiresonances=anti_k, fit_error=rel_err,
                     n_iter=it, converged=conv, weighting=weighting, io_delay_samples=io_d,
                     notes=tuple(notes))

@@ -84,7 +84,8 @@ def _from_v(c_asc: np.ndarray, sigma: float) -> np.ndarray:
     """c((z - 1) / sigma) as a polynomial in z (descending), from the ascending
     coefficients of c(v)."""
     k = np.arange(c_asc.size)
-    return ((c_asc * sigma ** -k) @ _pascal(c_asc.size))[::-1]
+    c_desc: np.ndarray = ((c_asc * sigma ** -k) @ _pascal(c_asc.size))[::-1]
+    return c_desc
 
 
 def _roots_monic(c_desc: np.ndarray) -> np.ndarray:

@@ -30,12 +30,17 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, replace
-from typing import Sequence
+from typing import TYPE_CHECKING, Any, Callable, Sequence
 
 import numpy as np
 
 from protocol.errors import ConfigError, DesignError, UnknownNameError
 from tuner.design.poly import Coeffs, as_poly
+
+if TYPE_CHECKING:
+    import cvxpy as cp
+
+_Poly = tuple[np.ndarray, np.ndarray]      # (num, den), descending
 
 __all__ = [
     "PAPER_FREQS_HZ", "paper_desired_model", "paper_initial_pfc", "InitialPFCError",
@@ -269,7 +274,7 @@ def least_squares_pfc(H: np.ndarray, g: np.ndarray) -> np.ndarray:
     """Closed-form minimiser of ``||H x + g||^2`` (unconstrained). When it is feasible
     (Gf stable, Ga minimum phase, leading coefficient > 0) it is the optimum of the
     constrained problem, since J is a strictly convex quadratic."""
-    x, *_ = np.linalg.lstsq(H, -g, rcond=None)
+    x: np.ndarray = np.linalg.lstsq(H, -g, rcond=None)[0]
     return x
 
 
@@ -412,7 +417,8 @@ def _descriptor_L(A_D: np.ndarray, E_D: np.ndarray, e: np.ndarray, P_D: np.ndarr
     """Left-hand side of Eq. 32: A_D (P_D E_D' + v s u') + (E_D P_D + u s v') A_D'."""
     X = P_D @ E_D.T + s_D * np.outer(e, e)
     M = A_D @ X
-    return M + M.T
+    L: np.ndarray = M + M.T
+    return L
 
 
 def _descriptor_blocks(A_D: np.ndarray, E_D: np.ndarray, e: np.ndarray
@@ -660,7 +666,7 @@ class PFCDesigner:
 
     def __init__(self, method: str = "descriptor", max_iterations: int = 200,
                  rtol: float = 1e-6, omega_scale: float = 10.0, margin: float = 1e-6,
-                 solver_options: dict | None = None, shortcut: bool = False) -> None:
+                 solver_options: dict[str, Any] | None = None, shortcut: bool = False) -> None:
         if method not in _METHODS:
             raise UnknownNameError(f"unknown PFC method {method!r}; allowed: {list(_METHODS)}")
         if isinstance(max_iterations, bool) or not isinstance(max_iterations, int) \
@@ -721,13 +727,17 @@ class PFCDesigner:
     def _na_scaled(self, su: _Setup, x_full: np.ndarray) -> np.ndarray:
         na = su.na_lin @ x_full + su.na_0
         pw = su.omega ** np.arange(su.m_a + 1)
+        c: np.ndarray
         if self.method == "descriptor":
-            return na * pw / su.kappa                       # row of A_D (Eq. 31)
-        return (na * pw)[:su.m_a] / (su.b_lead * pw[su.m_a])  # monic, Eq. 15
+            c = na * pw / su.kappa                          # row of A_D (Eq. 31)
+        else:
+            c = (na * pw)[:su.m_a] / (su.b_lead * pw[su.m_a])  # monic, Eq. 15
+        return c
 
     @staticmethod
     def _df_scaled(su: _Setup, x_full: np.ndarray) -> np.ndarray:
-        return x_full[:su.n] * su.omega ** (np.arange(su.n) - su.n)
+        df: np.ndarray = x_full[:su.n] * su.omega ** (np.arange(su.n) - su.n)
+        return df
 
     # ------------------------------------------------------------ steps 2, 2', 3
     def _centre_min_phase(self, su: _Setup, x_full: np.ndarray,
@@ -756,7 +766,7 @@ class PFCDesigner:
     def _lyap_start(A: np.ndarray) -> np.ndarray:
         from scipy.linalg import solve_continuous_lyapunov
 
-        P = solve_continuous_lyapunov(A.T, -np.eye(A.shape[0]))
+        P: np.ndarray = solve_continuous_lyapunov(A.T, -np.eye(A.shape[0]))
         P = 0.5 * (P + P.T)
         return P / (2.0 * float(np.max(np.linalg.eigvalsh(P))))
 
@@ -785,7 +795,7 @@ class PFCDesigner:
         return np.concatenate([_svec(0.5 * (Pv + Pv.T)), [sv]])
 
     # ------------------------------------------------------------ step 4 / 4'
-    def _build_step4(self, su: _Setup):
+    def _build_step4(self, su: _Setup) -> tuple[cp.Problem, cp.Variable, dict[str, Any]]:
         import cvxpy as cp
 
         n, m_a = su.n, su.m_a
@@ -800,7 +810,7 @@ class PFCDesigner:
         cons = [cp.SOC(t, w_r * (Hs @ xs + gs))]           # ||H x + g|| <= t (Eq. 23/35)
         x_full = su.S @ D @ xs + su.s0
         pw = su.omega ** np.arange(m_a + 1)
-        params: dict[str, object] = {}
+        params: dict[str, Any] = {}
         if self.method == "descriptor":
             k = m_a + 1
             lin = (np.diag(pw) @ su.na_lin) / su.kappa
@@ -845,7 +855,8 @@ class PFCDesigner:
             raise DesignError("internal: the Step-4 problem is not DPP")
         return prob, xs, params
 
-    def _solve_step4(self, prob, xs, su: _Setup):
+    def _solve_step4(self, prob: cp.Problem, xs: cp.Variable, su: _Setup
+                     ) -> tuple[np.ndarray | None, str, int, float]:
         import cvxpy as cp
 
         try:
@@ -1027,7 +1038,7 @@ class PFCDesigner:
         lead = float((su.na_lin @ x + su.na_0)[su.m_a])
         return lm < 0 and lf < 0 and pm > 0 and lead > 0
 
-    def _closed_form(self, gp, gr, su: _Setup, x0: np.ndarray, t_start: float
+    def _closed_form(self, gp: _Poly, gr: _Poly, su: _Setup, x0: np.ndarray, t_start: float
                      ) -> PFCResult | None:
         Hf = su.H @ su.S
         x = su.S @ least_squares_pfc(Hf, su.g + su.H @ su.s0) + su.s0
@@ -1050,7 +1061,9 @@ class PFCDesigner:
         return replace(res, method="closed-form")
 
     @staticmethod
-    def _centre_again(centre, su: _Setup, x: np.ndarray, y_prev: np.ndarray
+    def _centre_again(centre: Callable[[_Setup, np.ndarray, np.ndarray | None],
+                                       tuple[np.ndarray, int]],
+                      su: _Setup, x: np.ndarray, y_prev: np.ndarray
                       ) -> tuple[np.ndarray, int]:
         # The previous P satisfies the LMI at the new x with the margin (Step 4); if the
         # solver's tolerance ate the margin, restart from a fresh feasible point.
@@ -1059,7 +1072,7 @@ class PFCDesigner:
         except DesignError:
             return centre(su, x, None)
 
-    def _set_params(self, su: _Setup, params: dict, y_a: np.ndarray, y_f: np.ndarray,
+    def _set_params(self, su: _Setup, params: dict[str, Any], y_a: np.ndarray, y_f: np.ndarray,
                     x: np.ndarray) -> None:
         r = float(np.linalg.norm(su.H @ x + su.g)) / su.r_scale
         params["w_r"].value = 1.0 / max(r, 1e-12)
@@ -1092,9 +1105,11 @@ class PFCDesigner:
                 "Ga0 = Gp + Gf0 is not minimum phase (ASPR condition II): zero(s) "
                 f"{np.round(zeros[zeros.real >= 0], 6).tolist()} in the closed right half plane")
 
-    def _finish(self, gp, gr, su, x, x0, J_hist, iterations, status, message, y_a, y_f,
-                statuses, solver_iters, solve_secs, setup_seconds, newton, t_start,
-                t_hist: Coeffs = ()) -> PFCResult:
+    def _finish(self, gp: _Poly, gr: _Poly, su: _Setup, x: np.ndarray, x0: np.ndarray,
+                J_hist: Sequence[float], iterations: int, status: str, message: str,
+                y_a: np.ndarray | None, y_f: np.ndarray | None, statuses: Sequence[str],
+                solver_iters: int, solve_secs: float, setup_seconds: float, newton: int,
+                t_start: float, t_hist: Coeffs = ()) -> PFCResult:
         num, den = _pfc_from_x(x, su.n)
         witness = None
         if y_a is None or y_f is None:

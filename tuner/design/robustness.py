@@ -173,11 +173,14 @@ class _StateSpaceResponse:
     def __call__(self, z: np.ndarray) -> np.ndarray:
         if self.n == 0:
             return np.zeros(z.shape, dtype=complex)
+        H: np.ndarray
         if self.modal:
-            return (self.res[None, :] / (z[:, None] - self.lam[None, :])).sum(axis=1)
+            H = (self.res[None, :] / (z[:, None] - self.lam[None, :])).sum(axis=1)
+            return H
         M = z[:, None, None] * np.eye(self.n)[None] - self.A[None]
         x = np.linalg.solve(M, np.broadcast_to(self.b[:, None], (z.size, self.n, 1)))
-        return x[..., 0] @ self.c
+        H = x[..., 0] @ self.c
+        return H
 
 
 class _OpenLoop:
@@ -200,7 +203,8 @@ class _OpenLoop:
         z = np.exp(2j * np.pi * f * self.Ts)
         with np.errstate(divide="ignore", invalid="ignore"):
             Cy = np.polyval(self.num, z) / np.polyval(self.den, z)
-            return Cy * self.P(z) * z ** (-self.delay)
+            L: np.ndarray = Cy * self.P(z) * z ** (-self.delay)
+            return L
 
 
 def open_loop_frequency_response(plant: DiscretePlant, ctrl: an.DiscreteController,
@@ -212,7 +216,8 @@ def open_loop_frequency_response(plant: DiscretePlant, ctrl: an.DiscreteControll
 def _angles_hz(poles: np.ndarray, Ts: float) -> np.ndarray:
     p = np.asarray(poles, dtype=complex)
     p = p[(np.abs(p) > 1e-6) & (np.abs(p.imag) > 1e-12)]
-    return np.abs(np.angle(p)) / (2 * np.pi * Ts)
+    f_hz: np.ndarray = np.abs(np.angle(p)) / (2 * np.pi * Ts)
+    return f_hz
 
 
 @lru_cache(maxsize=8)
@@ -370,7 +375,8 @@ def continuous_pid_robustness(model: Any, Kp: float, Ki: float, Kd: float,
 
     def Lf(f: np.ndarray) -> np.ndarray:
         s = 2j * np.pi * np.atleast_1d(np.asarray(f, dtype=float))
-        return Kp * (1.0 + Ki / s + Kd * s) * P(s)
+        L: np.ndarray = Kp * (1.0 + Ki / s + Kd * s) * P(s)
+        return L
 
     wmax = max([1.0] + [abs(p) for p in np.linalg.eigvals(A)] + [abs(p) for p in poles])
     f_hi = 1e3 * wmax / (2 * np.pi)
