@@ -2,8 +2,8 @@
 
     u = kp (u_p - theta_1) - kd * D(z) theta_1,   D(z) = Tustin of s / (tau s + 1)
 
-(PFC.md: P on the error, D on the output only; the discrete version uses Tustin with
-tau = 1 ms.) With s = (2/T)(z-1)/(z+1):
+(P on the error, D on the output only; the discrete version uses Tustin with tau = 1 ms:
+docs/design-notes.md, "The PFC paper".) With s = (2/T)(z-1)/(z+1):
 
     yd[k] = a yd[k-1] + b (y[k] - y[k-1]),   a = (2 tau - T)/(2 tau + T),  b = 2/(2 tau + T)
 

@@ -1,4 +1,5 @@
-"""Excitation planning for frequency-response identification (issue 5, step 2 "Model").
+"""Excitation planning for frequency-response identification (the ``identify`` model step
+of a commissioning: docs/axis.md, "Identifying the true plant").
 
 A plan parameterises the drive's excitation generator (``drive_emulator/control/
 excitation.py``, OD 0x2300), injected at the torque command, for ``duration_s`` at the

@@ -1,4 +1,7 @@
-"""Frequency-response identification: FRF estimation and rational model fit (issue 5).
+"""Frequency-response identification: FRF estimation and rational model fit.
+
+The ``identify`` model step of a commissioning (docs/axis.md, "Identifying the true
+plant").
 
 Pure math, no I/O. Three steps, each a function with a frozen record out:
 

@@ -1,7 +1,8 @@
 """Parallel feedforward compensator (PFC) design by LMI frequency-response fitting.
 
 Tanemura & Chida, "PFC design method for SAC based on the stability theorem of the
-descriptor system and frequency response fitting" (``shared/papers/``), Secs. 3-4:
+descriptor system and frequency response fitting", Secs. 3-4 (docs/design-notes.md,
+"The PFC paper"):
 
 * the PFC ``Gf = nf/df`` (Eq. 10, ``m = n - 1``) is fitted so that the augmented plant
   ``Ga = Gp + Gf`` (Eq. 3) matches a desired model ``Gr`` at the frequencies ``w_k``,
@@ -17,7 +18,8 @@ descriptor system and frequency response fitting" (``shared/papers/``), Secs. 3-
 Each method alternates a normalisation step (Steps 2/2'/3: ``P`` fixed as the analytic
 centre of ``{L(P) <= 0, 0 <= P <= I}``, computed by Newton's method in numpy) with the
 gamma-minimisation (Step 4/4'), a cvxpy problem built once with ``cp.Parameter`` (DPP) and
-re-solved by Clarabel. The numerics follow ``shared/PFC.md``: the gamma-LMI is the
+re-solved by Clarabel. The numerics follow docs/design-notes.md ("Two numerical choices
+the paper does not make"): the gamma-LMI is the
 second-order cone ``||H x + g|| <= t`` with ``H``, ``g`` and ``x`` scaled, and the
 Lyapunov/descriptor LMIs are written for the frequency-scaled polynomials
 ``s = Omega sigma``.
@@ -208,11 +210,12 @@ def fitting_rate(gp_num: Coeffs, gp_den: Coeffs,
                  gf_num: Coeffs, gf_den: Coeffs,
                  gr_num: Coeffs, gr_den: Coeffs,
                  f_lo: float = 0.01, f_hi: float = 100.0, n_points: int = 2000) -> float:
-    """Fitting rate [%] of the gain of ``Ga = Gp + Gf`` to ``Gr`` (PFC.md, Table 3).
+    """Fitting rate [%] of the gain of ``Ga = Gp + Gf`` to ``Gr`` (Table 3).
 
     ``FIT = (1 - ||y - yhat|| / ||y - mean(y)||) * 100`` with ``y = 20 log10 |Gr(jw)|``,
     ``yhat = 20 log10 |Gp(jw) + Gf(jw)|`` on ``n_points`` log-spaced frequencies in
-    ``[f_lo, f_hi]`` [Hz].
+    ``[f_lo, f_hi]`` [Hz]: the definition closest to the paper's rates
+    (docs/design-notes.md, "Fitting rate").
     """
     if not (0.0 < f_lo < f_hi) or n_points < 2:
         raise ConfigError(f"fitting band (f_lo={f_lo!r}, f_hi={f_hi!r}, n_points="
@@ -228,7 +231,8 @@ def fitting_rate(gp_num: Coeffs, gp_den: Coeffs,
 def steady_state_offset(gp_num: Coeffs, gp_den: Coeffs,
                         gf_num: Coeffs, gf_den: Coeffs) -> float:
     """``Gp(0) / Ga(0)``: SAC drives ``e_a = y_p + y_f - y_m`` to 0, so ``y_p`` settles at
-    this fraction of ``y_m`` (PFC.md). Raises DesignError when Ga(0) = 0."""
+    this fraction of ``y_m`` (docs/design-notes.md, "The steady-state offset"). Raises
+    DesignError when Ga(0) = 0."""
     gp0 = np.polyval(gp_num, 0.0) / np.polyval(gp_den, 0.0)
     gf0 = np.polyval(gf_num, 0.0) / np.polyval(gf_den, 0.0)
     if gp0 + gf0 == 0.0 or not math.isfinite(gp0 + gf0):
@@ -524,7 +528,7 @@ class PFCResult:
     status : str
         "converged", "iteration_limit", "infeasible_start" or "solver_failure".
     fit_percent : float
-        Fitting rate [%] (PFC.md definition).
+        Fitting rate [%] (:func:`fitting_rate`).
     certificate : ASPRCertificate
     stats : SolverStats
     seconds : float
@@ -652,7 +656,8 @@ class PFCDesigner:
     rtol : float
         Converged when the relative decrease of J over one iteration is below ``rtol``.
     omega_scale : float
-        Frequency scaling s = Omega sigma of the LMIs [rad/s] (PFC.md: 10 works).
+        Frequency scaling s = Omega sigma of the LMIs [rad/s] (10 works: docs/design-notes.md,
+        "Frequency scaling").
     margin : float
         Strictness margin: LMIs ``L <= -margin I`` in the scaled coordinates, and
         ``b_am >= margin * |b_am(x0)|`` (Eq. 38).

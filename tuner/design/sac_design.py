@@ -7,8 +7,9 @@ with the keys the drive's ``SACParams.from_dict`` validates (``Gm_b<i>``, ``Gm_a
 ``Gamma_P_<i>``, ``Gamma_I_<i>``, ``k_I0_<i>``, ``sigma_1``, ``sigma_2``, ``Gf_b<i>``,
 ``Gf_a<i>``, ``ref_scale``).
 
-Also: the steady-state offset compensation (PFC.md: SAC settles y_p at Gp(0)/Ga(0) y_m)
-and the vibratory-input measure used to compare PFCs.
+Also: the steady-state offset compensation (SAC settles y_p at Gp(0)/Ga(0) y_m:
+docs/design-notes.md, "The steady-state offset") and the vibratory-input measure used to
+compare PFCs.
 """
 from __future__ import annotations
 
@@ -122,7 +123,8 @@ def offset_ref_scale(gp_num: Coeffs, gp_den: Coeffs,
                      gm_dc: float = 1.0) -> float:
     """Reference scale ``Ga(0) / (Gp(0) Gm(0))`` so that ``y_p`` settles on the command.
 
-    SAC drives ``e_a -> 0``, hence ``y_p -> Gp(0)/Ga(0) y_m`` (PFC.md); with
+    SAC drives ``e_a -> 0``, hence ``y_p -> Gp(0)/Ga(0) y_m`` (docs/design-notes.md,
+    "The steady-state offset"); with
     ``u_m = ref_scale * r`` and ``y_m -> Gm(0) u_m`` this gives ``y_p -> r``.
 
     Raises
