@@ -21,7 +21,8 @@ __all__ = ["Trajectory", "Hold", "Trapezoid", "VelocityRamp", "Segment", "Square
 class Trajectory(Protocol):
     """Position and velocity as functions of t >= 0 [s] since the move start."""
 
-    duration: float  # [s]; math.inf for periodic references
+    @property
+    def duration(self) -> float: ...  # [s]; math.inf for periodic references
 
     def position(self, t: np.ndarray) -> np.ndarray: ...
 

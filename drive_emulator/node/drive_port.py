@@ -27,9 +27,12 @@ from protocol.plant import PlantModel
 
 
 class RecorderCore(Protocol):
-    state_code: int
-    captured: int
-    signals: tuple[str, ...]          # the names 0x2200:1 may use
+    @property
+    def state_code(self) -> int: ...
+    @property
+    def captured(self) -> int: ...
+    @property
+    def signals(self) -> tuple[str, ...]: ...  # the names 0x2200:1 may use
 
     def configure(self, signals: Sequence[str], length: int, decimation: int,
                   trigger: int) -> None: ...
@@ -42,7 +45,8 @@ class RecorderCore(Protocol):
 
 
 class ExcitationCore(Protocol):
-    active: bool
+    @property
+    def active(self) -> bool: ...
 
     def start(self, kind: int, f0: float, f1: float, amplitude: float, point: int,
               duration_s: float, seed: int) -> None: ...
@@ -51,35 +55,63 @@ class ExcitationCore(Protocol):
 
 
 class DriveCore(Protocol):
-    """What the node needs from a drive (see :class:`ServoDrivePort`)."""
+    """What the node needs from a drive (see :class:`ServoDrivePort`); the node only
+    reads these members, except ``enabled``."""
 
-    Ts: float
-    cycle_ratio: int
-    delay_samples: int
-    structure: str
-    sample_index: int
+    @property
+    def Ts(self) -> float: ...
+    @property
+    def cycle_ratio(self) -> int: ...
+    @property
+    def delay_samples(self) -> int: ...
+    @property
+    def structure(self) -> str: ...
+    @property
+    def sample_index(self) -> int: ...
     enabled: bool
-    nominal_model: PlantModel
-    plant_name: str
-    plant_variant: str
-    plant_param_names: tuple[str, ...]
-    plant_param_values: tuple[float, ...]
-    plant_param_ranges: tuple[tuple[float, float] | None, ...]   # physical [low, high]
-    active_params: Mapping[str, float] | None
-    has_params: bool
-    move_done: bool
-    recorder: RecorderCore
-    excitation: ExcitationCore
+    @property
+    def nominal_model(self) -> PlantModel: ...
+    @property
+    def plant_name(self) -> str: ...
+    @property
+    def plant_variant(self) -> str: ...
+    @property
+    def plant_param_names(self) -> tuple[str, ...]: ...
+    @property
+    def plant_param_values(self) -> tuple[float, ...]: ...
+    @property
+    def plant_param_ranges(self) -> tuple[tuple[float, float] | None, ...]:
+        ...  # physical [low, high]
+    @property
+    def active_params(self) -> Mapping[str, float] | None: ...
+    @property
+    def has_params(self) -> bool: ...
+    @property
+    def move_done(self) -> bool: ...
+    @property
+    def recorder(self) -> RecorderCore: ...
+    @property
+    def excitation(self) -> ExcitationCore: ...
     # the velocity loop, the torque loop, what the plant offers
-    loop: str
-    velocity_structure: str
-    velocity_params: Mapping[str, float] | None
-    has_velocity_params: bool
-    integrating: bool                   # the declared plant's position integrates
-    acceleration_per_input: float       # C A B of the declared model [unit/s^2 per input]
-    demand_velocity: float
-    torque_limit: float | None
-    saturated: bool
+    @property
+    def loop(self) -> str: ...
+    @property
+    def velocity_structure(self) -> str: ...
+    @property
+    def velocity_params(self) -> Mapping[str, float] | None: ...
+    @property
+    def has_velocity_params(self) -> bool: ...
+    @property
+    def integrating(self) -> bool: ...  # the declared plant's position integrates
+    @property
+    def acceleration_per_input(self) -> float:
+        ...  # C A B of the declared model [unit/s^2 per input]
+    @property
+    def demand_velocity(self) -> float: ...
+    @property
+    def torque_limit(self) -> float | None: ...
+    @property
+    def saturated(self) -> bool: ...
 
     def param_names(self, structure: str | None = None) -> tuple[str, ...]: ...
 

@@ -364,7 +364,7 @@ class ServoDrive:
         if self._pd is not None and "J1" in nominal.params:
             p = replace(PaddleParams.from_params(nominal.params), kp=self._pd.kp,
                         kd=self._pd.kd)
-            A, B, C, D = p.ss()
+            A, B, C, D = (tuple(tuple(float(x) for x in row) for row in M) for M in p.ss())
             return PlantModel(name=nominal.name, variant=nominal.variant, Ts=self.Ts,
                               delay_samples=self.delay_samples, A=A, B=B, C=C, D=D,
                               input_unit="rad", output_units=nominal.output_units,
