@@ -148,3 +148,73 @@ def test_independent_margins_reproduce_the_former_rule():
     with pytest.raises(AssertionError):
         assert_meets(old)
     assert_meets(true_margins(lens, "lpp", dict(design_lpp_pzc(lens).params)))
+
+
+def _two_mass() -> PlantModel:
+    """Item 3 of the issue: a suspended two-mass plant of our own (suspension 30 Hz
+    zeta 0.2, anti-resonance 90 Hz zeta 0.03, resonance 137 Hz zeta 0.04, DC gain
+    2.7 um/A, Ts 1e-4 s, delay 2)."""
+    def q(f: float, z: float) -> np.ndarray:
+        w = 2 * np.pi * f
+        return np.array([1 / w ** 2, 2 * z / w, 1.0])
+
+    num = 2.7 * q(90, 0.03)
+    den = np.polymul(q(30, 0.2), q(137, 0.04))
+    return PlantModel(name="two-mass-suspended", Ts=1e-4, delay_samples=2,
+                      num=tuple(num / den[0]), den=tuple(den / den[0]), input_unit="A",
+                      output_units=("um",), output_names=("carriage",))
+
+
+def _lens_factory_set() -> dict[str, float]:
+    from tuner.commissioning.design import design_lpp_pzc
+
+    return dict(design_lpp_pzc(get_model("lens"), tau=0.006, pzc=False).params)
+
+
+def test_noisy_lens_identified_is_accepted_and_meets_the_margins_on_the_true_plant(
+        bench_factory):
+    """Item 2: feedback noise 0.005 um and a 0.01 um encoder; --model identify. The
+    1 um move reads one or two encoder steps of overshoot: within the noise tolerance
+    (3 sigma rounded up to the step), not a rejection; the measured loop margins sit
+    next to the predicted ones; the set meets the constraints on the TRUE plant."""
+    b = bench_factory([drive(5, "lens", params=_lens_factory_set(), noise_std=0.005,
+                             encoder_resolution=0.01, seed=5)])
+    res = commission(b.net, 5, CommissionOptions(model="identify", store=False))
+    assert res.status == "accepted", res.reason
+    nf = res.steps[[s.name for s in res.steps].index("model")].detail["noise_floor"]
+    assert nf["step"] == pytest.approx(0.01, rel=1e-6)
+    assert nf["sigma"] == pytest.approx(math.hypot(0.005, 0.01 / math.sqrt(12)), rel=0.15)
+    assert nf["tolerance"] == pytest.approx(0.02, rel=1e-6)
+    assert_meets(true_margins(get_model("lens"), "lpp", dict(res.design.params)), tol=0.0)
+    lm = res.loop_margins
+    assert lm is not None
+    for k, tol in (("gain_margin_db", 1.5), ("phase_margin_deg", 5.0), ("ms", 0.15)):
+        assert lm["measured"][k] == pytest.approx(lm["predicted_on_lines"][k], abs=tol)
+    names = {c.name for c in res.checks}
+    assert {"measured_gm", "measured_pm", "measured_ms", "measured_delay_margin"} <= names
+
+
+def test_suspended_two_mass_commissions_from_no_set(bench_factory):
+    """Item 3: the verify move starts at rest (measured, not a fixed 20 ms hold), so
+    a set with good margins on the true plant is accepted; the bootstrap set and the
+    final set meet the constraints on the true plant."""
+    plant = _two_mass()
+    b = bench_factory([drive(5, plant)])
+    res = commission(b.net, 5, CommissionOptions(model="identify", store=False))
+    assert res.status == "accepted", res.reason
+    assert res.after.metrics.overshoot_pct < 1.0
+    assert_meets(true_margins(plant, "lpp", dict(res.bootstrap.params)))
+    assert_meets(true_margins(plant, "lpp", dict(res.design.params)), tol=0.0)
+    verify = res.steps[[s.name for s in res.steps].index("verify")].detail
+    assert all(r.get("rest_after_s", 0.0) < 10.0 for r in verify["rest"].values())
+
+
+def test_hold_is_an_option_and_a_short_hold_is_seen(bench_factory):
+    """The fixed hold stays available (``hold_s``); measured rest is the default."""
+    b = bench_factory([drive(5, "lens", params=_lens_factory_set())])
+    res = commission(b.net, 5, CommissionOptions(model="declared", store=False,
+                                                 hold_s=0.05, loop_margins=False))
+    assert res.status == "accepted", res.reason
+    verify = res.steps[[s.name for s in res.steps].index("verify")].detail
+    assert all(r == {"hold_s": 0.05} for r in verify["rest"].values())
+    assert not any(c.name.startswith("measured_") for c in res.checks)

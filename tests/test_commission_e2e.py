@@ -71,6 +71,7 @@ def test_lens_identify_lpp_pzc(emulator, capsys, tmp_path):
 
 def test_arm_declared_pid_pzc(emulator, capsys):
     rc = main(["commission", "--node", "6", "--model", "declared", "--json", "--pole", "-200",
+               "--no-loop-margins",
                "--min-vibration-ratio", "5", "--max-overshoot", "10"] + _bus_args())
     d = json.loads(capsys.readouterr().out)
     assert rc == 0, d["reason"]
@@ -92,7 +93,7 @@ def test_recommission_tuned_lens_with_frame_loss(emulator):
     net = open_network(BusConfig("udp_multicast", GROUP, PORT),
                        lambda b: LossyBus(b, 0.05, seed=11))
     try:
-        res = commission(net, 5, CommissionOptions(radius=0.95, sdo_timeout=0.1,
+        res = commission(net, 5, CommissionOptions(tau=0.006, sdo_timeout=0.1,
                                                    sync_timeout=0.1, retries=8))
         dropped = net.bus.dropped_sent + net.bus.dropped_received
     finally:
@@ -120,7 +121,7 @@ def test_reboot_mid_commissioning_in_processes(emulator):
             if step == "verify" and msg == "start":
                 net.send_message(0x000, bytes([0x81, 5]))
 
-        res = commission(net, 5, CommissionOptions(radius=0.97), progress)
+        res = commission(net, 5, CommissionOptions(tau=0.0065), progress)
     finally:
         close_network(net)
     assert res.status == "failed"

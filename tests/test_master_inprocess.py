@@ -118,10 +118,11 @@ def test_lens_declared_lpp_pzc_accepted_and_stored(bench_factory):
 def test_arm_declared_pid_pzc_vibration_ratio(bench_factory):
     b = bench_factory([arm_node()])
     # the paper's pole (Fig. 21) as an override: the automatic pole that meets the
-    # default margins on the arm is slower (about -104 rad/s) and cancels less
+    # default margins on the arm is slower (about -104 rad/s) and cancels less; the
+    # paper's set has GM 5.8 dB, so its measured margins would reject it
     res = commission(b.net, 6, CommissionOptions(
-        model="declared", pole=-200.0, verify=VerifyThresholds(max_overshoot_pct=10.0,
-                                                               min_vibration_ratio=5.0)))
+        model="declared", pole=-200.0, loop_margins=False,
+        verify=VerifyThresholds(max_overshoot_pct=10.0, min_vibration_ratio=5.0)))
     assert res.status == "accepted", res.reason
     ratio = res.before.metrics.residual_vibration / res.after.metrics.residual_vibration
     assert ratio >= 5.0
@@ -152,7 +153,8 @@ def test_arm_identify_finds_both_modes_under_noise(bench_factory):
     node = arm_node(encoder_counts_per_rev=2**16, noise_std=2e-5, seed=3)
     b = bench_factory([node])
     res = commission(b.net, 6, CommissionOptions(model="identify", store=False,
-                                                 pole=-200.0))      # the paper's pole
+                                                 pole=-200.0,       # the paper's pole
+                                                 loop_margins=False))
     assert res.status == "accepted", res.reason
     p = ARM_VARIANTS["default"]
     assert abs(res.fit.resonances[0].f_hz - p.resonance_hz) / p.resonance_hz < 0.03
@@ -188,7 +190,7 @@ def test_forced_unstable_set_is_refused_and_old_set_stays(bench_factory):
 def test_recommission_tuned_drive_without_restart(bench_factory):
     b = bench_factory([lens_node()])
     r1 = commission(b.net, 5, CommissionOptions())
-    r2 = commission(b.net, 5, CommissionOptions(radius=0.95))
+    r2 = commission(b.net, 5, CommissionOptions(tau=0.006))
     assert r1.accepted and r2.accepted, (r1.reason, r2.reason)
     assert r2.previous.crc32 == r1.active.crc32
     assert r2.active.set_id == r1.active.set_id + 1
@@ -205,7 +207,7 @@ def test_reboot_mid_commissioning_stops_and_stored_set_returns(bench_factory):
         if step == "verify" and msg == "start":
             b.net.send_message(0x000, bytes([0x81, 5]))   # NMT reset node
 
-    res = commission(b.net, 5, CommissionOptions(radius=0.95), progress)
+    res = commission(b.net, 5, CommissionOptions(tau=0.006), progress)
     assert res.status == "failed"
     assert "rebooted" in res.reason
     assert res.active.crc32 == first.active.crc32        # back with its stored set

@@ -80,6 +80,13 @@ def register(subparsers: Any, group: str) -> None:
                    help="pfc-sac: half periods per run (default 2)")
     p.add_argument("--max-steady-state-error", type=float, default=0.05,
                    help="pfc-sac verify: |theta_1 - command| / amplitude (default 0.05)")
+    p.add_argument("--hold", type=float, default=None, metavar="S",
+                   help="a fixed hold after each run [s] instead of waiting until the axis "
+                        "is measured at rest")
+    p.add_argument("--rest-timeout", type=float, default=10.0, metavar="S",
+                   help="simulated time to wait for the axis to come to rest (default 10)")
+    p.add_argument("--no-loop-margins", action="store_true",
+                   help="skip the measured loop margins (excitation with the loop closed)")
     p.add_argument("--no-store", action="store_true", help="do not store (0x1010) when "
                    "accepted")
     p.add_argument("--no-baseline", action="store_true",
@@ -127,7 +134,9 @@ def options_from_args(args: argparse.Namespace) -> Any:
                              radius=args.radius, pole=args.pole,
                              constraints=constraints_from_args(args), verify=verify,
                              store=not args.no_store, baseline=not args.no_baseline,
-                             ident_samples=args.ident_samples,
+                             ident_samples=args.ident_samples, hold_s=args.hold,
+                             rest_timeout_s=args.rest_timeout,
+                             loop_margins=not args.no_loop_margins,
                              sac_amplitude=args.sac_amplitude,
                              sac_half_period_s=args.sac_half_period,
                              sac_half_periods=args.sac_half_periods,
@@ -174,6 +183,20 @@ def human(d: dict[str, Any]) -> str:
             lines.append(f"  {key[7:]:6s}: vibratory u_p rms {m['vibratory_rms']:.4g} (band "
                          f"{m['w_band']:.3f} rad/s), max steady-state error "
                          f"{m['max_steady_state_error'] * 100:.2f} %")
+    lm = d.get("loop_margins")
+    if lm:
+        lines.append("  loop margins          predicted  on the lines   measured")
+        for k, label, fmt in (("gain_margin_db", "gain margin [dB]", ".2f"),
+                              ("phase_margin_deg", "phase margin [deg]", ".1f"),
+                              ("ms", "Ms", ".3f"),
+                              ("delay_margin_samples", "delay margin [samples]", ".2f")):
+            vals = [lm["predicted"].get(k), lm["predicted_on_lines"].get(k),
+                    lm["measured"].get(k)]
+            cells = ["-" if v is None else f"{float(v):{fmt}}" for v in vals]
+            lines.append(f"  {label:22s}{cells[0]:>9s}{cells[1]:>15s}{cells[2]:>11s}")
+        band = lm["measured"]["band_hz"]
+        lines.append(f"  (measured with the loop closed, excitation at the controller output, "
+                     f"{band[0]:.3g}-{band[1]:.4g} Hz)")
     for c in d.get("checks", []):
         lines.append(f"  [{'ok' if c['passed'] else 'FAIL'}] {c['text']}")
     for s in d.get("steps", []):

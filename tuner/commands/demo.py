@@ -201,9 +201,11 @@ def commissioning(port: int | None = None, progress: Any = None) -> list[Any]:
                 r1 = commission(net, LENS_NODE, CommissionOptions(model="identify"),
                                 progress)
                 # the paper's pole for Fig. 21 (the automatic pole meeting the default
-                # margins on the arm is slower and cancels less of the vibration)
-                r2 = commission(net, ARM_NODE, CommissionOptions(model="declared",
-                                                                 pole=ARM_POLE), progress)
+                # margins on the arm is slower and cancels less of the vibration); its
+                # GM of 5.8 dB is below the default constraint, so the measured-margin
+                # acceptance is off for this reproduction
+                r2 = commission(net, ARM_NODE, CommissionOptions(
+                    model="declared", pole=ARM_POLE, loop_margins=False), progress)
             finally:
                 close_network(net)
     return [r1, r2]

@@ -31,7 +31,8 @@ from protocol.paramset import ParamSet
 from protocol.plant import PlantModel
 from tuner.design import analysis as an
 from tuner.design.cdm import DEFAULT_GAMMA
-from tuner.design.constrained import DEFAULT_CONSTRAINTS, MarginConstraints, \
+from tuner.design.constrained import DEFAULT_CONSTRAINTS, ConstraintsNotMet, \
+    MarginConstraints, \
     bootstrap_lens_tau, bootstrap_pid_pole, choose_lens_tau, choose_pid_pole, \
     lowfreq_onemass
 from tuner.design.discrete import DiscretePlant, zoh
@@ -107,6 +108,20 @@ def controller(structure: str, params: Mapping[str, float], Ts: float
         return an.pid_controller(p["Kp"], p["Ki"], p["Kd"], p["alpha"], p["beta"], Ts)
     raise ConfigError(f"structure (={structure!r}) has no linear prediction here "
                       "(allowed: lpp, pid)")
+
+
+#: what the automatic design asks beyond the constraints on an identified model, so that
+#: the true plant still meets them despite the fit's error (docs/autotune.md)
+IDENTIFIED_BACKOFF = {"gm_db": 0.5, "pm_deg": 2.0, "ms_rel": 0.03, "delay_rel": 0.05}
+
+
+def backed_off(c: MarginConstraints, backoff: Mapping[str, float] = IDENTIFIED_BACKOFF
+               ) -> MarginConstraints:
+    """``c`` tightened by ``backoff`` (the design constraints on an identified model)."""
+    return MarginConstraints(min_gm_db=min(60.0, c.min_gm_db + backoff["gm_db"]),
+                             min_pm_deg=min(89.0, c.min_pm_deg + backoff["pm_deg"]),
+                             max_ms=max(1.0 + 1e-6, c.max_ms * (1 - backoff["ms_rel"])),
+                             min_delay_margin=c.min_delay_margin * (1 + backoff["delay_rel"]))
 
 
 def _robust_info(plant: DiscretePlant, ctrl: an.DiscreteController,
@@ -254,13 +269,21 @@ def bootstrap_design(method: str, declared: PlantModel,
     ConfigError
         ``method`` identifies no model (``pfc-sac``).
     ConstraintsNotMet
-        No set meets the constraints on the corners.
+        No set meets the constraints even on the declared model alone (when the
+        corners are out of reach, the set meets them on the declared model and is
+        stable over the uncertainty set; ``info["bootstrap_fallback"]`` says why).
     """
-    if method == "lpp-pzc":
-        return design_lpp_pzc(declared, pzc=False, constraints=constraints,
-                              uncertainty=uncertainty, bootstrap=True)
-    if method == "pid-pzc":
-        return design_pid_pzc(declared, pzc=False, constraints=constraints,
-                              uncertainty=uncertainty, bootstrap=True)
-    raise ConfigError(f"method {method!r} has no identification set (allowed: lpp-pzc, "
-                      "pid-pzc)")
+    if method not in ("lpp-pzc", "pid-pzc"):
+        raise ConfigError(f"method {method!r} has no identification set (allowed: lpp-pzc, "
+                          "pid-pzc)")
+    fn = design_lpp_pzc if method == "lpp-pzc" else design_pid_pzc
+    try:
+        return fn(declared, pzc=False, constraints=constraints, uncertainty=uncertainty,
+                  bootstrap=True)
+    except ConstraintsNotMet as err:
+        # the corners out of reach: the design rule itself (the constraints on the
+        # declared model, stable over every member of its uncertainty set)
+        d = fn(declared, pzc=False, constraints=constraints, uncertainty=uncertainty)
+        return Design(d.method, d.structure, d.params,
+                      {**d.info, "bootstrap_fallback": f"corners not reachable: {err}"},
+                      d.poles, d.zeros)

@@ -21,7 +21,9 @@ from protocol.errors import DesignError, require_positive
 from protocol.plant import PlantModel
 from protocol.schemas import VerifyThresholds
 from tuner.commissioning.checks import Check, vibration_ratio_check
-from tuner.commissioning.design import controller
+from tuner.commissioning.design import Design, controller, design_lpp_pzc
+from tuner.design.constrained import MarginConstraints, evaluate
+from tuner.design.uncertainty import UncertaintySet
 from tuner.design import analysis as an
 from tuner.design.discrete import zoh
 
@@ -94,14 +96,15 @@ class MoveMetrics:
 
 
 def move_metrics(t: np.ndarray, r: np.ndarray, y: np.ndarray, move: MoveSpec,
-                 y_last: np.ndarray | None = None) -> MoveMetrics:
-    """Metrics of a move record (``t`` from the move start; r, y absolute)."""
+                 y_last: np.ndarray | None = None, band: float = 0.02) -> MoveMetrics:
+    """Metrics of a move record (``t`` from the move start; r, y absolute); settling
+    within ``band`` of the distance."""
     t = np.asarray(t, float)
     r = np.asarray(r, float)
     y = np.asarray(y, float)
     x0 = float(r[0])
     target = x0 + move.distance
-    sm = an.step_metrics(t, np.r_[x0, y[1:]], target)
+    sm = an.step_metrics(t, np.r_[x0, y[1:]], target, band=band)
     last = y if y_last is None else np.asarray(y_last, float)
     last_target = last[0] + move.distance if y_last is not None else target
     t_after = min(move.move_time + move.settle_after, float(t[-1]))
@@ -125,13 +128,32 @@ def predict(model: PlantModel, structure: str, params: Mapping[str, float], r: n
     return res.y + x0
 
 
+def noise_tolerance_pct(tolerance: float, distance: float) -> float:
+    """A noise tolerance [output unit] (:meth:`NoiseFloor.tolerance`) as a percentage
+    of the move ``distance``."""
+    return 100.0 * tolerance / abs(distance)
+
+
+def scaled_move(move: MoveSpec, distance: float) -> MoveSpec:
+    """``move`` scaled to ``distance`` with the same time profile (velocity and
+    acceleration scaled alike, so a linear loop's figures in % are unchanged)."""
+    k = distance / move.distance
+    return replace(move, distance=distance, velocity=move.velocity * k,
+                   acceleration=move.acceleration * k)
+
+
 def verdict(measured: MoveMetrics, prediction_error: float, th: VerifyThresholds,
-            before: MoveMetrics | None = None) -> tuple[Check, ...]:
-    """The pass/fail checks of a verification move."""
-    out = [Check("overshoot", measured.overshoot_pct, th.max_overshoot_pct,
-                 measured.overshoot_pct <= th.max_overshoot_pct,
+            before: MoveMetrics | None = None, noise_pct: float = 0.0
+            ) -> tuple[Check, ...]:
+    """The pass/fail checks of a verification move; the overshoot limit is
+    max(limit, ``noise_pct``), the noise tolerance of the measured feedback as a
+    percentage of the move."""
+    os_lim = max(th.max_overshoot_pct, noise_pct)
+    why = f", noise tolerance {noise_pct:.3g} %" if noise_pct > th.max_overshoot_pct else ""
+    out = [Check("overshoot", measured.overshoot_pct, os_lim,
+                 measured.overshoot_pct <= os_lim * (1 + 1e-9),
                  f"overshoot {measured.overshoot_pct:.3f} % (limit "
-                 f"{th.max_overshoot_pct:g} %)"),
+                 f"{th.max_overshoot_pct:g} %{why})"),
            Check("prediction", prediction_error, th.max_prediction_error,
                  prediction_error <= th.max_prediction_error,
                  f"measured vs predicted relative RMS {prediction_error:.4f} (limit "
@@ -204,15 +226,16 @@ class MoveRecord:
 
 def move_record(label: str, Ts: float, r: np.ndarray, y: np.ndarray,
                 y_last: np.ndarray | None, model: PlantModel, structure: str,
-                params: Mapping[str, float], move: MoveSpec) -> MoveRecord:
+                params: Mapping[str, float], move: MoveSpec, band: float = 0.02
+                ) -> MoveRecord:
     """A recorded move (reference ``r``, feedback ``y``, last output ``y_last``, sampled
     at ``Ts`` from the move start) against what ``params`` predicts on ``model`` for the
-    same recorded reference."""
+    same recorded reference; the measured settling within ``band``."""
     t = np.arange(r.size) * Ts
     # the recorded move in plant units from the recorded start (demand is rounded)
     used = replace(move, distance=float(r[-1] - r[0])) if r[-1] != r[0] else move
     yp = predict(model, structure, params, r)
-    m = move_metrics(t, r, y, used, y_last)
+    m = move_metrics(t, r, y, used, y_last, band)
     # an identified model has the feedback only: its residual vibration is then
     # that of the feedback, not of the arm angle
     pm = move_metrics(t, r, yp[0], used,
@@ -221,3 +244,62 @@ def move_record(label: str, Ts: float, r: np.ndarray, y: np.ndarray,
     if y_last is not None and yp.shape[0] > 1:
         err = max(err, prediction_error(y_last, yp[-1], used.distance))
     return MoveRecord(label, t, r, y, y_last, yp, m, pm, err)
+
+
+def design_for_move(model: PlantModel, d: Design, move: MoveSpec, max_overshoot_pct: float,
+                    constraints: MarginConstraints, uncertainty: UncertaintySet,
+                    step: float = 1.15, tries: int = 24) -> Design:
+    """The automatic lens design slowed down until the verify move's predicted
+    overshoot is within ``max_overshoot_pct``: tau grows by ``step`` per try while the
+    margins and the stability over ``uncertainty`` still hold (a plant with more modes
+    than the structure cancels keeps an overshoot at the fastest tau the margins
+    allow). ``d`` itself when it already meets the limit or nothing slower does.
+    """
+    if d.structure != "lpp" or d.info.get("rule") != "margins":
+        return d
+    r = move.reference(model.Ts)
+
+    def overshoot(x: Design) -> float:
+        try:
+            return predicted_move(model, x.structure, x.params, move).overshoot_pct
+        except DesignError:
+            return math.inf
+
+    first = overshoot(d)
+    if first <= max_overshoot_pct or r.size < 2:
+        return d
+    tau = float(d.info["tau"])
+    for k in range(1, tries + 1):
+        t = tau * step ** k
+        x = design_lpp_pzc(model, tau=t, constraints=constraints, uncertainty=uncertainty)
+        if x.info["violations"] or x.info["warnings"]:
+            continue
+        cand = evaluate(model, controller("lpp", x.params, model.Ts), t, (), constraints,
+                        uncertainty)
+        if not cand.feasible:
+            continue
+        os = overshoot(x)
+        if os <= max_overshoot_pct:
+            return Design(x.method, x.structure, x.params,
+                          {**x.info, "rule": "margins+overshoot",
+                           "automatic": d.info.get("automatic"), "fastest_tau": tau,
+                           "fastest_overshoot_pct": first}, x.poles, x.zeros)
+    return d
+
+
+def move_to_settle(model: PlantModel, structure: str, params: Mapping[str, float],
+                   move: MoveSpec, horizon_s: float = 2.0, max_samples: int = 20000
+                   ) -> MoveSpec:
+    """``move`` with a record long enough to see the predicted response settle (2 %
+    band): 1.5 x the predicted settling time, at least ``move.duration``, at most
+    ``horizon_s`` and ``max_samples`` samples."""
+    H = min(horizon_s, max_samples * model.Ts)
+    if move.duration >= H:
+        return move
+    try:
+        m = predicted_move(model, structure, params, replace(move, duration=H))
+    except DesignError:
+        return move
+    ts = m.settling_time if math.isfinite(m.settling_time) else H
+    want = min(H, 1.5 * ts)
+    return replace(move, duration=want) if want > move.duration else move

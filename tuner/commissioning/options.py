@@ -13,6 +13,7 @@ from protocol.errors import ConfigError, UnknownNameError
 from protocol.plant import PlantModel
 from protocol.schemas import TuneRequest, VerifyThresholds
 from tuner.commissioning.design import METHODS
+from tuner.commissioning.measure import MarginTolerance
 from tuner.commissioning.move import MoveSpec
 from tuner.commissioning.sac import square_wave
 from tuner.design.constrained import DEFAULT_CONSTRAINTS, MarginConstraints
@@ -66,6 +67,27 @@ class CommissionOptions:
         Use this set instead of the design (expert / test override).
     settle_s : float, optional
         Time the plant rests, disabled, before each move [s] (default per method).
+    hold_s : float, optional
+        A fixed hold, enabled, after each run instead of waiting until the axis is
+        measured at rest [s].
+    rest_s : float, optional
+        At rest means: velocity and following error below the noise-floor limits over
+        a window of this length [s] (default per method, :func:`default_settle`).
+    rest_timeout_s : float
+        Simulated time to wait for rest before the run fails [s].
+    noise_samples : int
+        Standstill record of the noise floor [samples].
+    loop_margins : bool
+        Measure GM / PM / Ms / delay margin of the new loop on the drive (excitation at
+        the controller output, loop closed) and accept only when they meet
+        ``constraints`` within ``margin_tolerance``.
+    margin_tolerance : MarginTolerance
+    margin_samples : int
+        Record of the loop-margin experiment [samples] (one multisine period, Welch
+        estimate).
+    margin_amplitude : float, optional
+        Excitation peak at the controller output [input unit] (default: the
+        identification's).
     sdo_timeout, retries, sync_timeout : float, int, float
         Transport: SDO response timeout [s], whole-transfer retries, SYNC handshake
         timeout [s].
@@ -106,6 +128,14 @@ class CommissionOptions:
     ident_seed: int = 1
     params: Mapping[str, float] | None = None
     settle_s: float | None = None
+    hold_s: float | None = None
+    rest_s: float | None = None
+    rest_timeout_s: float = 10.0
+    noise_samples: int = 1024
+    loop_margins: bool = True
+    margin_tolerance: MarginTolerance = MarginTolerance()
+    margin_samples: int = 8192
+    margin_amplitude: float | None = None
     sdo_timeout: float = 0.3
     retries: int = 4
     sync_timeout: float = 0.25
@@ -142,6 +172,20 @@ class CommissionOptions:
                               "[rad/s]")
         if not isinstance(self.constraints, MarginConstraints):
             raise ConfigError("constraints must be a MarginConstraints")
+        for name, lo, hi in (("hold_s", 0.0, 100.0), ("rest_s", 1e-4, 100.0),
+                             ("rest_timeout_s", 0.0, 1000.0),
+                             ("margin_amplitude", 1e-12, 1e12)):
+            v = getattr(self, name)
+            if v is None and name != "rest_timeout_s":
+                continue
+            if not (isinstance(v, (int, float)) and not isinstance(v, bool)
+                    and math.isfinite(v) and lo <= v <= hi):
+                raise ConfigError(f"{name} (={v!r}) must be a number in [{lo:g}, {hi:g}]")
+        for name, lo in (("noise_samples", 16), ("margin_samples", 256)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= 200000:
+                raise ConfigError(f"{name} (={v!r}) must be an integer in [{lo}, 200000] "
+                                  "(the recorder's 0x2200:2 range)")
         if isinstance(self.ident_samples, bool) or not isinstance(self.ident_samples, int) \
                 or not 256 <= self.ident_samples <= 200000:
             raise ConfigError(f"ident_samples (={self.ident_samples!r}) must be in "
@@ -205,14 +249,17 @@ def default_move(method: str, Ts: float) -> MoveSpec:
 
 
 def default_settle(method: str) -> tuple[float, float]:
-    """(rest disabled before the first enable, hold enabled after each move's return)
+    """(rest disabled before the first enable, the window over which the axis must be
+    measured at rest after each run -- or the fixed hold when ``hold_s`` asks for one)
     [s].
 
     The drive stays enabled from the first move to the end: each move returns to its
     start and holds there, the commit happens at standstill, and the next move starts
-    at rest at the same place, as the prediction assumes. The arm holds 2 s (its least
-    damped closed-loop pair decays at about 2.4 rad/s), the lens 20 ms. The square wave
-    rests 0.1 s and holds nothing (each run ends disabled)."""
+    at rest at the same place, as the prediction assumes. "At rest" is measured
+    (:func:`tuner.commissioning.measure.rest_check` over the window, until
+    ``rest_timeout_s``): the arm over 0.2 s (three periods of its 16.5 Hz
+    anti-resonance), the lens over 20 ms. The square wave rests 0.1 s and holds nothing
+    (each run ends disabled)."""
     if method == "pfc-sac":
         return (0.1, 0.0)
-    return (0.3, 2.0) if method == "pid-pzc" else (0.1, 0.02)
+    return (0.3, 0.2) if method == "pid-pzc" else (0.1, 0.02)

@@ -128,6 +128,9 @@ class CommissionResult:
         The square wave with the previous and the new set (``pfc-sac``).
     predicted_square : Mapping[str, float]
         What the PFC/SAC design predicts for the square wave.
+    loop_margins : Mapping[str, Any]
+        GM / PM / Ms / delay margin of the new loop: predicted on the model, predicted
+        on the measured lines, measured on the drive.
     checks : tuple of Check
         The verification's pass/fail figures.
     steps : tuple of StepRecord
@@ -157,6 +160,7 @@ class CommissionResult:
     after: MoveRecord | None = None
     predicted_after: MoveMetrics | None = None
     predicted_before: MoveMetrics | None = None
+    loop_margins: Mapping[str, Any] | None = None
     checks: tuple[Check, ...] = ()
     steps: tuple[StepRecord, ...] = ()
     stats: Mapping[str, Any] = field(default_factory=dict)
@@ -218,6 +222,7 @@ class CommissionResult:
                 else asdict(self.predicted_after),
                 "predicted_before": None if self.predicted_before is None
                 else asdict(self.predicted_before),
+                "loop_margins": None if self.loop_margins is None else dict(self.loop_margins),
                 "checks": [asdict(c) for c in self.checks],
                 "steps": [asdict(s) for s in self.steps], "stats": dict(self.stats),
                 "square_before": sq(self.square_before),

@@ -43,6 +43,7 @@ import time
 from typing import Any, Callable, Mapping
 
 import canopen
+import numpy as np
 
 from protocol.errors import ConfigError, DesignError, ProtocolError, SdoAbortError, \
     ServotwinError, ServotwinTimeoutError
@@ -50,9 +51,14 @@ from protocol.od import (DEVICE_TYPE, ExcitationKind, InjectionPoint, ModeOfOper
                          RecorderState, RecorderTrigger, State402)
 from protocol.paramset import crc_text
 from protocol.plant import PlantModel
-from tuner.commissioning.design import STRUCTURE_OF, Design, bootstrap_design, \
-    design_lpp_pzc, design_pid_pzc
-from tuner.commissioning.move import MoveRecord, move_record, predicted_move, verdict
+from tuner.commissioning.design import STRUCTURE_OF, Design, backed_off, bootstrap_design, \
+    controller, design_lpp_pzc, design_pid_pzc
+from tuner.design.constrained import MarginConstraints
+from tuner.commissioning.measure import NoiseFloor, controller_response, frf_margins, \
+    margin_violations, margins_side_by_side, noise_floor, rest_check
+from tuner.commissioning.move import MoveRecord, design_for_move, move_record, \
+    move_to_settle, noise_tolerance_pct, predicted_move, scaled_move, verdict
+from tuner.commissioning.checks import Check
 from tuner.commissioning.options import CommissionOptions, default_move, default_settle, \
     default_thresholds
 from tuner.commissioning.records import ActiveSet, CommissionResult, LoopConfig, StepRecord
@@ -60,7 +66,8 @@ from tuner.commissioning.sac import SquareRun, check_sac_override, design_pfc_sa
     predict_pfc_sac, sac_verdict, square_run, square_wave, vibration_band, \
     zero_antiresonance
 from tuner.design.excitation_plan import plan_excitation
-from tuner.design.ident import antiresonances, estimate_frf, fit_plant_model, resonances
+from tuner.design.ident import antiresonances, estimate_frf, fit_plant_model, model_frf, \
+    resonances
 from tuner.master.client import DriveClient, DriveRebootedError
 from tuner.master.supervision import MasterHeartbeat, MasterWatch
 from tuner.master.sync import SyncProducer
@@ -91,7 +98,9 @@ class _Session:
             node_id=node_id, method=opts.method,
             model_source=opts.model if isinstance(opts.model, str) else "file")
         self.settle_s = 0.0                   # rest disabled before an enable [s]
-        self.hold_s = 0.0                     # hold enabled after a run [s]
+        self.hold_s = 0.0                     # rest window enabled after a run [s]
+        self.floor: NoiseFloor | None = None  # measured at standstill
+        self.rest_scale = 1.0                 # move distance: the floor of rest limits
         self.new_id = 0
         self.ident_times: dict[str, Any] = {}
 
@@ -148,6 +157,57 @@ class _Session:
     def settle(self, what: str) -> None:
         self.client.disable()
         self.clock.advance(self.cycles(self.settle_s), what)
+
+    # -------------------------------------------------------------- measured rest
+    def record_now(self, signals: tuple[str, ...], n: int, what: str) -> Any:
+        """Record ``n`` samples of ``signals`` from now (the drive as it is)."""
+        c = self.client
+        c.recorder_configure(signals, n, 1, int(RecorderTrigger.NOW))
+        c.recorder_arm()
+        self.run_until_recorded(n, what)
+        return c.recorder_upload()
+
+    def measure_floor(self) -> Detail:
+        """The noise floor at standstill: the axis held by the active set (enabled),
+        after the rest disabled and one rest window; RMS noise and encoder step."""
+        c = self.client
+        if c.state402() is not State402.OPERATION_ENABLED:
+            self.settle("noise floor")
+            c.enable(ModeOfOperation.PROFILE_POSITION)
+        self.clock.advance(self.cycles(self.hold_s), "noise floor")
+        rec = self.record_now(("position",), int(self.opts.noise_samples), "noise floor")
+        self.floor = noise_floor(rec.column("position"))
+        return self.floor.to_dict()
+
+    def wait_at_rest(self, what: str) -> dict[str, Any]:
+        """Hold, enabled, until the axis is measured at rest over one window
+        (:func:`tuner.commissioning.measure.rest_check`), or ``hold_s`` when the
+        options ask for a fixed hold.
+
+        Raises
+        ------
+        ProtocolError
+            Not at rest after ``rest_timeout_s`` (the line says by how much).
+        """
+        o = self.opts
+        if o.hold_s is not None:
+            self.clock.advance(self.cycles(o.hold_s), what)
+            return {"hold_s": o.hold_s}
+        floor = self.floor or NoiseFloor(0.0, 0.0, 0)
+        n = max(16, int(round(self.hold_s / self.loop.Ts)))
+        t0 = self.clock.simulated_time
+        windows = 0
+        while True:
+            rec = self.record_now(("reference", "position"), n, what)
+            windows += 1
+            chk = rest_check(rec.column("position"), rec.column("reference"), rec.Ts,
+                             floor, self.rest_scale)
+            waited = self.clock.simulated_time - t0
+            if chk.at_rest:
+                return {"rest_after_s": waited, "windows": windows}
+            if waited >= o.rest_timeout_s:
+                raise ProtocolError(f"drive {self.client.node_id}: the axis is not at rest "
+                                    f"{waited:.3g} s after the {what} ({chk.text()})")
 
     # -------------------------------------------------------------- shared steps
     def discover(self) -> Detail:
@@ -249,23 +309,26 @@ class _Session:
                                seed=o.ident_seed, modes_hz=modes)
         n = plan.n_samples
         self.settle("identification")
+        c.enable(ModeOfOperation.PROFILE_POSITION)
+        if self.floor is None:                      # standstill first: the rest limits
+            self.ident_times["noise_floor"] = self.measure_floor()
         c.excitation_configure(int(ExcitationKind.MULTISINE), plan.f0, plan.f1,
                                plan.amplitude, int(InjectionPoint.TORQUE), plan.duration_s,
                                plan.seed)
         sig = ("plant_input", "position", "excitation")
         c.recorder_configure(sig, n, 1, int(RecorderTrigger.EXCITATION))
         c.recorder_arm()
-        c.enable(ModeOfOperation.PROFILE_POSITION)
         self.clock.advance(2, "identification")
         c.excitation_start()
         t0 = time.perf_counter()
         s0 = self.clock.simulated_time
         self.run_until_recorded(n, "identification")
         c.excitation_stop()
-        self.clock.advance(self.cycles(self.hold_s), "identification hold")   # enabled
+        s1 = self.clock.simulated_time
         t1 = time.perf_counter()
         rec = c.recorder_upload()
         t2 = time.perf_counter()
+        self.ident_times["rest"] = self.wait_at_rest("identification")       # enabled
         if rec.data.shape[0] != n:
             raise ProtocolError(f"recorder returned {rec.data.shape[0]} samples, "
                                 f"expected {n}")
@@ -280,8 +343,8 @@ class _Session:
                               input_unit=declared.input_unit if declared else "",
                               output_unit=declared.output_units[0] if declared else "")
         res.plan, res.frf, res.fit = plan, frf, fit
-        self.ident_times = {"excite_record_wall_s": t1 - t0,
-                            "excite_record_sim_s": self.clock.simulated_time - s0,
+        self.ident_times = {**self.ident_times, "excite_record_wall_s": t1 - t0,
+                            "excite_record_sim_s": s1 - s0,
                             "upload_wall_s": t2 - t1,
                             "upload_bytes": int(rec.data.size * 8),
                             "estimate_fit_wall_s": time.perf_counter() - t2}
@@ -332,6 +395,8 @@ class _Session:
             self.step("model", self.model_step)
             self.step("design", flow.design)
             self.step("predict", flow.predict)
+            if not self.previous.empty:
+                self.step("noise", flow.noise)
             if self.opts.baseline and not self.previous.empty:
                 self.step("baseline", flow.baseline)
             try:
@@ -425,6 +490,10 @@ class _Workflow:
     def baseline(self) -> Detail:
         raise NotImplementedError
 
+    def noise(self) -> Detail:
+        """The noise floor at standstill before the runs (none for the square wave)."""
+        return {}
+
     def verify(self) -> Detail:
         raise NotImplementedError
 
@@ -436,6 +505,8 @@ class _MoveWorkflow(_Workflow):
     def __init__(self, session: _Session, method: str) -> None:
         super().__init__(session, method)
         self.move = session.opts.move or default_move(method, session.loop.Ts)
+        session.rest_scale = self.move.distance
+        self.rest: dict[str, Any] = {}        # how long each wait for rest took
 
     def design(self) -> Detail:
         s, o = self.s, self.s.opts
@@ -443,15 +514,25 @@ class _MoveWorkflow(_Workflow):
             d = Design.given(self.method, o.params)
             d.values(s.loop.param_names)
         elif self.method == "lpp-pzc":
-            d = design_lpp_pzc(s.model, o.radius, o.tau, constraints=o.constraints,
+            d = design_lpp_pzc(s.model, o.radius, o.tau, constraints=self.constraints(),
                                uncertainty=o.uncertainty)
+            d = design_for_move(s.model, d, self.move, self.thresholds.max_overshoot_pct,
+                                self.constraints(), o.uncertainty)
         else:
-            d = design_pid_pzc(s.model, o.pole, constraints=o.constraints,
+            d = design_pid_pzc(s.model, o.pole, constraints=self.constraints(),
                                uncertainty=o.uncertainty)
         s.result.design = d
-        return {"params": dict(d.params),
+        if o.move is None:                   # a record that sees the response settle
+            self.move = move_to_settle(s.model, d.structure, d.params, self.move)
+        return {"params": dict(d.params), "move_duration": self.move.duration,
                 **{k: d.info[k] for k in ("tau", "pole", "rule", "margins", "violations",
                                           "warnings") if k in d.info}}
+
+    def constraints(self) -> MarginConstraints:
+        """The design's constraints: the options', backed off on an identified model
+        (the fit has an error the true plant must not pay for)."""
+        c = self.s.opts.constraints
+        return backed_off(c) if self.s.result.fit is not None else c
 
     def predict(self) -> Detail:
         s, res = self.s, self.s.result
@@ -476,6 +557,36 @@ class _MoveWorkflow(_Workflow):
                 out["before"] = {"error": str(err)}
         return out
 
+    def noise(self) -> Detail:
+        """The noise floor at standstill (unless identification measured it), then the
+        verify move scaled up to >= 100 x max(sigma, encoder step) within the travel
+        limits, with the predictions for the scaled move."""
+        s = self.s
+        out = dict(s.measure_floor()) if s.floor is None else {
+            **s.floor.to_dict(), "measured": "before identification"}
+        assert s.floor is not None
+        need = s.floor.min_amplitude()
+        if need > self.move.distance:
+            self.move = scaled_move(self.move, need)
+            self.check_travel()
+            self.predict()
+            out["move_scaled_to"] = need
+        s.rest_scale = self.move.distance
+        out["move_distance"] = self.move.distance
+        return out
+
+    def check_travel(self) -> None:
+        """The scaled move stays inside the software position limits 0x607D."""
+        s = self.s
+        c, inc = s.client, s.loop.increments_per_unit
+        lo, hi = int(c.read(0x607D, 1)), int(c.read(0x607D, 2))
+        start = int(c.read(0x6062))
+        end = start + int(round(self.move.distance * inc))
+        if lo < hi and not lo <= end <= hi:
+            raise ConfigError(f"verify move of {self.move.distance:g} units (100 x the noise "
+                              f"floor) from {start} to {end} increments leaves the software "
+                              f"position limits [{lo}, {hi}] (0x607D)")
+
     def run_move(self, label: str, params: Mapping[str, float]) -> MoveRecord:
         s = self.s
         c, loop, mv = s.client, s.loop, self.move
@@ -495,6 +606,7 @@ class _MoveWorkflow(_Workflow):
         if c.state402() is not State402.OPERATION_ENABLED:
             s.settle(f"{label} move")
             c.enable(ModeOfOperation.PROFILE_POSITION)
+        self.rest[f"{label}_start"] = s.wait_at_rest(f"enable before the {label} move")
         c.recorder_configure(sig, n, 1, int(RecorderTrigger.MOVE))
         c.recorder_arm()
         s.clock.advance(2, f"{label} move")
@@ -502,22 +614,24 @@ class _MoveWorkflow(_Workflow):
         c.start_move(demand + d_inc, v_inc, a_inc)
         s.run_until_recorded(n, f"{label} move")
         st = c.state402()
-        if st is State402.OPERATION_ENABLED:
-            # back to the start under the same set and hold there, enabled: the next
-            # move (after a commit at standstill) starts at rest at the same place.
-            # Disabling instead would let the arm coast away on its residual
-            # oscillation, and the drive enables with zero controller memory (a
-            # transient unless the position is 0).
-            c.start_move(demand, v_inc, a_inc)
-            s.clock.advance(s.cycles(mv.move_time + s.hold_s), f"{label} return")
-        else:
+        if st is not State402.OPERATION_ENABLED:
             c.disable()
             raise ProtocolError(f"drive {c.node_id} left OPERATION ENABLED during the "
                                 f"{label} move (state {st.name})")
         rec = c.recorder_upload()
+        # back to the start under the same set and hold there, enabled, until measured
+        # at rest: the next move (after a commit at standstill) starts at rest at the
+        # same place. Disabling instead would let the arm coast away on its residual
+        # oscillation, and the drive enables with zero controller memory (a transient
+        # unless the position is 0).
+        c.start_move(demand, v_inc, a_inc)
+        s.clock.advance(s.cycles(mv.move_time), f"{label} return")
+        self.rest[f"{label}_return"] = s.wait_at_rest(f"{label} return")
+        tol = s.floor.tolerance() if s.floor is not None else 0.0
+        band = max(0.02, tol / abs(mv.distance))
         return move_record(label, rec.Ts, rec.column("reference"), rec.column("position"),
                            rec.column(extra[0]) if extra else None, s.model,
-                           STRUCTURE_OF[self.method], params, mv)
+                           STRUCTURE_OF[self.method], params, mv, band)
 
     def baseline(self) -> Detail:
         s = self.s
@@ -528,17 +642,78 @@ class _MoveWorkflow(_Workflow):
                 "prediction_error": m.prediction_error}
 
     def verify(self) -> Detail:
-        res = self.s.result
-        m = self.run_move("after", self.s.design.params)
+        s = self.s
+        res = s.result
+        if s.floor is None:                      # no baseline ran: standstill first
+            self.noise()
+        m = self.run_move("after", s.design.params)
         res.after = m
-        checks = verdict(m.metrics, m.prediction_error, self.thresholds,
-                         res.before.metrics if res.before is not None else None)
-        res.checks = checks
-        return {"overshoot_pct": m.metrics.overshoot_pct,
-                "residual_vibration": m.metrics.residual_vibration,
-                "settling_time": m.metrics.settling_time,
-                "prediction_error": m.prediction_error,
-                "passed": all(ch.passed for ch in checks)}
+        noise_pct = noise_tolerance_pct(s.floor.tolerance(), m.r[-1] - m.r[0]) \
+            if s.floor is not None and m.r[-1] != m.r[0] else 0.0
+        checks = list(verdict(m.metrics, m.prediction_error, self.thresholds,
+                              res.before.metrics if res.before is not None else None,
+                              noise_pct))
+        out: dict[str, Any] = {"overshoot_pct": m.metrics.overshoot_pct,
+                               "residual_vibration": m.metrics.residual_vibration,
+                               "settling_time": m.metrics.settling_time,
+                               "prediction_error": m.prediction_error,
+                               "noise_tolerance_pct": noise_pct, "rest": dict(self.rest)}
+        if s.opts.loop_margins and all(ch.passed for ch in checks):
+            lm, margin_checks = self.loop_margins()
+            res.loop_margins = lm
+            checks += margin_checks
+            out["loop_margins"] = lm
+        res.checks = tuple(checks)
+        out["passed"] = all(ch.passed for ch in checks)
+        return out
+
+    def loop_margins(self) -> tuple[dict[str, Any], list[Check]]:
+        """The new loop's margins measured on the drive: the drive's multisine injected
+        at the controller output with the loop closed (one period, Welch estimate);
+        L = C_y * (y / command) with the excitation as instrument, S = command /
+        excitation; GM / PM / Ms / delay margin read from the lines, next to the
+        model's. Checks: each constraint within the stated tolerance."""
+        s = self.s
+        c, o, loop, d = s.client, s.opts, s.loop, s.design
+        amp = o.margin_amplitude if o.margin_amplitude is not None else (
+            o.ident_amplitude if o.ident_amplitude is not None else 0.5)
+        fn = 0.5 / loop.Ts
+        n = int(o.margin_samples)
+        plan = plan_excitation(loop.Ts, n, "integrating", amp, kind="multisine",
+                               n_periods=1, phase="random", seed=o.ident_seed,
+                               band=(8.0 / (n * loop.Ts), 0.8 * fn))
+        c.excitation_configure(int(ExcitationKind.MULTISINE), plan.f0, plan.f1,
+                               plan.amplitude, int(InjectionPoint.TORQUE), plan.duration_s,
+                               plan.seed)
+        c.recorder_configure(("command", "position", "excitation"), plan.n_samples, 1,
+                             int(RecorderTrigger.EXCITATION))
+        c.recorder_arm()
+        s.clock.advance(2, "loop margins")
+        c.excitation_start()
+        s.run_until_recorded(plan.n_samples, "loop margins")
+        c.excitation_stop()
+        rec = c.recorder_upload()
+        rest = s.wait_at_rest("loop-margin excitation")
+        cmd, y, e = rec.column("command"), rec.column("position"), rec.column("excitation")
+        Pd = estimate_frf(plan, cmd, y, r=e)                  # y / command (delay in)
+        Sd = estimate_frf(plan, e, cmd, r=e)                  # command / excitation
+        ctrl = controller(d.structure, d.params, loop.Ts)
+        Cy = controller_response(ctrl, Pd.f, loop.Ts)
+        L = Cy * Pd.H
+        measured = frf_margins(Pd.f, L, loop.Ts)
+        Lm = Cy * model_frf(s.model, Pd.f, io_delay_samples=loop.delay_samples)
+        on_lines = frf_margins(Pd.f, Lm, loop.Ts)
+        pred = dict(d.info.get("margins") or {})
+        lm = margins_side_by_side(pred, measured, on_lines)
+        lm.update({"ms_direct": float(np.max(np.abs(Sd.H))),
+                   "min_coherence": float(np.min(Pd.coherence)),
+                   "amplitude": amp, "rest": rest,
+                   "tolerance": o.margin_tolerance.to_dict(),
+                   "constraints": o.constraints.as_dict()})
+        checks = [Check(name, v, lim, bool(v >= lim), text)
+                  for name, v, lim, text in margin_violations(measured, o.constraints,
+                                                              o.margin_tolerance)]
+        return lm, checks
 
 
 class _SquareWorkflow(_Workflow):
