@@ -68,6 +68,7 @@ from drive_emulator.plants.perturb import Perturbation
 from drive_emulator.sim.drive import DriveConfig
 from protocol.errors import ConfigError, ServotwinError, UnknownNameError, exit_status
 from protocol.od import DEFAULT_UDP_GROUP, DEFAULT_UDP_PORT, Statistic
+from protocol.catalog import get_model
 from protocol.paramset import ParamSet
 from protocol.plant import PlantModel
 
@@ -279,9 +280,20 @@ def _perturb_arg(value: Any) -> Perturbation | None:
     return None if p.is_identity else p
 
 
-def _structure(flag: Any, ps: ParamSet | None, where: str) -> str:
+def _default_structure(s: NodeSpec) -> str:
+    """The structure a plant is commissioned with when nothing names one: ``pid`` for an
+    integrating plant (the 2DOF PID of the arm), else ``lpp`` (the lens structure)."""
+    try:
+        model = s.model if s.model is not None else get_model(s.plant, s.variant)
+    except ServotwinError:
+        return "lpp"
+    den = [float(x) for x in model.tf(0)[1]]
+    return "pid" if den and abs(den[-1]) <= 1e-12 * max(abs(x) for x in den) else "lpp"
+
+
+def _structure(flag: Any, ps: ParamSet | None, where: str, default: str = "lpp") -> str:
     if flag is None:
-        return ps.structure.label if ps is not None else "lpp"
+        return ps.structure.label if ps is not None else default
     if ps is not None and ps.structure.label != flag:
         raise ConfigError(f"{where}: structure {flag!r} but the params set is a "
                           f"{ps.structure.label!r} set")
@@ -349,7 +361,8 @@ def config_from_args(args: argparse.Namespace) -> EmulatorConfig:
         if tp is not None and pt is not None:
             raise ConfigError(f"{where}: give true_plant or perturb, not both (perturb "
                               "applies to the declared model)")
-        st = _structure(nd.get("structure", structure_flag), ps, where)
+        st = _structure(nd.get("structure", structure_flag), ps, where,
+                        _default_structure(s))
         node_meas = {k: v if flags[k] is not None else nd.get(k, v) for k, v in meas.items()}
         return replace(s, structure=st, store=nd.get("store"),
                        params=ps.as_mapping() if ps is not None else None,

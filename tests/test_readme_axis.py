@@ -20,7 +20,7 @@ pytestmark = [pytest.mark.bus, pytest.mark.slow]
 
 ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
-BUS_COMMANDS = {"write", "read", "backup", "restore", "commission"}
+BUS_COMMANDS = {"write", "read", "backup", "restore", "commission", "scan"}
 
 
 def section_commands() -> list[str]:

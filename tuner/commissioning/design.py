@@ -98,6 +98,46 @@ class Design:
                    {"override": True}, np.zeros(0, complex), np.zeros(0, complex))
 
 
+_HOW = ("restart the drive with that structure (drive-emulator --node ID:PLANT --structure "
+        "{st}, or \"structure\": \"{st}\" in its config file)")
+
+
+def _integrating(model: PlantModel) -> bool:
+    den = np.trim_zeros(np.asarray(model.tf(0)[1], float), "f")
+    return bool(den.size) and abs(den[-1]) <= 1e-12 * float(np.max(np.abs(den)))
+
+
+def method_for_drive(node_id: int, structure: str, declared: PlantModel | None,
+                     requested: str | None = None) -> str:
+    """The commissioning method for a drive's controller structure and declared plant,
+    or one line saying which structure to set and how.
+
+    ``lpp`` (the lens structure: a stable plant) takes ``lpp-pzc``, ``pid`` takes
+    ``pid-pzc``, ``sac`` takes ``pfc-sac``; an integrating declared plant under ``lpp``
+    is refused (its design has no stable interval of tau): set ``pid``.
+
+    Raises
+    ------
+    ConfigError
+        No method fits; the message names the structure to set and how.
+    """
+    by_structure = {v: k for k, v in STRUCTURE_OF.items()}
+    if requested is not None and STRUCTURE_OF[requested] != structure:
+        want = STRUCTURE_OF[requested]
+        raise ConfigError(f"method {requested!r} designs a {want!r} set but drive "
+                          f"{node_id} runs {structure!r}: " + _HOW.format(st=want))
+    method = requested or by_structure.get(structure)
+    if method is None:
+        raise ConfigError(f"drive {node_id} runs controller structure {structure!r}; no "
+                          f"commissioning method for it (allowed: {sorted(by_structure)})")
+    if method == "lpp-pzc" and declared is not None and _integrating(declared):
+        raise ConfigError(f"drive {node_id} runs the lens structure 'lpp' on the "
+                          f"integrating plant {declared.name!r}, which it cannot stabilise "
+                          "with margins: use the 2DOF PID, " + _HOW.format(st="pid") +
+                          ", then commission with --method pid-pzc")
+    return method
+
+
 def controller(structure: str, params: Mapping[str, float], Ts: float
                ) -> an.DiscreteController:
     """The analysis controller of a drive structure's parameter set."""

@@ -14,6 +14,7 @@ from protocol.plant import PlantModel
 from protocol.schemas import TuneRequest, VerifyThresholds
 from tuner.commissioning.design import METHODS
 from tuner.commissioning.measure import MarginTolerance
+from tuner.commissioning.quality import QualityThresholds
 from tuner.commissioning.move import MoveSpec
 from tuner.commissioning.sac import square_wave
 from tuner.design.constrained import DEFAULT_CONSTRAINTS, MarginConstraints
@@ -63,6 +64,15 @@ class CommissionOptions:
         Fitted model order (default: the declared model's, else 2 / 4).
     ident_seed : int
         Multisine phase seed.
+    quality : QualityThresholds
+        The model-quality gate (fit error, coherence, per-mode confidence, unsupported
+        right-half-plane roots): a model past them is refused.
+    ident_retries : int
+        Further identifications when the gate refuses one, each with twice the
+        excitation (up to ``ident_max_amplitude``) and twice the record (more Welch
+        averages, up to the recorder's 200000 samples).
+    ident_max_amplitude : float, optional
+        Torque limit of the excitation [input unit] (default 4 x the first amplitude).
     params : Mapping[str, float], optional
         Use this set instead of the design (expert / test override).
     settle_s : float, optional
@@ -126,6 +136,9 @@ class CommissionOptions:
     ident_amplitude: float | None = None
     ident_order: int | None = None
     ident_seed: int = 1
+    quality: QualityThresholds = QualityThresholds()
+    ident_retries: int = 2
+    ident_max_amplitude: float | None = None
     params: Mapping[str, float] | None = None
     settle_s: float | None = None
     hold_s: float | None = None
@@ -134,7 +147,7 @@ class CommissionOptions:
     noise_samples: int = 1024
     loop_margins: bool = True
     margin_tolerance: MarginTolerance = MarginTolerance()
-    margin_samples: int = 8192
+    margin_samples: int = 4096
     margin_amplitude: float | None = None
     sdo_timeout: float = 0.3
     retries: int = 4
@@ -173,6 +186,7 @@ class CommissionOptions:
         if not isinstance(self.constraints, MarginConstraints):
             raise ConfigError("constraints must be a MarginConstraints")
         for name, lo, hi in (("hold_s", 0.0, 100.0), ("rest_s", 1e-4, 100.0),
+                             ("ident_max_amplitude", 1e-12, 1e12),
                              ("rest_timeout_s", 0.0, 1000.0),
                              ("margin_amplitude", 1e-12, 1e12)):
             v = getattr(self, name)
@@ -181,6 +195,12 @@ class CommissionOptions:
             if not (isinstance(v, (int, float)) and not isinstance(v, bool)
                     and math.isfinite(v) and lo <= v <= hi):
                 raise ConfigError(f"{name} (={v!r}) must be a number in [{lo:g}, {hi:g}]")
+        if isinstance(self.ident_retries, bool) or not isinstance(self.ident_retries, int) \
+                or not 0 <= self.ident_retries <= 5:
+            raise ConfigError(f"ident_retries (={self.ident_retries!r}) must be an integer "
+                              "in [0, 5]")
+        if not isinstance(self.quality, QualityThresholds):
+            raise ConfigError("quality must be a QualityThresholds")
         for name, lo in (("noise_samples", 16), ("margin_samples", 256)):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= 200000:
@@ -227,6 +247,23 @@ def options_from_request(req: TuneRequest) -> CommissionOptions:
     return CommissionOptions(method=req.method, model=model, tau=req.tau,
                              radius=req.radius, constraints=constraints, verify=req.verify,
                              store=req.store, **sq)
+
+
+def ident_attempts(amplitude: float, samples: int, retries: int,
+                   max_amplitude: float | None) -> list[tuple[float, int]]:
+    """(excitation amplitude, record samples) of the first identification and of each
+    retry: twice the amplitude (at most ``max_amplitude``, default 4 x the first) and
+    twice the record (at most 200000 samples) each time; a retry that would repeat the
+    previous experiment is left out."""
+    cap = max_amplitude if max_amplitude is not None else 4.0 * amplitude
+    out = [(min(amplitude, cap), samples)]
+    for _ in range(retries):
+        a, n = out[-1]
+        nxt = (min(2.0 * a, cap), min(2 * n, 200000))
+        if nxt == out[-1]:
+            break
+        out.append(nxt)
+    return out
 
 
 def default_thresholds(method: str) -> VerifyThresholds:

@@ -115,6 +115,9 @@ class CommissionResult:
         Read from the drive (discover).
     model, plan, frf, fit : PlantModel, ExcitationPlan, FrfEstimate, ModelFit
         The design model; the identification's plan, FRF and fit when identified.
+    quality : tuple of dict
+        The model-quality gate of each identification tried (amplitude, samples,
+        averages, fit error, coherence, per-mode confidence, RHP roots, reasons).
     design : Design
     bootstrap : Design
         The set committed to enable a drive that had none (identification only).
@@ -151,6 +154,7 @@ class CommissionResult:
     plan: ExcitationPlan | None = None
     frf: FrfEstimate | None = None
     fit: ModelFit | None = None
+    quality: tuple[dict[str, Any], ...] = ()
     design: Design | None = None
     bootstrap: Design | None = None
     previous: ActiveSet | None = None
@@ -203,7 +207,7 @@ class CommissionResult:
                 "identity": None if self.identity is None else asdict(self.identity),
                 "loop": None if self.loop is None else asdict(self.loop),
                 "model": None if self.model is None else self.model.to_dict(),
-                "identification": fit,
+                "identification": fit, "quality": list(self.quality),
                 "plan": None if self.plan is None else self.plan.to_dict(),
                 "design": None if self.design is None else {
                     "method": self.design.method, "structure": self.design.structure,

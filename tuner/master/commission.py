@@ -52,7 +52,7 @@ from protocol.od import (DEVICE_TYPE, ExcitationKind, InjectionPoint, ModeOfOper
 from protocol.paramset import crc_text
 from protocol.plant import PlantModel
 from tuner.commissioning.design import STRUCTURE_OF, Design, backed_off, bootstrap_design, \
-    controller, design_lpp_pzc, design_pid_pzc
+    controller, design_lpp_pzc, design_pid_pzc, method_for_drive
 from tuner.design.constrained import MarginConstraints
 from tuner.commissioning.measure import NoiseFloor, controller_response, frf_margins, \
     margin_violations, margins_side_by_side, noise_floor, rest_check
@@ -60,14 +60,15 @@ from tuner.commissioning.move import MoveRecord, design_for_move, move_record, \
     move_to_settle, noise_tolerance_pct, predicted_move, scaled_move, verdict
 from tuner.commissioning.checks import Check
 from tuner.commissioning.options import CommissionOptions, default_move, default_settle, \
-    default_thresholds
+    default_thresholds, ident_attempts
+from tuner.commissioning.quality import model_quality
 from tuner.commissioning.records import ActiveSet, CommissionResult, LoopConfig, StepRecord
 from tuner.commissioning.sac import SquareRun, check_sac_override, design_pfc_sac, \
     predict_pfc_sac, sac_verdict, square_run, square_wave, vibration_band, \
     zero_antiresonance
 from tuner.design.excitation_plan import plan_excitation
-from tuner.design.ident import antiresonances, estimate_frf, fit_plant_model, model_frf, \
-    resonances
+from tuner.design.ident import antiresonances, estimate_frf, estimate_frf_welch, \
+    fit_plant_model, model_frf, resonances
 from tuner.master.client import DriveClient, DriveRebootedError
 from tuner.master.supervision import MasterHeartbeat, MasterWatch
 from tuner.master.sync import SyncProducer
@@ -223,14 +224,7 @@ class _Session:
             declared = None
         prev = c.active_set()
         res.identity, res.loop, res.declared, res.previous = ident, loop, declared, prev
-        method = self.opts.method or {v: k for k, v in STRUCTURE_OF.items()}.get(
-            loop.structure)
-        if method is None:
-            raise ConfigError(f"drive {c.node_id} runs controller structure "
-                              f"{loop.structure!r}; no commissioning method for it")
-        if STRUCTURE_OF[method] != loop.structure:
-            raise ConfigError(f"method {method!r} designs a {STRUCTURE_OF[method]!r} set but "
-                              f"drive {c.node_id} runs {loop.structure!r}")
+        method = method_for_drive(c.node_id, loop.structure, declared, self.opts.method)
         flow = WORKFLOWS[method](self, method)
         if not flow.identifies and self.opts.model == "identify":
             raise ConfigError(f"model 'identify' is not supported by method {method!r} "
@@ -294,7 +288,7 @@ class _Session:
                                f"corners (id {p.set_id})")
 
     def identify(self) -> PlantModel:
-        c, o, res, loop = self.client, self.opts, self.result, self.loop
+        c, o, res = self.client, self.opts, self.result
         declared = res.declared
         if self.previous.empty:
             self._bootstrap_set()
@@ -303,15 +297,52 @@ class _Session:
         if declared is not None:
             modes = [m.f_hz for m in resonances(declared) + antiresonances(declared)]
         amp = o.ident_amplitude if o.ident_amplitude is not None else 0.5
-        plan = plan_excitation(loop.Ts, int(o.ident_samples),
-                               "integrating" if integrating else "stable", amp,
-                               kind="multisine", n_periods=1, phase="random",
-                               seed=o.ident_seed, modes_hz=modes)
-        n = plan.n_samples
         self.settle("identification")
         c.enable(ModeOfOperation.PROFILE_POSITION)
         if self.floor is None:                      # standstill first: the rest limits
             self.ident_times["noise_floor"] = self.measure_floor()
+        tried: list[dict[str, Any]] = []
+        for k, (amp_k, n_k) in enumerate(ident_attempts(amp, int(o.ident_samples),
+                                                        o.ident_retries,
+                                                        o.ident_max_amplitude)):
+            plan, frf, fit = self._identify_once(amp_k, n_k, modes, integrating,
+                                                 None if k == 0 else res.plan)
+            if k == 0:
+                res.plan = plan
+            q = model_quality(fit, frf, o.quality)
+            tried.append({"amplitude": amp_k, "samples": n_k,
+                          "averages": frf.n_averages, **q.to_dict()})
+            if q.passed:
+                break
+            self.progress("model", f"identification {k + 1} refused: "
+                                   + "; ".join(q.reasons))
+        res.plan, res.frf, res.fit = plan, frf, fit
+        res.quality = tuple(tried)
+        self.ident_times["attempts"] = tried
+        if not q.passed:
+            what = ", ".join(f"{t['amplitude']:g} {declared.input_unit if declared else ''}"
+                             f" x {t['samples']} samples ({t['averages']} averages)"
+                             for t in tried)
+            raise DesignError(f"the identified model fails the quality gate: "
+                              f"{'; '.join(q.reasons)}; tried {what}; the previous set "
+                              "stays active")
+        return fit.model
+
+    def _identify_once(self, amp: float, n_samples: int, modes: list[float],
+                       integrating: bool, base: Any = None) -> tuple[Any, Any, Any]:
+        """One identification experiment: multisine at the torque command, recorder,
+        upload, FRF, fit (the drive enabled at rest before and after). A retry
+        (``base``: the first plan) keeps the first band and Welch segment, so that its
+        longer record is more averages at the same resolution."""
+        c, o, loop = self.client, self.opts, self.loop
+        declared = self.result.declared
+        plan = plan_excitation(loop.Ts, n_samples,
+                               "integrating" if integrating else "stable", amp,
+                               kind="multisine", n_periods=1, phase="random",
+                               seed=o.ident_seed + (0 if base is None else n_samples),
+                               modes_hz=modes,
+                               band=None if base is None else (base.f0, base.f1))
+        n = plan.n_samples
         c.excitation_configure(int(ExcitationKind.MULTISINE), plan.f0, plan.f1,
                                plan.amplitude, int(InjectionPoint.TORQUE), plan.duration_s,
                                plan.seed)
@@ -332,8 +363,14 @@ class _Session:
         if rec.data.shape[0] != n:
             raise ProtocolError(f"recorder returned {rec.data.shape[0]} samples, "
                                 f"expected {n}")
-        frf = estimate_frf(plan, rec.column("plant_input"), rec.column("position"),
-                           r=rec.column("excitation"))
+        if base is None:
+            frf = estimate_frf(plan, rec.column("plant_input"), rec.column("position"),
+                               r=rec.column("excitation"))
+        else:
+            frf = estimate_frf_welch(rec.column("plant_input"), rec.column("position"),
+                                     plan.Ts, nperseg=base.welch_nperseg, overlap=0.5,
+                                     window="hann", r=rec.column("excitation"),
+                                     band=(base.f0, base.f1))
         order = o.ident_order or (declared.order if declared is not None else
                                   (4 if integrating else 2))
         name = f"identified-{declared.name}" if declared is not None else "identified"
@@ -342,13 +379,12 @@ class _Session:
                               name=name,
                               input_unit=declared.input_unit if declared else "",
                               output_unit=declared.output_units[0] if declared else "")
-        res.plan, res.frf, res.fit = plan, frf, fit
-        self.ident_times = {**self.ident_times, "excite_record_wall_s": t1 - t0,
-                            "excite_record_sim_s": s1 - s0,
-                            "upload_wall_s": t2 - t1,
-                            "upload_bytes": int(rec.data.size * 8),
-                            "estimate_fit_wall_s": time.perf_counter() - t2}
-        return fit.model
+        self.ident_times.update({"excite_record_wall_s": t1 - t0,
+                                 "excite_record_sim_s": s1 - s0,
+                                 "upload_wall_s": t2 - t1,
+                                 "upload_bytes": int(rec.data.size * 8),
+                                 "estimate_fit_wall_s": time.perf_counter() - t2})
+        return plan, frf, fit
 
     def write_step(self) -> Detail:
         vals = self.design.values(self.loop.param_names)
