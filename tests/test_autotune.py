@@ -241,3 +241,19 @@ def test_noisy_identification_is_refused_after_retries_and_the_old_set_stays(
     assert avgs == sorted(avgs) and avgs[-1] > avgs[0]
     assert res.design is None and res.committed is None
     assert res.active is not None and res.active.crc32 == res.previous.crc32
+
+
+def test_progress_events_carry_fraction_and_both_times(bench_factory):
+    """The long waits report piece by piece (what a progress bar and the service's
+    jobs/<id> show): a fraction rising to 1 per wait, simulated and wall time."""
+    b = bench_factory([drive(5, "lens", params=_lens_factory_set())])
+    events: list[tuple[str, str, dict]] = []
+    res = commission(b.net, 5, CommissionOptions(model="identify", store=False),
+                     on_progress=lambda st, what, d: events.append((st, what, dict(d))))
+    assert res.status == "accepted", res.reason
+    ident = [d for st, w, d in events if w == "identification" and d["fraction"] is not None]
+    assert ident and ident[-1]["fraction"] == 1.0
+    assert all(a["fraction"] <= b_["fraction"] for a, b_ in zip(ident, ident[1:]))
+    assert ident[-1]["sim_s"] > 0.5 and ident[-1]["wall_s"] > 0.0
+    assert any(w.startswith("upload of") for _, w, _ in events)
+    assert {st for st, _, _ in events} >= {"model", "verify"}

@@ -209,6 +209,41 @@ def human(d: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+class ProgressBar:
+    """The long steps of a commissioning run as a rich progress bar on the terminal:
+    the step, what it waits for, the fraction, and the simulated and wall time."""
+
+    def __init__(self, node: int) -> None:
+        from rich.console import Console
+        from rich.progress import BarColumn, Progress, TaskProgressColumn, TextColumn
+
+        self.node = node
+        self.console = Console(stderr=True)
+        self.bar = Progress(TextColumn("[bold]node {task.fields[node]}[/] {task.description}"),
+                            BarColumn(), TaskProgressColumn(),
+                            TextColumn("{task.fields[times]}"), console=self.console,
+                            transient=True)
+        self.bar.start()
+        self.task = self.bar.add_task("", total=None, node=node, times="")
+
+    def step(self, step: str, msg: str) -> None:
+        if msg == "start":
+            self.bar.update(self.task, description=step, total=None, completed=0, times="")
+        else:
+            self.console.print(f"[node {self.node}] {step}: {msg}")
+
+    def update(self, step: str, what: str, detail: Any) -> None:
+        times = f"{detail['sim_s']:.3f} s simulated, {detail['wall_s']:.1f} s wall"
+        if detail.get("fraction") is None:
+            self.bar.update(self.task, description=f"{step}: {what}", times=times)
+        else:
+            self.bar.update(self.task, description=f"{step}: {what}", total=detail["total"],
+                            completed=detail["done"], times=times)
+
+    def close(self) -> None:
+        self.bar.stop()
+
+
 def run(args: argparse.Namespace) -> int:
     from tuner.master.bus import close_network, open_network
     from tuner.master.commission import commission
@@ -216,14 +251,22 @@ def run(args: argparse.Namespace) -> int:
     opts = options_from_args(args)
     cfg = bus_from_args(args)
 
+    bar = ProgressBar(args.node) if not args.json and sys.stdout.isatty() else None
+
     def progress(step: str, msg: str) -> None:
-        print(f"[node {args.node}] {step}: {msg}", file=sys.stderr, flush=True)
+        if bar is not None:
+            bar.step(step, msg)
+        else:
+            print(f"[node {args.node}] {step}: {msg}", file=sys.stderr, flush=True)
 
     net = open_network(cfg)
     try:
-        res = commission(net, args.node, opts, progress)
+        res = commission(net, args.node, opts, progress,
+                         bar.update if bar is not None else None)
     finally:
         close_network(net)
+        if bar is not None:
+            bar.close()
     d = res.to_dict()
     if args.report is not None:
         from tuner.report.commission_report import write_report

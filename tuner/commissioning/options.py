@@ -249,6 +249,26 @@ def options_from_request(req: TuneRequest) -> CommissionOptions:
                              store=req.store, **sq)
 
 
+def ident_record(Ts: float, samples: int, modes_hz: list[float], integrating: bool,
+                 amplitude: float) -> int:
+    """The identification record: ``samples``, doubled (up to the recorder's 200000)
+    until the multisine band starts a factor 3 below every declared mode, instead of
+    refusing a mode below the band."""
+    from tuner.design.excitation_plan import plan_excitation
+
+    n = samples
+    while True:
+        try:
+            plan_excitation(Ts, n, "integrating" if integrating else "stable", amplitude,
+                            kind="multisine", n_periods=1, phase="random",
+                            modes_hz=modes_hz)
+            return n
+        except ConfigError as err:
+            if "not resolved" not in str(err) or n >= 200000:
+                raise
+            n = min(2 * n, 200000)
+
+
 def ident_attempts(amplitude: float, samples: int, retries: int,
                    max_amplitude: float | None) -> list[tuple[float, int]]:
     """(excitation amplitude, record samples) of the first identification and of each

@@ -60,7 +60,7 @@ from tuner.commissioning.move import MoveRecord, design_for_move, move_record, \
     move_to_settle, noise_tolerance_pct, predicted_move, scaled_move, verdict
 from tuner.commissioning.checks import Check
 from tuner.commissioning.options import CommissionOptions, default_move, default_settle, \
-    default_thresholds, ident_attempts
+    default_thresholds, ident_attempts, ident_record
 from tuner.commissioning.quality import model_quality
 from tuner.commissioning.records import ActiveSet, CommissionResult, LoopConfig, StepRecord
 from tuner.commissioning.sac import SquareRun, check_sac_override, design_pfc_sac, \
@@ -74,6 +74,9 @@ from tuner.master.supervision import MasterHeartbeat, MasterWatch
 from tuner.master.sync import SyncProducer
 
 Progress = Callable[[str, str], None]
+#: (step, message, detail): detail has ``what``, ``done`` / ``total`` communication
+#: cycles (``fraction``), ``sim_s`` and ``wall_s`` of the step so far
+DetailedProgress = Callable[[str, str, Mapping[str, Any]], None]
 Detail = Mapping[str, Any]
 U32_MAX = 0xFFFFFFFF
 
@@ -85,10 +88,14 @@ class _Session:
     :mod:`tuner.commissioning`)."""
 
     def __init__(self, network: canopen.Network, node_id: int, opts: CommissionOptions,
-                 progress: Progress | None) -> None:
+                 progress: Progress | None,
+                 on_progress: DetailedProgress | None = None) -> None:
         self.net = network
         self.opts = opts
         self.progress = progress or (lambda step, msg: None)
+        self.on_progress = on_progress
+        self.current = ""                     # the step running (for on_progress)
+        self._t0, self._s0 = 0.0, 0.0
         self.client = DriveClient(network, node_id, sdo_timeout=opts.sdo_timeout,
                                   retries=opts.retries)
         self.sync: SyncProducer | None = None
@@ -137,6 +144,7 @@ class _Session:
         self.progress(name, "start")
         t0 = time.perf_counter()
         s0 = self.sync.simulated_time if self.sync is not None else 0.0
+        self.current, self._t0, self._s0 = name, t0, s0
         detail = fn() or {}
         sim = (self.sync.simulated_time if self.sync is not None else 0.0) - s0
         rec = StepRecord(name, time.perf_counter() - t0, sim, dict(detail))
@@ -146,8 +154,33 @@ class _Session:
     def cycles(self, seconds: float) -> int:
         return max(1, int(math.ceil(seconds / self.loop.cycle - 1e-9)))
 
+    def advance(self, n: int, what: str) -> None:
+        """``n`` communication cycles, in up to 50 pieces with a progress event each
+        (simulated and wall time of the step so far)."""
+        if self.on_progress is None or n < 20:
+            self.clock.advance(n, what)
+            return
+        done = 0
+        piece = max(1, n // 50)
+        while done < n:
+            k = min(piece, n - done)
+            self.clock.advance(k, what)
+            done += k
+            self.on_progress(self.current, what, {
+                "what": what, "done": done, "total": n, "fraction": done / n,
+                "sim_s": self.clock.simulated_time - self._s0,
+                "wall_s": time.perf_counter() - self._t0})
+
+    def note(self, what: str) -> None:
+        """A progress event without a fraction (an upload, a fit)."""
+        if self.on_progress is not None:
+            self.on_progress(self.current, what, {
+                "what": what, "fraction": None,
+                "sim_s": (self.clock.simulated_time if self.sync else 0.0) - self._s0,
+                "wall_s": time.perf_counter() - self._t0})
+
     def run_until_recorded(self, n_samples: int, what: str) -> None:
-        self.clock.advance(int(math.ceil(n_samples / self.loop.cycle_ratio)) + 1, what)
+        self.advance(int(math.ceil(n_samples / self.loop.cycle_ratio)) + 1, what)
         for _ in range(50):
             if self.client.recorder_state() is RecorderState.DONE:
                 return
@@ -302,7 +335,8 @@ class _Session:
         if self.floor is None:                      # standstill first: the rest limits
             self.ident_times["noise_floor"] = self.measure_floor()
         tried: list[dict[str, Any]] = []
-        for k, (amp_k, n_k) in enumerate(ident_attempts(amp, int(o.ident_samples),
+        n0 = ident_record(self.loop.Ts, int(o.ident_samples), modes, integrating, amp)
+        for k, (amp_k, n_k) in enumerate(ident_attempts(amp, n0,
                                                         o.ident_retries,
                                                         o.ident_max_amplitude)):
             plan, frf, fit = self._identify_once(amp_k, n_k, modes, integrating,
@@ -357,8 +391,10 @@ class _Session:
         c.excitation_stop()
         s1 = self.clock.simulated_time
         t1 = time.perf_counter()
+        self.note(f"upload of {n} samples")
         rec = c.recorder_upload()
         t2 = time.perf_counter()
+        self.note("estimate and fit")
         self.ident_times["rest"] = self.wait_at_rest("identification")       # enabled
         if rec.data.shape[0] != n:
             raise ProtocolError(f"recorder returned {rec.data.shape[0]} samples, "
@@ -728,6 +764,7 @@ class _MoveWorkflow(_Workflow):
         c.excitation_start()
         s.run_until_recorded(plan.n_samples, "loop margins")
         c.excitation_stop()
+        s.note(f"upload of {plan.n_samples} samples")
         rec = c.recorder_upload()
         rest = s.wait_at_rest("loop-margin excitation")
         cmd, y, e = rec.column("command"), rec.column("position"), rec.column("excitation")
@@ -823,7 +860,7 @@ class _SquareWorkflow(_Workflow):
         for k, v in enumerate(cmds):
             if k:
                 c.write(0x607A, 0, int(round(v * inc)))
-            s.clock.advance(half_cycles, f"{label} square wave")
+            s.advance(half_cycles, f"{label} square wave")
         for _ in range(50):
             if c.recorder_state() is RecorderState.DONE:
                 break
@@ -833,7 +870,7 @@ class _SquareWorkflow(_Workflow):
                                 f"{label} square wave")
         st = c.state402()
         c.write(0x607A, 0, 0)                        # back to the start, rest there
-        s.clock.advance(half_cycles, f"{label} return")
+        s.advance(half_cycles, f"{label} return")
         c.disable()
         if st is not State402.OPERATION_ENABLED:
             raise ProtocolError(f"drive {c.node_id} left OPERATION ENABLED during the "
@@ -878,12 +915,19 @@ WORKFLOWS: dict[str, type[_Workflow]] = {"lpp-pzc": _MoveWorkflow, "pid-pzc": _M
 
 def commission(network: canopen.Network, node_id: int,
                options: CommissionOptions | None = None,
-               progress: Progress | None = None) -> CommissionResult:
+               progress: Progress | None = None,
+               on_progress: DetailedProgress | None = None) -> CommissionResult:
     """Commission drive ``node_id`` on ``network`` (see the module docstring).
 
     Never raises for what happens on the drive: the result's ``status`` is
     ``accepted``, ``rejected`` (the previous set is active, ``reason`` says why) or
     ``failed`` (an error; the previous set was committed back when the new one had
     become active). Bad options raise :class:`ConfigError` before anything is sent.
+
+    ``progress(step, message)`` hears each step start and end; ``on_progress(step,
+    message, detail)`` also hears the long waits piece by piece (``detail``: ``what``,
+    ``done`` / ``total`` cycles, ``fraction``, ``sim_s``, ``wall_s``), for a progress
+    bar or a service's job record.
     """
-    return _Session(network, node_id, options or CommissionOptions(), progress).run()
+    return _Session(network, node_id, options or CommissionOptions(), progress,
+                    on_progress).run()
