@@ -156,6 +156,7 @@ def run_case(case: Case, seed: int = 0) -> dict[str, Any]:
                            "encoder": case.encoder_resolution, "status": res.status,
                            "reason": res.reason, "wall_s": wall}
     if res.accepted and res.design is not None:
+        out["params"] = dict(res.design.params)
         rob = true_robustness(case, res.design.structure, dict(res.design.params))
         out["true"] = {"stable": rob.stable, "gm_db": rob.gain_margin_db,
                        "pm_deg": rob.phase_margin_deg, "ms": rob.ms,

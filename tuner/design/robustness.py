@@ -320,7 +320,11 @@ def _h2(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray) -> float:
     """H2 norm of a stable discrete system (RMS out per RMS white in)."""
     n = A.shape[0]
     # vec(P) = (I - A (x) A)^-1 vec(B B^T): the discrete Lyapunov equation P = A P A^T + B B^T
-    P = np.linalg.solve(np.eye(n * n) - np.kron(A, A), (B @ B.T).reshape(-1)).reshape(n, n)
+    try:
+        P = np.linalg.solve(np.eye(n * n) - np.kron(A, A),
+                            (B @ B.T).reshape(-1)).reshape(n, n)
+    except np.linalg.LinAlgError:       # a pole pair with lambda_i lambda_j = 1 to rounding
+        return math.inf
     v = float((C @ P @ C.T + D @ D.T)[0, 0])
     return math.sqrt(max(v, 0.0))
 
