@@ -7,6 +7,7 @@ hopeless plant is refused with a reason. The acceptance rate is printed, not ass
 from __future__ import annotations
 
 import importlib.util
+import sys
 from pathlib import Path
 
 import pytest
@@ -19,6 +20,7 @@ _spec = importlib.util.spec_from_file_location(
     "bench_autotune", Path(__file__).resolve().parents[1] / "bench" / "autotune.py")
 assert _spec is not None and _spec.loader is not None
 bench = importlib.util.module_from_spec(_spec)
+sys.modules[_spec.name] = bench                 # dataclasses look their module up
 _spec.loader.exec_module(bench)
 
 
