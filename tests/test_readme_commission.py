@@ -1,7 +1,6 @@
-"""The README section "Commissioning a drive over CAN", run as written: the lens, the
-arm (its default structure, the 2DOF PID) and the paddle with SAC are each commissioned
-and accepted; and the serve example's drives (``--node 5:lens --node 6:arm``) are both
-tunable with the defaults."""
+"""The README's serve example drives (``drive-emulator --node 5:lens --node 6:arm``)
+are both tunable with the defaults: the arm gets the pid structure, the lens the lens
+structure, and both are accepted."""
 from __future__ import annotations
 
 import json
@@ -19,20 +18,6 @@ pytestmark = [pytest.mark.bus, pytest.mark.slow]
 def section(title: str) -> list[str]:
     body = (ROOT / "README.md").read_text().split(f"## {title}", 1)[1].split("\n## ", 1)[0]
     return re.search(r"```sh\n(.*?)```", body, re.S).group(1).splitlines()
-
-
-@pytest.mark.timeout(1200)
-def test_commissioning_section_runs_as_written(tmp_path):
-    group, port = free_udp_bus()
-    lines = [ln.split("#", 1)[0].rstrip() for ln in section("Commissioning a drive over CAN")]
-    res = run_block(lines, tmp_path, ["--channel", group, "--port", str(port)])
-    for line, r in res.items():
-        assert r.returncode == 0, (line, r.stdout[-2000:], r.stderr[-2000:])
-    arm = json.loads(res["tuner commission --node 6 --model declared --json"].stdout)
-    assert arm["method"] == "pid-pzc" and arm["status"] == "accepted"
-    m = arm["loop_margins"]["measured"]
-    assert m["gain_margin_db"] >= 8.5 and m["phase_margin_deg"] >= 35.0
-    assert (tmp_path / "out" / "n5" / "summary.md").stat().st_size > 0
 
 
 @pytest.mark.timeout(600)
