@@ -261,6 +261,17 @@ class ModeOfOperation(enum.IntEnum):
 SUPPORTED_MODES = sum(m.supported_bit for m in ModeOfOperation)
 
 
+class StopOption(enum.IntEnum):
+    """How a stop decelerates: the values of 0x605D halt; 0x605A quick stop uses them
+    (then switch on disabled) and 5-8 as 1-4 staying in QUICK STOP ACTIVE."""
+
+    DISABLE = 0                    # disable drive function: the motor coasts
+    SLOW_DOWN_RAMP = 1             # profile deceleration 0x6084
+    QUICK_STOP_RAMP = 2            # quick stop deceleration 0x6085
+    CURRENT_LIMIT = 3              # the deceleration the max torque 0x6072 gives
+    VOLTAGE_LIMIT = 4              # as the current limit (the drive has no electrical model)
+
+
 class EmcyCode(enum.IntEnum):
     """Emergency error codes (CiA 301 / CiA 402) this drive produces."""
 
@@ -409,6 +420,9 @@ class Index(enum.IntEnum):
     CONTROLWORD = 0x6040
     STATUSWORD = 0x6041
     QUICK_STOP_OPTION = 0x605A
+    SHUTDOWN_OPTION = 0x605B
+    DISABLE_OPERATION_OPTION = 0x605C
+    HALT_OPTION = 0x605D
     MODES_OF_OPERATION = 0x6060
     MODES_DISPLAY = 0x6061
     POSITION_DEMAND = 0x6062
@@ -1113,9 +1127,27 @@ def _build() -> ObjectDictionary:
              pdo=True))
     add(_var(IX.STATUSWORD, "Statusword", T.UNSIGNED16, RO, 0, "CiA 402 device status",
              pdo=True))
-    add(_var(IX.QUICK_STOP_OPTION, "Quick stop option code", T.INTEGER16, RW, 2, persist=True,
-             doc="2: stop on the quick stop ramp, then switch on disabled; 6: stop on the "
-                 "quick stop ramp and stay in quick stop active"))
+    add(_var(IX.QUICK_STOP_OPTION, "Quick stop option code", T.INTEGER16, RW, 2, low=0,
+             high=8, persist=True,
+             doc="0 disable drive function (the motor coasts); 1 slow down ramp 0x6084, 2 "
+                 "quick stop ramp 0x6085, 3 current limit (the deceleration max torque "
+                 "0x6072 gives on the declared model), 4 voltage limit (as 3), each then "
+                 "switch on disabled once the axis stands (0x606F); 5-8 as 1-4, staying in "
+                 "quick stop active"))
+    add(_var(IX.SHUTDOWN_OPTION, "Shutdown option code", T.INTEGER16, RW, 0, low=0, high=1,
+             persist=True,
+             doc="shutdown from operation enabled (transition 8): 0 disable drive function "
+                 "at once, 1 slow down ramp 0x6084 first (the state changes once the axis "
+                 "stands)"))
+    add(_var(IX.DISABLE_OPERATION_OPTION, "Disable operation option code", T.INTEGER16, RW,
+             0, low=0, high=1, persist=True,
+             doc="disable operation (transition 5): 0 disable drive function at once, 1 "
+                 "slow down ramp 0x6084 first (the state changes once the axis stands)"))
+    add(_var(IX.HALT_OPTION, "Halt option code", T.INTEGER16, RW, 1, low=1, high=4,
+             persist=True,
+             doc="controlword bit 8 halt in PP and PV: 1 slow down ramp 0x6084, 2 quick "
+                 "stop ramp 0x6085, 3 current limit, 4 voltage limit (as 3); the drive "
+                 "stays in operation enabled and holds the axis"))
     add(_var(IX.MODES_OF_OPERATION, "Modes of operation", T.INTEGER8, RW, 0, pdo=True,
              doc="0 no mode, 1 profile position, 3 profile velocity, 8 / 9 / 10 cyclic "
                  "synchronous position / velocity / torque; a velocity mode without a "
@@ -1206,7 +1238,7 @@ OD: ObjectDictionary = _build()
 
 M = ModeOfOperation
 #: The objects each mode of operation uses besides the device control (0x6040, 0x6041,
-#: 0x6060, 0x6061, 0x605A, 0x6085, 0x6072, 0x607D): set-points
+#: 0x6060, 0x6061, the option codes 0x605A-0x605D, 0x6085, 0x6072, 0x607D): set-points
 #: and parameters first, then the values it shows. The EDS comments and the README
 #: carry this table (:func:`mode_object_table`).
 MODE_OBJECTS: Mapping[ModeOfOperation, tuple[int, ...]] = {

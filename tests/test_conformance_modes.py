@@ -232,3 +232,134 @@ def test_cyclic_synchronous_torque_gives_the_torque_demanded(arm):
     rows = [_cycle(net, drive) for _ in range(40)]
     assert abs(rows[-1][0x606C]) <= 2
     assert drive.state == "SWITCH ON DISABLED"
+
+
+def _controlword(drive, cw: int) -> None:
+    drive.rpdo[1]["Controlword"].raw = cw
+    drive.rpdo[1].transmit()
+
+
+def _run_pv(net, drive, target: int = 200) -> list[dict[int, int]]:
+    """PV at ``target`` until target reached (window 0x606D = 5)."""
+    rows = [_cycle(net, drive, {0x60FF: target})]
+    while not rows[-1][0x6041] & 0x0400 and len(rows) < 200:
+        rows.append(_cycle(net, drive))
+    assert rows[-1][0x6041] & 0x0400
+    return rows
+
+
+def deceleration(rows: list[dict[int, int]], v0: float) -> float:
+    """|dv/dt| of 0x606C [inc/s^2] between 80 % and 20 % of ``v0`` (a straight-line fit
+    over the cycles in that band)."""
+    import numpy as np
+
+    v = np.array([r[0x606C] for r in rows], dtype=float)
+    k = np.flatnonzero((v <= 0.8 * v0) & (v >= 0.2 * v0))
+    assert k.size >= 3, v
+    return float(-np.polyfit(k * CYCLE, v[k], 1)[0])
+
+
+@pytest.mark.parametrize("option,decel_object,final", [
+    (2, 0x6085, "SWITCH ON DISABLED"), (1, 0x6084, "SWITCH ON DISABLED"),
+    (6, 0x6085, "QUICK STOP ACTIVE")])
+def test_quick_stop_decelerates_as_its_option_code_says(arm, option, decel_object, final):
+    net, drive, node = arm
+    drive.sdo[0x606D].raw = 5
+    drive.sdo[0x606F].raw = 2
+    drive.sdo[0x6084].raw = 2000                    # 20 rad/s^2: 100 ms from 2 rad/s
+    drive.sdo[0x6085].raw = 4000                    # 40 rad/s^2: 50 ms
+    drive.sdo[0x605A].raw = option
+    _enable(net, drive, "PROFILED VELOCITY")
+    _run_pv(net, drive)
+    _controlword(drive, 0x0B)                        # quick stop (bit 2 low)
+    rows = [_cycle(net, drive) for _ in range(40)]
+    measured = deceleration(rows, 200)
+    expected = drive.sdo[decel_object].raw
+    assert abs(measured - expected) <= 0.1 * expected, (measured, expected)
+    assert abs(rows[-1][0x606C]) <= 2
+    assert drive.state == final
+    if option == 6:                                  # transition 16 back to operation
+        _controlword(drive, 0x0F)
+        _cycle(net, drive)
+        assert drive.state == "OPERATION ENABLED"
+
+
+def test_quick_stop_option_0_lets_the_motor_coast(arm):
+    net, drive, node = arm
+    drive.sdo[0x606D].raw = 5
+    drive.sdo[0x605A].raw = 0
+    _enable(net, drive, "PROFILED VELOCITY")
+    _run_pv(net, drive)
+    _controlword(drive, 0x0B)
+    rows = [_cycle(net, drive) for _ in range(40)]
+    assert drive.state == "SWITCH ON DISABLED"
+    assert rows[-1][0x6074] == 0                     # no torque: the axis runs down
+    # alone the motor's own time constant T0 slows it: 200 exp(-0.2 / T0) after 40 cycles
+    t0 = get_model("arm-onemass").params["T0"]
+    import math
+
+    assert abs(rows[-1][0x606C] - 200 * math.exp(-40 * CYCLE / t0)) <= 10
+
+
+def test_halt_stops_on_the_halt_option_and_resumes(arm):
+    net, drive, node = arm
+    drive.sdo[0x606D].raw = 5
+    drive.sdo[0x606F].raw = 2
+    drive.sdo[0x6085].raw = 4000
+    drive.sdo[0x605D].raw = 2                        # halt on the quick stop ramp
+    _enable(net, drive, "PROFILED VELOCITY")
+    _run_pv(net, drive)
+    _controlword(drive, 0x010F)                      # halt (bit 8)
+    rows = [_cycle(net, drive) for _ in range(30)]
+    measured = deceleration(rows, 200)
+    assert abs(measured - 4000) <= 400, measured
+    assert rows[-1][0x6041] & 0x1000 and drive.state == "OPERATION ENABLED"
+    _controlword(drive, 0x000F)                      # halt off: back to 0x60FF
+    rows = [_cycle(net, drive) for _ in range(30)]
+    assert abs(rows[-1][0x606C] - 200) <= 5
+
+
+def test_shutdown_with_option_1_ramps_down_first(arm):
+    net, drive, node = arm
+    drive.sdo[0x606D].raw = 5
+    drive.sdo[0x606F].raw = 2
+    drive.sdo[0x6084].raw = 4000
+    drive.sdo[0x605B].raw = 1
+    _enable(net, drive, "PROFILED VELOCITY")
+    _run_pv(net, drive)
+    _controlword(drive, 0x06)                        # shutdown (transition 8)
+    rows = [_cycle(net, drive)]
+    assert rows[0][0x6041] & 0x6F == 0x27             # still operation enabled: ramping
+    while rows[-1][0x6041] & 0x6F == 0x27 and len(rows) < 60:
+        rows.append(_cycle(net, drive))
+    assert rows[-1][0x6041] & 0x6F == 0x21            # ready to switch on at standstill
+    assert abs(deceleration(rows, 200) - 4000) <= 400
+    assert abs(rows[-1][0x606C]) <= 2
+
+
+def test_software_limits_stop_the_axis_at_the_limit(arm):
+    net, drive, node = arm
+    drive.sdo[0x606D].raw = 5
+    drive.sdo[0x6085].raw = 4000
+    drive.sdo[0x6067].raw = 10                       # position window: the overrun allowed
+    drive.sdo[0x607D][2].raw = 60                    # max limit 0.6 rad
+    drive.sdo[0x607D][1].raw = -60
+    _enable(net, drive, "PROFILED VELOCITY")
+    rows = [_cycle(net, drive, {0x60FF: 200}) for _ in range(80)]
+    pos = [r[0x6064] for r in rows]
+    assert max(pos) <= 60 + 10 and abs(pos[-1] - 60) <= 5, pos[-5:]
+    assert rows[-1][0x6041] & 0x0800                 # internal limit active
+    assert drive.state == "OPERATION ENABLED"        # stopped, not faulted
+    rows = [_cycle(net, drive, {0x60FF: -200}) for _ in range(20)]
+    assert rows[-1][0x6064] < 50 and not rows[-1][0x6041] & 0x0800
+    # a PP target past the limit is limited to it
+    drive.sdo[0x6081].raw = 200
+    drive.sdo[0x6083].raw = 4000
+    drive.sdo[0x6084].raw = 4000
+    drive.op_mode = "PROFILED POSITION"
+    drive.rpdo[1]["Target position"].raw = 100000
+    _controlword(drive, 0x0F)
+    _cycle(net, drive)
+    _controlword(drive, 0x1F)
+    rows = [_cycle(net, drive) for _ in range(200)]
+    assert abs(rows[-1][0x6064] - 60) <= 10 and rows[-1][0x6041] & 0x0400

@@ -15,7 +15,27 @@ from protocol.errors import ConfigError, require_finite as _finite, \
     require_positive as _positive
 
 __all__ = ["Trajectory", "Hold", "Trapezoid", "VelocityRamp", "Segment", "Square",
-           "Ramp", "Stop"]
+           "Ramp", "Stop", "limit_stop"]
+
+
+def limit_stop(x: float, v: float, lo: float, hi: float, decel: float,
+               lookahead: float) -> float | None:
+    """The deceleration that stops a demand at ``x`` moving at ``v`` exactly on the limit
+    it heads for, when it must start braking now, else None.
+
+    It must brake now when, at ``decel``, it would pass ``lo`` / ``hi`` if it went on
+    for ``lookahead`` seconds first (the next decision comes one cycle later). The
+    deceleration returned is ``v^2 / (2 d)`` for the distance ``d`` left, so the stop
+    ends on the limit (about ``decel``; infinite when already on or past it).
+    """
+    if v == 0.0:
+        return None
+    limit = hi if v > 0 else lo
+    left = (limit - x) * (1.0 if v > 0 else -1.0)
+    if left - abs(v) * lookahead - v * v / (2.0 * decel) > 0.0:
+        return None
+    return math.inf if left <= 0.0 else v * v / (2.0 * left)
+
 
 
 class Trajectory(Protocol):

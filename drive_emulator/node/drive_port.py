@@ -109,6 +109,8 @@ class DriveCore(Protocol):
     @property
     def demand_velocity(self) -> float: ...
     @property
+    def reference(self) -> float: ...  # the position demand [plant unit]
+    @property
     def torque_limit(self) -> float | None: ...
     @property
     def saturated(self) -> bool: ...
@@ -259,6 +261,7 @@ class ServoDrivePort:
     integrating = property(lambda self: self.core.integrating)
     acceleration_per_input = property(lambda self: self.core.acceleration_per_input)
     demand_velocity = property(lambda self: self.core.demand_velocity)
+    reference = property(lambda self: self.core.reference)
     torque_limit = property(lambda self: self.core.torque_limit)
     saturated = property(lambda self: self.core.saturated)
 

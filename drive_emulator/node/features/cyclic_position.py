@@ -1,5 +1,6 @@
 """Cyclic synchronous position mode (CSP, CiA 402 mode 8): 0x607A is the loop's
-reference at every cycle. The velocity offset 0x60B1 is the velocity feedforward: the
+reference at every cycle (limited to the software position limits 0x607D, bit 11).
+The velocity offset 0x60B1 is the velocity feedforward: the
 reference moves on from 0x607A at it within the cycle (until the next set-point); the
 torque offset 0x60B2 is added to the command."""
 from __future__ import annotations
@@ -15,11 +16,18 @@ class CyclicSynchronousPosition(OperationMode):
     label = "CSP"
     torque_offset = True
 
+    def power_on(self) -> None:
+        self._limited = False
+
+    def limited(self) -> bool:
+        return self._limited
+
     def _follow(self) -> None:
         v = self.node.values
         inc = self.control.increments
-        self.node.drive.set_position_setpoint(v[(Index.TARGET_POSITION, 0)] / inc,
-                                              v[(Index.VELOCITY_OFFSET, 0)] / inc)
+        target, self._limited = self.control.limit_target(int(v[(Index.TARGET_POSITION, 0)]))
+        velocity = 0.0 if self._limited else v[(Index.VELOCITY_OFFSET, 0)] / inc
+        self.node.drive.set_position_setpoint(target / inc, velocity)
 
     def enabled(self) -> None:
         if self.active:

@@ -22,8 +22,10 @@ Fault reactions of the monitors:
   increments): FAULT, EMCY 0x8500 (position control), the plant reset;
 * a following error past 0x6065 for 0x6066 ms in a position mode (PP, CSP): FAULT,
   EMCY 0x8611;
-* the actual position outside the software position limits 0x607D while enabled: FAULT,
-  EMCY 0x8500 (the plant stays where it is);
+* the actual position past the software position limits 0x607D by more than the
+  position window 0x6067 while enabled: FAULT, EMCY 0x8500 (the plant stays where it
+  is). Before that the modes keep the demand inside them: PP and CSP limit the target,
+  PV and CSV stop on the quick stop deceleration so as to end on the limit (bit 11);
 * the master lost (heartbeat consumer timeout, or NMT STOP) while enabled: 0x6007.
 """
 from __future__ import annotations
@@ -31,12 +33,13 @@ from __future__ import annotations
 import math
 from typing import TYPE_CHECKING, Any, Mapping, Sequence
 
+from drive_emulator.control.trajectory import limit_stop
 from drive_emulator.node import cia402
 from drive_emulator.node.features.base import Feature, Key, Stored, abort
 from drive_emulator.node.frame import Frame
 from protocol.od import (
-    FOLLOWING_ERROR_OFF, EmcyCode, Entry, ErrorRegister, Index, Loop, ModeOfOperation,
-    NmtState, SdoAbort, State402, Statusword,
+    FOLLOWING_ERROR_OFF, Command402, EmcyCode, Entry, ErrorRegister, Index, Loop,
+    ModeOfOperation, NmtState, SdoAbort, State402, StopOption, Statusword,
 )
 
 if TYPE_CHECKING:
@@ -91,6 +94,8 @@ class DeviceControl(Feature):
         self._pos_prev: float | None = None
         self._torque_limit: float | None = None
         self._torque_offset = 0.0
+        # a shutdown / disable operation waiting for the slow down ramp (0x605B / 0x605C)
+        self._pending: tuple[Command402, State402] | None = None
         node.add_write_callback(Index.CONTROLWORD, self._write_controlword)
         node.add_write_callback(Index.MODES_OF_OPERATION, self._write_mode)
         node.add_read_callback(Index.SUPPORTED_MODES, self._read_supported_modes)
@@ -124,6 +129,60 @@ class DeviceControl(Feature):
         if loop is Loop.TORQUE and self.state is S.QUICK_STOP_ACTIVE:
             loop = Loop.POSITION
         return loop.value
+
+    def stop_deceleration(self, option: int) -> float | None:
+        """The deceleration [unit/s^2] of a stop option (:class:`StopOption`; 5-8 as
+        1-4): 0x6084, 0x6085, or for the current / voltage limit the deceleration the
+        max torque gives at rest on the declared model (0x6085 when no torque limit is
+        set or the model has no such figure); None for 0 (disable drive function)."""
+        v = self.node.values
+        kind = option - 4 if option > 4 else option
+        if kind == StopOption.DISABLE:
+            return None
+        if kind == StopOption.SLOW_DOWN_RAMP:
+            return float(v[(Index.PROFILE_DECELERATION, 0)]) / self.increments
+        qs = float(v[(Index.QUICK_STOP_DECELERATION, 0)]) / self.increments
+        if kind == StopOption.QUICK_STOP_RAMP:
+            return qs
+        d = self.node.drive
+        a = d.acceleration_per_input
+        limit = d.torque_limit
+        if limit is None or not math.isfinite(a) or a == 0.0:
+            return qs
+        return abs(a) * limit
+
+    def position_limits(self) -> tuple[float, float]:
+        """The software position limits 0x607D [plant unit]."""
+        v = self.node.values
+        return (v[(Index.SOFTWARE_POSITION_LIMIT, _LIMIT_MIN)] / self.increments,
+                v[(Index.SOFTWARE_POSITION_LIMIT, _LIMIT_MAX)] / self.increments)
+
+    def limit_target(self, target: float) -> tuple[float, bool]:
+        """A position target [inc] inside 0x607D, and whether it was limited."""
+        v = self.node.values
+        lo = v[(Index.SOFTWARE_POSITION_LIMIT, _LIMIT_MIN)]
+        hi = v[(Index.SOFTWARE_POSITION_LIMIT, _LIMIT_MAX)]
+        clipped = min(max(target, lo), hi)
+        return clipped, clipped != target
+
+    def stop_at_limit(self) -> bool:
+        """Velocity modes: brake on 0x6085 when the demand would otherwise pass a
+        software position limit within a cycle, so that it ends on the limit. True
+        while the demand is held at a limit (the target velocity points beyond it)."""
+        d = self.node.drive
+        lo, hi = self.position_limits()
+        x, vel = d.reference, d.demand_velocity
+        if vel == 0.0:
+            return False
+        qs = float(self.node.values[(Index.QUICK_STOP_DECELERATION, 0)]) / self.increments
+        decel = limit_stop(x, vel, lo, hi, qs, self.node.cycle_period)
+        if decel is None:
+            return False
+        if math.isinf(decel):
+            d.hold(min(max(x, lo), hi))
+        else:
+            d.quick_stop(decel)
+        return True
 
     def _apply_loop(self) -> None:
         d = self.node.drive
@@ -182,9 +241,14 @@ class DeviceControl(Feature):
                 m.enabled()
         elif new not in cia402.ENABLED_STATES and old in cia402.ENABLED_STATES:
             d.enabled = False
+        if new is not S.OPERATION_ENABLED:
+            self._pending = None
         if new is S.QUICK_STOP_ACTIVE and old is not S.QUICK_STOP_ACTIVE:
-            d.quick_stop(self.node.values[(Index.QUICK_STOP_DECELERATION, 0)]
-                         / self.increments)
+            decel = self.stop_deceleration(int(self.node.values[(Index.QUICK_STOP_OPTION, 0)]))
+            if decel is None:                # 0: disable drive function, the motor coasts
+                self.set_state(S.SWITCH_ON_DISABLED)
+                return
+            d.quick_stop(decel)
         self._apply_loop()
         self.update_statusword()
 
@@ -253,12 +317,22 @@ class DeviceControl(Feature):
                 m.controlword(cw, prev)
             self.update_statusword()
             return out
+        if self._pending is not None and cmd is not self._pending[0]:
+            self._pending = None             # another command: the ramp's state change is off
         if taken:
             if _FAULT_RESET in taken:
                 self.node.values[(Index.ERROR_CODE, 0)] = 0
                 self._fe_flag = False
                 out.append(self.node.emcy(EmcyCode.ERROR_RESET, 0))
-            self.set_state(new)
+            option = {8: Index.SHUTDOWN_OPTION, 5: Index.DISABLE_OPERATION_OPTION}.get(
+                taken[0]) if self.state is S.OPERATION_ENABLED else None
+            if option is not None and cmd is not None \
+                    and int(self.node.values[(option, 0)]) == 1:
+                if self._pending is None:    # slow down ramp first, then the transition
+                    self.node.drive.quick_stop(self.stop_deceleration(1) or 0.0)
+                    self._pending = (cmd, new)
+            else:
+                self.set_state(new)
         for m in self.modes.values():          # every mode sees the controlword
             m.controlword(cw, prev)
         self.update_statusword()
@@ -373,15 +447,20 @@ class DeviceControl(Feature):
             self._fe_time = 0.0
             self._fe_flag = False
         # software position limits (0x607D) while the loop is closed
-        if self.enabled and not v[(Index.SOFTWARE_POSITION_LIMIT, _LIMIT_MIN)] \
-                <= pos * inc <= v[(Index.SOFTWARE_POSITION_LIMIT, _LIMIT_MAX)]:
+        tol = v[(Index.POSITION_WINDOW, 0)]
+        if self.enabled and not v[(Index.SOFTWARE_POSITION_LIMIT, _LIMIT_MIN)] - tol \
+                <= pos * inc <= v[(Index.SOFTWARE_POSITION_LIMIT, _LIMIT_MAX)] + tol:
             out.extend(self.fault(EmcyCode.POSITION_CONTROL, ErrorRegister.DEVICE_PROFILE))
-        # quick stop completion (transition 12 for option codes 0-4): the ramp is over
-        # and the axis stands (|0x606C| within the velocity threshold 0x606F)
-        if self.state is S.QUICK_STOP_ACTIVE and self.node.drive.move_done \
-                and abs(vel * inc) <= v[(Index.VELOCITY_THRESHOLD, 0)] \
+        # quick stop completion (transition 12 for option codes 1-4), a shutdown or
+        # disable operation after its slow down ramp: the ramp is over and the axis
+        # stands (|0x606C| within the velocity threshold 0x606F)
+        stands = self.node.drive.move_done and \
+            abs(vel * inc) <= v[(Index.VELOCITY_THRESHOLD, 0)]
+        if self.state is S.QUICK_STOP_ACTIVE and stands \
                 and v[(Index.QUICK_STOP_OPTION, 0)] not in cia402.STAY_IN_QUICK_STOP:
             self.set_state(S.SWITCH_ON_DISABLED)
+        elif self._pending is not None and stands and self.state is S.OPERATION_ENABLED:
+            self.set_state(self._pending[1])
         for m in self.modes.values():
             m.after_cycle(pos * inc, dt)
         self.update_statusword()

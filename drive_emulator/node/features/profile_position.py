@@ -1,6 +1,10 @@
 """Profile position mode (PP, CiA 402 mode 1): the set-point handshake, relative moves,
-halt, and target reached with the position window (0x6067, 0x6068)."""
+halt (controlword bit 8, decelerating as the halt option code 0x605D says), target
+reached with the position window (0x6067, 0x6068); a target past the software position
+limits 0x607D is limited to them (statusword bit 11 while that target runs)."""
 from __future__ import annotations
+
+import math
 
 from drive_emulator.node.features.device_control import saturate
 from drive_emulator.node.features.modes import OperationMode
@@ -20,6 +24,7 @@ class ProfilePosition(OperationMode):
         self._reached = True
         self._window_time = 0.0
         self._ack = False
+        self._limited = False
 
     def selected(self) -> None:
         self._target = None
@@ -34,8 +39,9 @@ class ProfilePosition(OperationMode):
             if cw & Controlword.NEW_SETPOINT and not previous & Controlword.NEW_SETPOINT:
                 self._start(bool(cw & Controlword.RELATIVE))
             if cw & Controlword.HALT and not previous & Controlword.HALT:
-                self.node.drive.quick_stop(self.node.values[(Index.PROFILE_DECELERATION, 0)]
-                                           / self.control.increments)
+                c = self.control
+                decel = c.stop_deceleration(int(self.node.values[(Index.HALT_OPTION, 0)]))
+                self.node.drive.quick_stop(decel if decel is not None else math.inf)
         if not cw & Controlword.NEW_SETPOINT:
             self._ack = False
 
@@ -46,6 +52,7 @@ class ProfilePosition(OperationMode):
         if relative:
             base = self._target if self._target is not None else v[(Index.POSITION_DEMAND, 0)]
             target = saturate(base + target, *_I32)
+        target, self._limited = self.control.limit_target(target)
         self.node.drive.start_move(target / inc, v[(Index.PROFILE_VELOCITY, 0)] / inc,
                                    v[(Index.PROFILE_ACCELERATION, 0)] / inc,
                                    v[(Index.PROFILE_DECELERATION, 0)] / inc)
@@ -64,6 +71,9 @@ class ProfilePosition(OperationMode):
         self._window_time = self._window_time + dt if (done and within) else 0.0
         self._reached = done and within and \
             self._window_time * 1000.0 >= v[(Index.POSITION_WINDOW_TIME, 0)]
+
+    def limited(self) -> bool:
+        return self._limited and self._target is not None and not self._reached
 
     def status_bits(self) -> int:
         sw = 0
