@@ -142,14 +142,20 @@ def node_spec(text: str) -> Any:
 
 
 def start_virtual_drives(*specs: str, channel: str | None = None,
-                         cycle: float = 1e-3) -> VirtualDrives:
-    """Start ``ID:PLANT[:VARIANT]`` drives (lockstep) on a fresh virtual channel."""
+                         cycle: float = 1e-3, structure: str | None = None) -> VirtualDrives:
+    """Start ``ID:PLANT[:VARIANT]`` drives (lockstep) on a fresh virtual channel;
+    ``structure``: the position loop's (lpp, pid, sac; default lpp)."""
+    from dataclasses import replace
+
     from drive_emulator.cli import build_node
     from drive_emulator.node.runner import NodeRunner, open_bus
     from protocol.bus import BusConfig
 
     cfg = BusConfig("virtual", channel or f"servotwin-{os.getpid()}-{free_port()}")
-    nodes = [build_node(node_spec(s), cycle, False) for s in specs or ("5:lens",)]
+    parsed = [node_spec(s) for s in specs or ("5:lens",)]
+    if structure is not None:
+        parsed = [replace(p, structure=structure) for p in parsed]
+    nodes = [build_node(p, cycle, False) for p in parsed]
     bus = open_bus(cfg)
     runner = NodeRunner(bus, nodes).start_thread()
     return VirtualDrives(cfg, runner, nodes, bus)
@@ -159,8 +165,9 @@ def start_virtual_drives(*specs: str, channel: str | None = None,
 def servotwin_virtual_drives() -> Iterator[Callable[..., VirtualDrives]]:
     made: list[VirtualDrives] = []
 
-    def make(*specs: str, cycle: float = 1e-3, channel: str | None = None) -> VirtualDrives:
-        v = start_virtual_drives(*specs, cycle=cycle, channel=channel)
+    def make(*specs: str, cycle: float = 1e-3, channel: str | None = None,
+             structure: str | None = None) -> VirtualDrives:
+        v = start_virtual_drives(*specs, cycle=cycle, channel=channel, structure=structure)
         made.append(v)
         return v
 

@@ -381,8 +381,16 @@ class ServoDrive:
 
     # ------------------------------------------------------------------ params
     def _set_structure_only(self, structure: str) -> None:
-        get_structure(structure)  # raises UnknownNameError
+        if get_structure(structure).loop != "position":  # raises UnknownNameError
+            raise ConfigError(f"structure {structure!r} is the velocity loop's; the drive's "
+                              f"structure is a position loop's ({self._position_names()})")
         self.structure = structure
+
+    @staticmethod
+    def _position_names() -> str:
+        from protocol.paramset import Structure as ParamStructure
+
+        return ", ".join(s.label for s in ParamStructure if s.loop.value == "position")
 
     def param_names(self, structure: str | None = None) -> tuple[str, ...]:
         """The complete parameter set of ``structure`` (default: the active one)."""

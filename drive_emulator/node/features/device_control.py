@@ -157,12 +157,12 @@ class DeviceControl(Feature):
         return (v[(Index.SOFTWARE_POSITION_LIMIT, _LIMIT_MIN)] / self.increments,
                 v[(Index.SOFTWARE_POSITION_LIMIT, _LIMIT_MAX)] / self.increments)
 
-    def limit_target(self, target: float) -> tuple[float, bool]:
+    def limit_target(self, target: int) -> tuple[int, bool]:
         """A position target [inc] inside 0x607D, and whether it was limited."""
         v = self.node.values
-        lo = v[(Index.SOFTWARE_POSITION_LIMIT, _LIMIT_MIN)]
-        hi = v[(Index.SOFTWARE_POSITION_LIMIT, _LIMIT_MAX)]
-        clipped = min(max(target, lo), hi)
+        lo = int(v[(Index.SOFTWARE_POSITION_LIMIT, _LIMIT_MIN)])
+        hi = int(v[(Index.SOFTWARE_POSITION_LIMIT, _LIMIT_MAX)])
+        clipped = min(max(int(target), lo), hi)
         return clipped, clipped != target
 
     def stop_at_limit(self) -> bool:
