@@ -543,13 +543,18 @@ class TestPlantRangesAndRunaway:
         enable(node)
         write(node, Index.TARGET_POSITION, 0, 2000, "<i")                 # 20 um, past max
         write(node, Index.CONTROLWORD, 0, 0x1F, "<H")
-        for k in range(300):
-            codes = emcy_codes(sync(node, 1e-3 * (k + 1)))
-            if codes:
-                break
+        limited = False
+        for k in range(300):                   # the target is limited to max (CiA 402)
+            assert not emcy_codes(sync(node, 1e-3 * (k + 1)))
+            limited |= bool(node.values[(Index.STATUSWORD, 0)] & 0x0800)
+        assert limited and node.state402 is State402.OPERATION_ENABLED
+        assert abs(node.values[(Index.POSITION_ACTUAL, 0)] - 500) <= 100  # the window
+        # an actual position past a limit by more than the position window 0x6067 faults
+        assert write(node, lim, 2, 300, "<i") is None
+        codes = emcy_codes(sync(node, 0.301))
         assert codes == [EmcyCode.POSITION_CONTROL]
         assert node.state402 is State402.FAULT
-        assert 500 < node.values[(Index.POSITION_ACTUAL, 0)] < 600        # just past max
+        assert node.values[(Index.POSITION_ACTUAL, 0)] > 300 + 100
 
 
 # ===================================== CiA 301 heartbeat consumer, CiA 402 0x6007
