@@ -7,7 +7,8 @@ says so), PDO mappability and whether ``0x1010`` "save" persists the entry. The 
 committed; a test checks that the two agree and that ``canopen.import_od`` reads it.
 
 Profiles: CiA 301 (communication) and CiA 402 (drives): profile position (1),
-profile velocity (3), cyclic synchronous position (8), velocity (9) and torque (10);
+profile velocity (3), interpolated position (7, linear), cyclic synchronous position
+(8), velocity (9) and torque (10);
 software position limits 0x607D, max torque 0x6072 and max motor speed 0x6080.
 Device type ``0x1000 = 0x00020192`` (CiA 402, servo drive).
 
@@ -191,6 +192,7 @@ class Controlword(enum.IntFlag):
     QUICK_STOP = 0x0004          # active low: 0 requests a quick stop
     ENABLE_OPERATION = 0x0008
     NEW_SETPOINT = 0x0010        # PP: rising edge latches 0x607A
+    ENABLE_IP = 0x0010           # IP: enable interpolation (level)
     CHANGE_SET_IMMEDIATELY = 0x0020
     RELATIVE = 0x0040            # PP: target relative to the current demand
     FAULT_RESET = 0x0080         # rising edge
@@ -213,6 +215,7 @@ class Statusword(enum.IntFlag):
     INTERNAL_LIMIT = 0x0800
     SETPOINT_ACK = 0x1000        # PP: set-point acknowledge; CSx: follows the command
     SPEED_ZERO = 0x1000          # PV: |velocity| below 0x606F for 0x6070
+    IP_ACTIVE = 0x1000           # IP: interpolation active
     FOLLOWING_ERROR = 0x2000
 
 
@@ -247,6 +250,7 @@ class ModeOfOperation(enum.IntEnum):
     NO_MODE = 0
     PROFILE_POSITION = 1
     PROFILE_VELOCITY = 3
+    INTERPOLATED_POSITION = 7
     CYCLIC_SYNC_POSITION = 8
     CYCLIC_SYNC_VELOCITY = 9
     CYCLIC_SYNC_TORQUE = 10
@@ -451,6 +455,8 @@ class Index(enum.IntEnum):
     QUICK_STOP_DECELERATION = 0x6085
     VELOCITY_OFFSET = 0x60B1
     TORQUE_OFFSET = 0x60B2
+    INTERPOLATION_DATA = 0x60C1
+    INTERPOLATION_PERIOD = 0x60C2
     FOLLOWING_ERROR_ACTUAL = 0x60F4
     TARGET_VELOCITY = 0x60FF
     SUPPORTED_MODES = 0x6502
@@ -1149,7 +1155,8 @@ def _build() -> ObjectDictionary:
                  "stop ramp 0x6085, 3 current limit, 4 voltage limit (as 3); the drive "
                  "stays in operation enabled and holds the axis"))
     add(_var(IX.MODES_OF_OPERATION, "Modes of operation", T.INTEGER8, RW, 0, pdo=True,
-             doc="0 no mode, 1 profile position, 3 profile velocity, 8 / 9 / 10 cyclic "
+             doc="0 no mode, 1 profile position, 3 profile velocity, 7 interpolated "
+                 "position, 8 / 9 / 10 cyclic "
                  "synchronous position / velocity / torque; a velocity mode without a "
                  "committed velocity loop set is refused with 0x08000022 while enabled"))
     add(_var(IX.MODES_DISPLAY, "Modes of operation display", T.INTEGER8, RO, 0, pdo=True))
@@ -1222,6 +1229,18 @@ def _build() -> ObjectDictionary:
     add(_var(IX.TORQUE_OFFSET, "Torque offset", T.INTEGER16, RW, 0, pdo=True,
              doc="CSP, CSV, CST: added to the torque command (feedforward) [0.1 % of "
                  "0x6076]"))
+    add(_record(IX.INTERPOLATION_DATA, "Interpolation data record", (
+        _e(IX.INTERPOLATION_DATA, 1, "Interpolation data 1", T.INTEGER32, RW, 0, pdo=True,
+           doc="IP: the next position set-point [inc], taken at each SYNC while "
+               "controlword bit 4 is set and reached linearly in the interpolation "
+               "period 0x60C2; limited to 0x607D"),
+    ), doc="interpolated position set-point", object_type=ObjectType.ARRAY))
+    add(_record(IX.INTERPOLATION_PERIOD, "Interpolation time period", (
+        _e(IX.INTERPOLATION_PERIOD, 1, "Interpolation time period value", T.UNSIGNED8, RW,
+           1, low=1, persist=True),
+        _e(IX.INTERPOLATION_PERIOD, 2, "Interpolation time index", T.INTEGER8, RW, -3,
+           low=-6, high=0, persist=True, doc="period = value x 10^index s"),
+    ), doc="IP interpolation period (normally the SYNC period)"))
     add(_var(IX.FOLLOWING_ERROR_ACTUAL, "Following error actual value",
              T.INTEGER32, RO, 0, pdo=True,
              doc="position demand - position actual [inc]"))
@@ -1252,6 +1271,9 @@ MODE_OBJECTS: Mapping[ModeOfOperation, tuple[int, ...]] = {
                          IX.VELOCITY_WINDOW_TIME, IX.VELOCITY_THRESHOLD,
                          IX.VELOCITY_THRESHOLD_TIME, IX.VELOCITY_DEMAND,
                          IX.VELOCITY_ACTUAL),
+    M.INTERPOLATED_POSITION: (IX.INTERPOLATION_DATA, IX.INTERPOLATION_PERIOD,
+                              IX.FOLLOWING_ERROR_WINDOW, IX.POSITION_DEMAND,
+                              IX.POSITION_ACTUAL, IX.FOLLOWING_ERROR_ACTUAL),
     M.CYCLIC_SYNC_POSITION: (IX.TARGET_POSITION, IX.VELOCITY_OFFSET, IX.TORQUE_OFFSET,
                              IX.FOLLOWING_ERROR_WINDOW, IX.POSITION_DEMAND,
                              IX.POSITION_ACTUAL, IX.FOLLOWING_ERROR_ACTUAL),
@@ -1266,6 +1288,7 @@ del M
 #: Short names of the modes in the table.
 MODE_LABELS: Mapping[ModeOfOperation, str] = {
     ModeOfOperation.PROFILE_POSITION: "PP", ModeOfOperation.PROFILE_VELOCITY: "PV",
+    ModeOfOperation.INTERPOLATED_POSITION: "IP",
     ModeOfOperation.CYCLIC_SYNC_POSITION: "CSP", ModeOfOperation.CYCLIC_SYNC_VELOCITY: "CSV",
     ModeOfOperation.CYCLIC_SYNC_TORQUE: "CST"}
 

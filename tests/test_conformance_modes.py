@@ -135,8 +135,9 @@ def _cycle(net, drive, rpdo2: dict[int, int] | None = None) -> dict[int, int]:
 
 def test_supported_modes_and_the_velocity_set_objects(arm):
     net, drive, node = arm
-    assert drive.sdo[0x6502].raw == SUPPORTED_MODES == 0b11_1000_0101   # 1, 3, 8, 9, 10
-    for mode in ("PROFILED POSITION", "PROFILED VELOCITY", "CYCLIC SYNCHRONOUS POSITION",
+    assert drive.sdo[0x6502].raw == SUPPORTED_MODES == 0b11_1100_0101   # 1 3 7 8 9 10
+    for mode in ("PROFILED POSITION", "PROFILED VELOCITY", "INTERPOLATED POSITION",
+                 "CYCLIC SYNCHRONOUS POSITION",
                  "CYCLIC SYNCHRONOUS VELOCITY", "CYCLIC SYNCHRONOUS TORQUE"):
         assert drive.is_op_mode_supported(mode)
     assert drive.sdo[0x2010][9].raw == 4 and drive.sdo[0x2010][10].raw == "velocity-pi"
@@ -363,3 +364,27 @@ def test_software_limits_stop_the_axis_at_the_limit(arm):
     _controlword(drive, 0x1F)
     rows = [_cycle(net, drive) for _ in range(200)]
     assert abs(rows[-1][0x6064] - 60) <= 10 and rows[-1][0x6041] & 0x0400
+
+
+def test_interpolated_position_follows_the_set_points_linearly(arm):
+    net, drive, node = arm
+    drive.sdo[0x60C2][1].raw = 5                     # interpolation period 5 ms = the cycle
+    drive.sdo[0x60C2][2].raw = -3
+    drive.rpdo.read()
+    _map(drive.rpdo[3], (0x60C1, 1))
+    _enable(net, drive, "INTERPOLATED POSITION")
+
+    def step(target: int, cw: int) -> dict[int, int]:
+        drive.rpdo[3][0].raw = target
+        drive.rpdo[3].transmit()
+        _controlword(drive, cw)
+        return _cycle(net, drive)
+
+    assert not step(0, 0x0F)[0x6041] & 0x1000        # bit 4 clear: not interpolating
+    rows = [step(min(k, 40), 0x1F) for k in range(1, 80)]   # 0.2 rad/s, then hold at 40
+    assert all(r[0x6041] & 0x1000 for r in rows)     # interpolation active
+    # the demand (0x6064 + 0x60F4) reaches each set-point one period after its SYNC
+    demand = [r[0x6064] + r[0x60F4] for r in rows[5:30]]
+    assert all(abs(d - t) <= 1 for d, t in zip(demand, range(6, 31))), demand
+    assert abs(rows[-1][0x6064] - 40) <= 1
+    assert not step(40, 0x0F)[0x6041] & 0x1000       # bit 4 off: holds

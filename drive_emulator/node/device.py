@@ -48,6 +48,7 @@ from drive_emulator.node.features.cyclic_torque import CyclicSynchronousTorque
 from drive_emulator.node.features.cyclic_velocity import CyclicSynchronousVelocity
 from drive_emulator.node.features.device_control import DeviceControl
 from drive_emulator.node.features.excitation import Excitation
+from drive_emulator.node.features.interpolated_position import InterpolatedPosition
 from drive_emulator.node.features.modes import OperationMode
 from drive_emulator.node.features.pdo import Pdo
 from drive_emulator.node.features.persistence import Persistence
@@ -69,9 +70,9 @@ from protocol.od import (
 
 __all__ = ["DriveNode", "Frame", "NodeConfig", "MODES"]
 
-#: The modes of operation a drive runs by default (0x6060 values 1, 3, 8, 9, 10).
+#: The modes of operation a drive runs by default (0x6060 values 1, 3, 7, 8, 9, 10).
 MODES: tuple[type[OperationMode], ...] = (ProfilePosition, ProfileVelocity,
-                                          CyclicSynchronousPosition,
+                                          InterpolatedPosition, CyclicSynchronousPosition,
                                           CyclicSynchronousVelocity, CyclicSynchronousTorque)
 
 

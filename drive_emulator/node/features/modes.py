@@ -3,7 +3,8 @@
 A mode is one class with a ``code`` (the 0x6060 value) and the hooks below; every mode
 sees every hook and acts when it is the one shown in 0x6061 (:attr:`OperationMode.active`)
 where the profile says so. Profile position is :mod:`.profile_position`, cyclic
-synchronous position :mod:`.cyclic_position`, profile velocity :mod:`.profile_velocity`,
+synchronous position :mod:`.cyclic_position`, interpolated position
+:mod:`.interpolated_position`, profile velocity :mod:`.profile_velocity`,
 cyclic synchronous velocity and torque :mod:`.cyclic_velocity` and :mod:`.cyclic_torque`;
 a new mode is a new module with one such class, given to
 :class:`~.device_control.DeviceControl`.
