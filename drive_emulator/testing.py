@@ -270,35 +270,44 @@ class Stack:
             raise AssertionError(f"{drive} not alive within {timeout} s")
 
     def next_telemetry(self, drive: str, timeout: float = 10.0) -> Any:
-        """The next telemetry batch of ``drive`` (subscribes, waits, unsubscribes)."""
+        """The next telemetry batch of ``drive`` (subscribes, waits, unsubscribes; gap
+        records on the way are skipped)."""
         from protocol.keys import key
         from tuner.service import decode_telemetry
 
         q: queue.Queue[Any] = queue.Queue()
         sub = self.zenoh.declare_subscriber(key(drive, "telemetry"),
                                             lambda s: q.put(decode_telemetry(s)))
+        end = time.monotonic() + timeout
         try:
-            return q.get(timeout=timeout)
+            while True:
+                rec = q.get(timeout=max(0.0, end - time.monotonic()))
+                if hasattr(rec, "position"):
+                    return rec
         finally:
             sub.undeclare()
 
     def get_json(self, drive: str, topic: str, payload: Any = None,
-                 timeout: float = 60.0) -> dict[str, Any]:
+                 timeout: float = 60.0, selector: str = "") -> dict[str, Any]:
         """Query ``params`` or ``tune``; the decoded reply (``{"error": ...}`` replies
-        are returned too, with ``"ok": False``)."""
+        are returned too, with ``"ok": False``). ``selector``: e.g. ``?wait=1``."""
         from protocol.keys import key
 
         body = None if payload is None else json.dumps(payload).encode()
-        for r in self.zenoh.get(key(drive, topic), payload=body, timeout=timeout):
+        for r in self.zenoh.get(key(drive, topic) + selector, payload=body,
+                                timeout=timeout):
             if r.ok is not None:
                 return {"ok": True, **json.loads(r.ok.payload.to_bytes())}
             return {"ok": False, **json.loads(r.err.payload.to_bytes())}
         raise AssertionError(f"no reply from {key(drive, topic)} within {timeout} s")
 
-    def tune(self, drive: str, request: dict[str, Any], timeout: float = 120.0
-             ) -> dict[str, Any]:
+    def tune(self, drive: str, request: dict[str, Any], timeout: float = 120.0,
+             wait: bool = True) -> dict[str, Any]:
+        """Send a tune request; with ``wait`` (default) the reply is the job's final
+        record (``?wait=1``: ``state`` accepted / rejected / failed, ``result``), else
+        its ``started`` record."""
         req = {"schema": "servotwin.tune-request/1", **request}
-        return self.get_json(drive, "tune", req, timeout)
+        return self.get_json(drive, "tune", req, timeout, "?wait=1" if wait else "")
 
 
 @pytest.fixture

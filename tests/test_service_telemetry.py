@@ -1,19 +1,23 @@
-"""Telemetry through the service: complete and in order at 1 kHz for 60 s of drive time.
+"""Telemetry through the service: complete and in order at 1 kHz for 60 s of drive time,
+and exact about what is missing.
 
 Lockstep: the service's SYNC producer runs 60 000 cycles of an emulated lens drive (on
 an in-process ``virtual`` channel, as fast as the drive answers); a separate Zenoh
-client session checks every batch: sequence numbers without gaps, sample numbers
-contiguous, drive time exactly k x 1 ms, values as the drive's TPDOs carried them.
+client session checks every batch: sequence numbers without gaps, cycles contiguous,
+drive time exactly k x 1 ms, values as the drive's TPDOs carried them. Then frames are
+killed on purpose and the gap records must name exactly the cycles they belonged to.
 """
 import json
+import random
 import threading
 
+import can
 import pytest
 
 from drive_emulator.testing import wait_until
-from protocol.schemas import TelemetryBatch
+from protocol.schemas import TelemetryBatch, TelemetryGap
 from tuner.service.service import decode_telemetry
-from tuner.service.telemetry import GapDetector
+from tuner.service.telemetry import TelemetryTracker
 
 pytestmark = [pytest.mark.bus, pytest.mark.zenoh]
 
@@ -21,7 +25,7 @@ N_CYCLES = 60_000
 
 
 def collect(session, key_expr):
-    gap, batches, lock = GapDetector(), [], threading.Lock()
+    gap, batches, lock = TelemetryTracker(), [], threading.Lock()
 
     def on(sample):
         b = decode_telemetry(sample)
@@ -44,11 +48,11 @@ def test_60s_of_1khz_telemetry_complete_and_in_order(servotwin_virtual_drives,
     # batch (the count of batches below is exact)
     svc = servotwin_service(drives.bus_config, max_cycles=N_CYCLES, batch_size=50,
                             lockstep_timeout=5.0, max_batch_age=30.0)
-    assert wait_until(lambda: gap.received_samples >= N_CYCLES, timeout=150, step=0.2), \
-        f"only {gap.received_samples} samples after {svc.loop.sync_sent} SYNC"
+    assert wait_until(lambda: gap.received >= N_CYCLES, timeout=150, step=0.2), \
+        f"only {gap.received} samples after {svc.loop.sync_sent} SYNC"
     assert svc.loop.late_cycles == 0
-    assert gap.lost_batches == 0 and gap.lost_samples == 0 and gap.out_of_order == 0
-    assert gap.received_samples == N_CYCLES
+    assert gap.lost_records == 0 and gap.lost == 0 and gap.out_of_order == 0
+    assert gap.missing == 0 and gap.received == N_CYCLES
     assert [b.seq for _, b in batches] == list(range(len(batches)))
     assert len(batches) == N_CYCLES // 50
     t = [b.t0 + i * b.dt for _, b in batches for i in range(len(b))]
@@ -79,29 +83,108 @@ def test_json_telemetry_has_its_schema_version(servotwin_virtual_drives, servotw
     enc, body = raw[0]
     assert enc == "application/json"
     d = json.loads(body)
-    assert d["schema"] == "servotwin.telemetry/1" and d["drive"] == "virtual-7"
-    assert TelemetryBatch.from_dict(d).seq == 0 and len(d["position"]) == 100
+    assert d["schema"] == "servotwin.telemetry/2" and d["drive"] == "virtual-7"
+    b = TelemetryBatch.from_dict(d)
+    assert b.seq == 0 and len(d["position"]) == 100 == b.count and b.t0 == b.cycle * b.dt
     # torque demand 0x6074 rides in TPDO3 (per mille of the rated torque 0x6076)
     torque = TelemetryBatch.from_dict(d).torque
     assert len(torque) == 100 and all(x == x for x in torque)     # numbers, not NaN
 
 
-def test_full_queue_drops_the_oldest_batch_and_the_gap_shows():
-    from tuner.service.service import ServiceConfig, TunerService
-    from tuner.service.telemetry import Sample, TelemetryBatcher
+def test_full_queue_turns_the_oldest_batch_into_a_gap_record():
+    from tuner.service.service import _RecordQueue
+    from tuner.service.telemetry import Sample, Sequencer, TelemetryBatcher
 
-    svc = TunerService(ServiceConfig(queue_size=2))       # not entered: no publisher runs
-    b = TelemetryBatcher("udp-5", 1)
+    q = _RecordQueue(2)
+    b = TelemetryBatcher("udp-5", 1, epoch="e0")
     for i in range(5):
-        svc._enqueue(b.add(Sample(i * 1e-3, float(i), 0.0, 0.0, 0)))
-    assert svc.dropped_batches == 3
-    left = [svc._q.get_nowait().seq for _ in range(2)]
-    assert left == [3, 4]
-    g = GapDetector()
-    g.feed(TelemetryBatcher("udp-5", 1).add(Sample(0, 0, 0, 0, 0)))
-    for seq in left:
-        g.feed(TelemetryBatch("udp-5", seq, seq, seq * 1e-3, 1e-3, (0.0,), (0.0,), (0.0,), (0,)))
-    assert g.lost_batches == 2
+        for rec in b.add(Sample(i * 1e-3, float(i), 0.0, 0.0, 0, cycle=i)):
+            q.put(rec)
+    assert q.dropped_batches == 3 and q.dropped_samples == 3
+    seq, t = Sequencer(), TelemetryTracker()
+    out = [q.get() for _ in range(5)]
+    for rec in out:
+        t.feed(seq.stamp(rec))
+    assert [type(r).__name__ for r in out] == ["TelemetryGap"] * 3 + ["TelemetryBatch"] * 2
+    assert t.received == 2 and t.missing == 3 and t.by_reason["queue_full"] == 3
+    assert t.lost == 0 and t.lost_records == 0
+
+
+class KillTpdos(can.BusABC):
+    """The service's bus, with some TPDOs of one node killed on the way in; each kill is
+    noted with the cycle it belonged to (drive counter and SYNC number at that moment)."""
+
+    def __init__(self, inner, node, rate, seed, drive, monitor_of):
+        self.inner, self.node, self.rate = inner, node, rate
+        self.rng = random.Random(seed)
+        self.drive, self.monitor_of = drive, monitor_of
+        self.killed = []                # (drive cycle counter, SYNC number)
+        super().__init__(channel="kill")
+
+    def send(self, msg, timeout=None):
+        self.inner.send(msg, timeout)
+
+    def _recv_internal(self, timeout):
+        msg = self.inner.recv(timeout)
+        if msg is None:
+            return None, False
+        cid = msg.arbitration_id
+        if cid in (0x180 + self.node, 0x280 + self.node, 0x380 + self.node) and \
+                self.rng.random() < self.rate:
+            self.killed.append((self.drive.statistic(1), self.monitor_of().sync_index))
+            return None, False
+        return msg, False
+
+    def shutdown(self):
+        self.inner.shutdown()
+        super().shutdown()
+
+
+@pytest.mark.timeout(120)
+def test_killed_frames_are_reported_as_gaps_exactly(servotwin_virtual_drives,
+                                                    servotwin_router, servotwin_zenoh):
+    """TPDOs of drive 5 are killed at random (4 %); every cycle that lost one must come
+    out as a gap record, every other cycle as a sample: nothing more, nothing less."""
+    from tuner.service import ServiceConfig, SyncSettings, TunerService
+    from tuner.service.link import BusLoop
+
+    n = 3000
+    drives = servotwin_virtual_drives("5:lens")
+    client = servotwin_zenoh()
+    sub, tracker, records = collect(client, "servo/@v1/virtual-5/telemetry")
+    cfg = ServiceConfig(bus=drives.bus_config,
+                        sync=SyncSettings("lockstep", speed=None, max_cycles=n,
+                                          lockstep_timeout=0.02),
+                        zenoh=servotwin_router.client_settings(), batch_size=50,
+                        max_batch_age=30.0)
+    svc = TunerService(cfg)
+    bus = KillTpdos(can.Bus(**drives.bus_config.can_kwargs()), 5, 0.04, 7,
+                    drives.nodes[0], lambda: svc.monitor)
+    loop = BusLoop(bus, svc.monitor, svc._sink, cfg.sync)
+    with TunerService(cfg, loop=loop) as svc2:
+        svc.monitor = svc2.monitor
+        assert wait_until(lambda: svc2.loop.sync_sent >= n, 90, 0.1)
+        assert wait_until(lambda: records and records[-1][1].end >= n, 30, 0.1)
+        stats = svc2.statistics()
+    sub.undeclare()
+    recs = [r for _, r in records]
+    base = recs[0].time_base
+    killed = {k[0] if base == "drive" else k[1] for k in bus.killed}
+    gaps = {c for r in recs if isinstance(r, TelemetryGap) for c in range(r.cycle, r.end)}
+    have = {c for r in recs if isinstance(r, TelemetryBatch) for c in range(r.cycle, r.end)}
+    first, last = recs[0].cycle, recs[-1].end - 1
+    killed_inside = {c for c in killed if first <= c <= last}
+    assert len(killed_inside) > 50                       # the test did kill frames
+    assert gaps == killed_inside
+    assert have | gaps == set(range(first, last + 1)) and not have & gaps
+    assert {r.reason for r in recs if isinstance(r, TelemetryGap)} == {"no_tpdo"}
+    assert tracker.missing == len(gaps) and tracker.lost == 0 and tracker.lost_records == 0
+    drive = stats["drives"]["virtual-5"]
+    assert drive["missed_by_reason"]["no_tpdo"] == len(gaps)
+    assert drive["published"] == len(have) == tracker.received
+    print(f"\ngap-record test: {n} cycles, {len(bus.killed)} TPDOs killed in "
+          f"{len(killed_inside)} cycles, {len(gaps)} cycles reported missing in "
+          f"{tracker.gaps} gap records, {tracker.received} samples received")
 
 
 def test_a_partial_batch_goes_out_when_sync_stops(servotwin_virtual_drives,
@@ -112,7 +195,7 @@ def test_a_partial_batch_goes_out_when_sync_stops(servotwin_virtual_drives,
     servotwin_service(drives.bus_config, max_cycles=120, batch_size=50,
                       max_batch_age=0.5)
     # without the age rule the last 20 samples would wait for a SYNC that never comes
-    assert wait_until(lambda: gap.received_samples == 120, 10)
+    assert wait_until(lambda: gap.received == 120, 10)
     sizes = [len(b) for _, b in batches]
-    assert gap.lost_samples == 0 and gap.out_of_order == 0 and sum(sizes) == 120
+    assert gap.lost == 0 and gap.out_of_order == 0 and sum(sizes) == 120
     assert sizes[-1] < 50 and all(n <= 50 for n in sizes)   # (a load stall may split one)

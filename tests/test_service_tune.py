@@ -51,21 +51,27 @@ def test_remote_tune_of_the_lens_returns_a_verified_result(servotwin_stack):
     before = st.get_json("virtual-5", "params")
     assert before["ok"] and before["active_set"]["id"] == 0
 
-    (reply,) = remote_get(st.router.endpoint, "servo/@v1/virtual-5/tune", REQ)
+    (reply,) = remote_get(st.router.endpoint, "servo/@v1/virtual-5/tune?wait=1", REQ)
     assert reply["ok"], reply
     body = reply["body"]
-    assert body["schema"] == "servotwin.tune-result/1" and body["drive"] == "virtual-5"
+    assert body["schema"] == "servotwin.job/2" and body["drive"] == "virtual-5"
+    assert body["final"] and body["state"] == "accepted"
     res = body["result"]
     assert res["verified"] is True and res["status"] == "accepted", res["reason"]
     assert res["stored"] is True and res["method"] == "lpp-pzc"
     assert all(c["passed"] for c in res["checks"])
-    # progress went out under jobs/<id>, from accepted to done
+    # progress went out under jobs/<id>, from started to the one final record
     job = body["job"]
-    assert wait_until(lambda: progress and progress[-1]["state"] == "done", 5)
+    assert wait_until(lambda: progress and progress[-1]["final"], 5)
     states = [p["state"] for p in progress if p["job"] == job]
-    assert states[0] == "accepted" and states[-1] == "done"
+    assert states[0] == "started" and states[-1] == "accepted"
+    assert sum(p["final"] for p in progress) == 1
     assert {p["step"] for p in progress} >= {"discover", "design", "write", "verify"}
+    fr = [p["fraction"] for p in progress if p["fraction"] is not None]
+    assert fr == sorted(fr) and fr[-1] == 1.0
     assert wait_until(lambda: {"commit", "store"} <= {e["kind"] for e in events}, 5)
+    finals = [e for e in events if e["kind"] == "job"]
+    assert len(finals) == 1 and finals[0]["detail"]["outcome"] == "accepted"
     # the drive now runs the committed set: params and state say so
     after = st.get_json("virtual-5", "params")
     committed = res["committed"]
@@ -85,7 +91,12 @@ def test_remote_tune_of_the_lens_returns_a_verified_result(servotwin_stack):
     ({**REQ, "radius": 2}, "radius"),
     ({**REQ, "tau": -1}, "tau"),
     ({**REQ, "speed": 3}, "speed"),
-    ({**REQ, "verify": {"max_overshoot_pct": "x"}}, "max_overshoot_pct"),
+    ({**REQ, "verify": {"max_overshoot_pct": "x"}}, "verify.max_overshoot_pct"),
+    ("[" * 2000 + "]" * 2000, "<payload>"),
+    ({**REQ, "model": {"schema": "servotwin.plant/1", "name": "x", "Ts": 1e-4,
+                       "num": [1.0], "den": [1.0] * 60000}}, "<payload>"),
+    ({**REQ, "model": {"schema": "servotwin.plant/1", "name": "x", "Ts": 1e-4,
+                       "num": [1.0], "den": [1.0] * 40}}, "model.den"),
     ({**REQ, "model": {"schema": "servotwin.plant/1", "name": "x"}}, "model"),
 ])
 def test_malformed_requests_get_an_error_naming_the_field(servotwin_stack, body, field):
@@ -104,7 +115,7 @@ def test_second_request_for_a_drive_being_tuned_is_refused(servotwin_stack):
     accepted = threading.Event()
     st.zenoh.declare_subscriber(
         "servo/@v1/virtual-5/jobs/*",
-        lambda s: accepted.set() if b'"accepted"' in s.payload.to_bytes() else None)
+        lambda s: accepted.set() if b'"started"' in s.payload.to_bytes() else None)
     first = {}
     t = threading.Thread(target=lambda: first.update(st.tune("virtual-5", {
         "method": "lpp-pzc", "model": "declared", "store": False})))
@@ -133,7 +144,8 @@ def test_remote_tuning_is_off_unless_enabled(servotwin_virtual_drives, servotwin
     err = json.loads(r.err.payload.to_bytes())
     assert "remote tuning is disabled" in err["error"]
     assert "--enable-remote-tuning" in err["error"]
-    assert svc.monitor.state(5).active_set_id == 0          # nothing was written
+    # nothing was written: discovery reads the drive's own (empty) set
+    assert wait_until(lambda: svc.monitor.state(5).active_set_id == 0, 5)
 
 
 def test_request_maps_onto_the_commissioning_options():
@@ -186,12 +198,12 @@ def test_the_client_may_name_the_job(servotwin_stack):
     st.zenoh.declare_subscriber("servo/@v1/virtual-5/jobs/calib_1",
                                 lambda s: progress.append(json.loads(s.payload.to_bytes())))
     req = {**REQ, "store": False}
-    (r,) = list(st.zenoh.get("servo/@v1/virtual-5/tune?job=calib_1",
+    (r,) = list(st.zenoh.get("servo/@v1/virtual-5/tune?job=calib_1;wait=1",
                              payload=json.dumps(req).encode(), timeout=60))
     body = json.loads(r.ok.payload.to_bytes())
     assert body["job"] == "calib_1" and body["result"]["verified"]
     assert body["result"]["stored"] is False
-    assert wait_until(lambda: progress and progress[-1]["state"] == "done", 5)
+    assert wait_until(lambda: progress and progress[-1]["final"], 5)
     (bad,) = list(st.zenoh.get("servo/@v1/virtual-5/tune?job=no/slash",
                                payload=json.dumps(req).encode(), timeout=10))
     assert "job id" in json.loads(bad.err.payload.to_bytes())["error"]

@@ -4,8 +4,8 @@
 
     tuner serve                                    # udp_multicast bus, embedded router
     tuner serve --interface virtual --channel t1 --realtime
-    tuner serve --connect tcp/zenoh:7447 --zenoh-user tuner --zenoh-password ... \\
-                --enable-remote-tuning
+    tuner serve --connect tcp/zenoh:7447 --zenoh-user tuner \\
+                --zenoh-password-file /run/secrets/zenoh_password --enable-remote-tuning
     tuner serve --config serve.json
 
 Precedence: flags over the ``--config`` JSON file over the defaults. The file::
@@ -14,7 +14,8 @@ Precedence: flags over the ``--config`` JSON file over the defaults. The file::
      "sync": "lockstep", "cycle": "1ms", "speed": 1.0, "batch_size": 50,
      "encoding": "cbor", "enable_remote_tuning": false,
      "zenoh": {"mode": "client", "connect": ["tcp/127.0.0.1:7447"], "listen": [],
-               "config": "router.json5", "user": "tuner", "password": "..."}}
+               "config": "router.json5", "user": "tuner",
+               "password_file": "/run/secrets/zenoh_password"}}
 
 Prints one JSON line ``{"event": "ready", ...}`` when the bus and the session are open,
 serves until SIGINT/SIGTERM, then prints a summary line (``--json``: both are JSON;
@@ -35,11 +36,13 @@ from protocol.errors import ConfigError
 from protocol.od import DEFAULT_UDP_GROUP, DEFAULT_UDP_PORT
 from tuner.service.link import SyncSettings
 from tuner.service.service import ENCODINGS, ServiceConfig
-from tuner.service.zconfig import MODES, DEFAULT_LISTEN, ZenohSettings, add_zenoh_arguments
+from tuner.service.zconfig import (
+    DEFAULT_LISTEN, MODES, ZenohSettings, add_zenoh_arguments, credentials_from_args,
+)
 
 FILE_KEYS = {"interface", "channel", "port", "sync", "cycle", "speed", "batch_size",
              "encoding", "enable_remote_tuning", "zenoh", "max_cycles", "bus_name"}
-ZENOH_KEYS = {"mode", "connect", "listen", "config", "user", "password"}
+ZENOH_KEYS = {"mode", "connect", "listen", "config", "user", "password", "password_file"}
 
 
 def parse_cycle(text: Any) -> float:
@@ -147,9 +150,9 @@ def config_from_args(args: argparse.Namespace) -> ServiceConfig:
         raise ConfigError(f"zenoh mode (={zmode!r}) must be one of {list(MODES)}")
     if not listen and zmode == "router" and zfile is None:
         listen = DEFAULT_LISTEN
+    user, password = credentials_from_args(args, z)
     zs = ZenohSettings(mode=zmode, connect=connect, listen=listen, config_file=zfile,
-                       user=args.zenoh_user or z.get("user"),
-                       password=args.zenoh_password or z.get("password"))
+                       user=user, password=password)
     remote = pick(args.enable_remote_tuning, "enable_remote_tuning", False)
     if not isinstance(remote, bool):
         raise ConfigError(f"enable_remote_tuning (={remote!r}) must be true or false")

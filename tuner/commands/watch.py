@@ -3,7 +3,7 @@
 ::
 
     tuner watch udp-5                                  # router on tcp/127.0.0.1:7447
-    tuner watch udp-5 --connect tcp/site:7447 --zenoh-user monitor --zenoh-password ...
+    tuner watch udp-5 --connect tcp/site:7447 --zenoh-user monitor --zenoh-password-file F
     tuner watch udp-5 --duration 5 --plot last5s.png --json
 
 The terminal view refreshes twice a second until Ctrl-C (or ``--duration`` seconds);
@@ -23,7 +23,7 @@ from typing import Any
 from protocol.keys import Topic, key, parse_drive_id
 from protocol.schemas import DriveEvent, DriveState, SchemaError
 from tuner.commands._common import emit
-from tuner.service.zconfig import ZenohSettings, add_zenoh_arguments
+from tuner.service.zconfig import ZenohSettings, add_zenoh_arguments, settings_from_args
 
 DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
 
@@ -46,10 +46,7 @@ def register(subparsers: Any, group: str) -> None:
 
 
 def _settings(args: argparse.Namespace) -> ZenohSettings:
-    connect = tuple(args.connect) or (() if args.zenoh_config else (DEFAULT_CONNECT,))
-    return ZenohSettings(mode=args.zenoh_mode or "client", connect=connect,
-                         listen=tuple(args.listen), config_file=args.zenoh_config,
-                         user=args.zenoh_user, password=args.zenoh_password)
+    return settings_from_args(args, "client", (DEFAULT_CONNECT,))
 
 
 def run(args: argparse.Namespace) -> int:
@@ -88,7 +85,7 @@ def run(args: argparse.Namespace) -> int:
         with session_cm as session:
             d = args.drive
             session.declare_subscriber(key(d, Topic.TELEMETRY),
-                                       guarded(lambda s: view.add_batch(decode_telemetry(s))))
+                                       guarded(lambda s: view.add_record(decode_telemetry(s))))
             session.declare_subscriber(key(d, Topic.STATE), guarded(
                 lambda s: view.add_state(DriveState.from_dict(json.loads(
                     s.payload.to_bytes())))))

@@ -39,11 +39,20 @@ def result_record(result: "CommissionResult") -> dict[str, Any]:
         events.append({"kind": "commit", "message": f"set {committed['set_id']} committed",
                        "detail": committed})
     active = d.get("active")
+    previous = d.get("previous")
     if result.status in ("rejected", "failed") and committed is not None \
-            and active is not None and active["crc32"] != committed["crc32"]:
-        # the new set was active and the previous one is back
-        events.append({"kind": "rollback", "message": result.reason,
-                       "detail": {"active": active, "rolled_back": committed}})
+            and active is not None:
+        if active["crc32"] != committed["crc32"]:
+            # the new set was active and the previous one is back
+            events.append({"kind": "rollback", "message": result.reason,
+                           "detail": {"active": active, "rolled_back": committed}})
+        elif previous is None or not previous.get("values"):
+            # no set to go back to: the policy for a drive without a previous set
+            events.append({"kind": "unverified",
+                           "message": "no previous set: the new set stays active "
+                                      "unverified, not stored, drive disabled",
+                           "detail": {"active": active}})
+    d["set_verified"] = bool(result.accepted) if active is not None else None
     if result.stored:
         events.append({"kind": "store", "message": "stored (0x1010 save)",
                        "detail": {"active": d.get("active")}})

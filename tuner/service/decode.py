@@ -16,6 +16,17 @@ Frames decoded (CiA 301 pre-defined connection set, COB-ID = function code + nod
 * ``0x080`` (SYNC) is the master's own frame and closes a communication cycle
   (:meth:`BusMonitor.on_sync`).
 
+A drive's sample of a cycle is made only when all its synchronous TPDOs of that cycle
+came in (a cycle with one missing is no sample: the batcher turns it into a gap record).
+Its cycle number is the drive's own cycle counter 0x2400:1 when a synchronous TPDO maps
+it (the lockstep handshake does) and ``drive_clock`` is on (lockstep), unwrapped past
+2**32; otherwise the number of the SYNC it answered. A boot-up starts a new run
+(``boot`` + 1): the drive's counter starts again at 0.
+
+What the service has not seen it does not show: after a boot-up the active set is
+unknown (None) until it is read again, and while the heartbeat is lost NMT and CiA 402
+states are ``UNKNOWN``.
+
 Telemetry values are bus values: positions and following errors in increments (the
 drive's 0x2010:7 gives increments per plant output unit), statusword as an integer.
 ``torque`` is the first torque object mapped in a TPDO (0x6074 torque demand, in TPDO3
@@ -52,6 +63,8 @@ FOLLOWING_ERROR_16 = (0x2105, 0)
 STATUSWORD = (0x6041, 0)
 MODE_DISPLAY = (0x6061, 0)
 TORQUE_OBJECTS = ((0x6074, 0), (0x6077, 0), (0x6071, 0))
+CYCLE_COUNTER = (0x2400, 1)
+UNKNOWN = "UNKNOWN"
 #: statusword (mask, value) -> CiA 402 state (the statusword table of CiA 402;
 #: protocol.od.STATE_BITS are the values this drive sets)
 NMT_NAMES: Mapping[int, str] = {NmtState.INITIALISING: "INITIALISING",
@@ -159,6 +172,14 @@ class TpdoLayout:
     def per_cycle(self) -> frozenset[int]:
         """COB-IDs expected after each SYNC."""
         return frozenset(self.pdos) if self.cyclic is None else self.cyclic
+
+    @property
+    def counter_cob(self) -> int | None:
+        """The synchronous TPDO that maps the cycle counter 0x2400:1, if one does."""
+        for cob in sorted(self.per_cycle):
+            if any(k == (0x2400, 1) for k, _ in self.pdos.get(cob, ())):
+                return cob
+        return None
 
     def decode(self, cob_id: int, data: bytes) -> dict[tuple[int, int], int | float]:
         """Values of one TPDO, keyed by (index, subindex).
@@ -344,8 +365,11 @@ class _Drive:
     nmt: int = NmtState.INITIALISING
     statusword: int | None = None
     mode: int = 0
-    set_id: int = 0
-    set_crc: int = 0
+    set_id: int | None = None
+    set_crc: int | None = None
+    set_verified: bool | None = None
+    boot: int = 0
+    counter_last: int | None = None     # unwrapped drive cycle counter of the last sample
     cycle: dict[tuple[int, int], int | float] = field(default_factory=dict)
     cycle_cobs: set[int] = field(default_factory=set)
     last_state: DriveState | None = None
@@ -373,7 +397,8 @@ class BusMonitor:
 
     def __init__(self, bus_name: str, cycle: float = 1e-3,
                  heartbeat: HeartbeatConsumer | None = None, start_nodes: bool = True,
-                 layouts: Mapping[int, TpdoLayout] | None = None) -> None:
+                 layouts: Mapping[int, TpdoLayout] | None = None,
+                 drive_clock: bool = True) -> None:
         if not (isinstance(cycle, (int, float)) and cycle > 0):
             raise ConfigError(f"cycle (={cycle!r}) must be > 0 s")
         drive_id(bus_name, 1)
@@ -383,7 +408,10 @@ class BusMonitor:
         self.start_nodes = start_nodes
         self._layouts = dict(layouts or {})
         self.drives: dict[int, _Drive] = {}
+        self.drive_clock = drive_clock
         self.sync_index = 0            # the last SYNC sent (its TPDOs are arriving)
+        self.samples = 0               # complete cycles decoded into samples
+        self.incomplete_cycles = 0     # cycles of which some TPDOs never came
         self.unknown_frames = 0
         self.bad_frames = 0
         self.unmapped_tpdos = 0
@@ -409,7 +437,12 @@ class BusMonitor:
         """Every operational drive has delivered all its TPDOs of the current cycle
         (each drive's sample is closed when its last TPDO arrives)."""
         return not any(d.pending and d.nmt == NmtState.OPERATIONAL and d.layout.per_cycle
-                       for d in self.drives.values())
+                       and not d.lost for d in self.drives.values())
+
+    def counter(self, node: int) -> int | None:
+        """The unwrapped cycle counter of ``node``'s last sample (None: not reported)."""
+        d = self.drives.get(node)
+        return None if d is None else d.counter_last
 
     def operational(self) -> bool:
         return any(d.nmt == NmtState.OPERATIONAL for d in self.drives.values())
@@ -439,7 +472,19 @@ class BusMonitor:
             out: list[Output] = []
             if d.nmt != NmtState.OPERATIONAL:   # a PDO proves the node is operational
                 out.extend(self._nmt_change(d, NmtState.OPERATIONAL, t))
-            if d.layout.per_cycle and d.layout.per_cycle <= d.cycle_cobs:
+            if self._counted(d):
+                # the drive's cycle counter closes its cycle: the frames since the last
+                # one are this cycle's (one sender's frames stay in order), whatever the
+                # SYNC timing; complete or no sample
+                if CYCLE_COUNTER in values:
+                    if d.layout.per_cycle <= d.cycle_cobs:
+                        out.extend(self._close(d))
+                    else:
+                        self.incomplete_cycles += 1
+                        self._cycle_of(d, d.cycle)          # the counter moves on
+                        d.cycle_cobs, d.cycle = set(), {}
+                    d.pending = False
+            elif d.layout.per_cycle and d.layout.per_cycle <= d.cycle_cobs:
                 out.extend(self._close(d))              # the cycle's TPDOs are all in
                 d.pending = False
             return out
@@ -459,8 +504,11 @@ class BusMonitor:
         """
         out: list[Output] = []
         for d in self.drives.values():
-            if d.cycle_cobs:
-                out.extend(self._close(d))
+            if d.cycle_cobs and not self._counted(d):
+                # some TPDOs of the last cycle never came: no sample
+                self.incomplete_cycles += 1
+                d.cycle_cobs = set()
+                d.cycle = {}
             d.pending = d.nmt == NmtState.OPERATIONAL
         self.sync_index = index
         return out
@@ -476,7 +524,6 @@ class BusMonitor:
                 continue
             last, period = before[node]
             d.lost = True
-            d.nmt = NmtState.INITIALISING
             d.start_sent = False
             d.cycle_cobs = set()
             d.pending = False
@@ -488,32 +535,61 @@ class BusMonitor:
             out.extend(self._state(d, t))
         return out
 
-    def set_active_set(self, node: int, set_id: int, crc: int, t: float) -> list[Output]:
-        """The active parameter set id and CRC read back by SDO."""
+    def set_active_set(self, node: int, set_id: int, crc: int, t: float,
+                       verified: bool | None = None) -> list[Output]:
+        """The active parameter set id and CRC read back by SDO; ``verified`` as the
+        service knows it (see :class:`~protocol.schemas.DriveState`)."""
         d = self._drive(node)
         d.set_id, d.set_crc = int(set_id), int(crc) & 0xFFFFFFFF
+        d.set_verified = verified
         return self._state(d, t)
 
     def state(self, node: int) -> DriveState:
-        """The current state record of ``node`` (time: drive time of the last SYNC)."""
+        """The current state record of ``node`` (time: drive time of its last sample,
+        else of the last SYNC)."""
         d = self._drive(node)
-        cia = state402_name(state402(d.statusword)) if d.statusword is not None \
-            else "UNKNOWN"
-        return DriveState(drive=d.name, nmt=nmt_name(d.nmt), cia402=cia, mode=d.mode,
-                          active_set_id=d.set_id, active_set_crc=crc_text(d.set_crc),
-                          time=self.time())
+        cia = state402_name(state402(d.statusword)) \
+            if d.statusword is not None and not d.lost else UNKNOWN
+        t = d.counter_last * self.cycle if d.counter_last is not None else self.time()
+        return DriveState(drive=d.name, nmt=UNKNOWN if d.lost else nmt_name(d.nmt),
+                          cia402=cia, mode=d.mode, active_set_id=d.set_id,
+                          active_set_crc=None if d.set_crc is None else crc_text(d.set_crc),
+                          time=t, set_verified=d.set_verified)
 
     # ------------------------------------------------------------ internals
+    def _counted(self, d: _Drive) -> bool:
+        """The drive reports its cycle counter in a synchronous TPDO, and it is used."""
+        return self.drive_clock and d.layout.counter_cob is not None
+
+    def _cycle_of(self, d: _Drive, v: Mapping[tuple[int, int], int | float]
+                  ) -> tuple[int, str]:
+        """(cycle, time base) of a complete sample."""
+        if self.drive_clock and CYCLE_COUNTER in v:
+            raw = int(v[CYCLE_COUNTER]) & 0xFFFFFFFF
+            last = d.counter_last
+            if last is None:
+                c = raw
+            else:                    # unwrap: the counter only moves forward by < 2**31
+                c = last + ((raw - last) & 0xFFFFFFFF)
+                if (raw - last) & 0xFFFFFFFF >= 1 << 31:
+                    c = raw          # it went back: a reset (a boot-up not seen)
+            d.counter_last = c
+            return c, "drive"
+        return self.sync_index, "sync"
+
     def _close(self, d: _Drive) -> list[Output]:
         out: list[Output] = []
-        t = self.time()
         v = d.cycle
+        cycle, base = self._cycle_of(d, v)
+        t = cycle * self.cycle
         sw = int(v.get(STATUSWORD, d.statusword if d.statusword is not None else 0))
         fe = v.get(FOLLOWING_ERROR_32, v.get(FOLLOWING_ERROR_16, math.nan))
         torque = next((float(v[k]) for k in TORQUE_OBJECTS if k in v), math.nan)
+        self.samples += 1
         out.append(DriveSample(d.name, d.node, Sample(
             time=t, position=float(v.get(POSITION, math.nan)),
-            following_error=float(fe), torque=torque, statusword=sw)))
+            following_error=float(fe), torque=torque, statusword=sw, cycle=cycle,
+            boot=d.boot, time_base=base)))
         prev_sw = d.statusword
         d.statusword = sw
         if MODE_DISPLAY in v:
@@ -524,15 +600,16 @@ class BusMonitor:
                                   {"statusword": sw}))
         out.extend(self._state(d, t))
         d.cycle_cobs = set()
+        d.cycle = {}
         return out
 
     def _state(self, d: _Drive, t: float) -> list[Output]:
         s = self.state(d.node)
         last = d.last_state
         if last is not None and (last.nmt, last.cia402, last.mode, last.active_set_id,
-                                 last.active_set_crc) == (s.nmt, s.cia402, s.mode,
-                                                          s.active_set_id,
-                                                          s.active_set_crc):
+                                 last.active_set_crc, last.set_verified) == (
+                s.nmt, s.cia402, s.mode, s.active_set_id, s.active_set_crc,
+                s.set_verified):
             return []
         d.last_state = s
         return [s]
@@ -557,7 +634,11 @@ class BusMonitor:
             d.start_sent = False
             d.statusword = None
             d.cycle_cobs = set()
+            d.cycle = {}
             d.pending = False
+            d.boot += 1                  # a new run: its cycle counter starts again
+            d.counter_last = None
+            d.set_id = d.set_crc = d.set_verified = None   # unknown until read again
             out.append(DriveEvent(d.name, "bootup", t, "boot-up", {"node": node}))
             # after boot-up the node is pre-operational (CiA 301)
             out.extend(self._nmt_change(d, NmtState.PRE_OPERATIONAL, t, event=False))

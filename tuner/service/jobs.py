@@ -1,24 +1,42 @@
 """Commissioning jobs of the ``tune`` queryable: one at a time per drive, progress as data.
 
-:class:`JobBook` is pure bookkeeping (which drive runs which job; refusals with a clear
-message); the service runs each job in a worker thread and publishes the
-:class:`JobProgress` records under ``servo/@v1/<drive>/jobs/<id>``.
+:class:`JobBook` is pure bookkeeping (which drive runs which job; refusals naming the
+running job); :func:`fraction` maps a workflow step onto the fraction of a job done.
+The service runs each job in its own thread and publishes its
+:class:`~protocol.schemas.JobRecord` records under ``servo/@v1/<drive>/jobs/<id>``.
+
+Progress channel (backend -> service): ``progress(step, message, detail)``; ``detail``
+may carry ``fraction`` (of the whole job, [0, 1]), ``sim_s`` (simulated seconds since
+the job started) and ``wall_s``; what it does not carry the service fills in (fraction
+from the step, wall time from its clock).
 """
 from __future__ import annotations
 
 import itertools
-import json
 import threading
-from dataclasses import dataclass, field
 from typing import Any, Callable, Mapping, Protocol
 
 from protocol.errors import ServotwinError
 from protocol.keys import job_key
 from protocol.schemas import TuneRequest
 
-JOB_SCHEMA = "servotwin.job/1"
-RESULT_SCHEMA = "servotwin.tune-result/1"
-JOB_STATES = ("accepted", "running", "done", "failed")
+#: the workflow's steps in order and their share of a typical job's time
+STEPS: tuple[tuple[str, float], ...] = (
+    ("discover", 0.02), ("model", 0.25), ("design", 0.08), ("predict", 0.05),
+    ("baseline", 0.2), ("write", 0.03), ("verify", 0.3), ("accept", 0.05),
+    ("rollback", 0.02))
+
+
+def fraction(step: str, done: bool) -> float | None:
+    """The fraction of a job done when ``step`` starts (or is done); None for a step
+    the table does not know."""
+    acc = 0.0
+    total = sum(w for _, w in STEPS)
+    for name, w in STEPS:
+        if name == step:
+            return min(1.0, (acc + (w if done else 0.0)) / total)
+        acc += w
+    return None
 
 
 class Busy(ServotwinError):
@@ -31,23 +49,6 @@ class Busy(ServotwinError):
                          f"{job_key(drive, job_id)})")
         self.drive = drive
         self.job_id = job_id
-
-
-@dataclass(frozen=True)
-class JobProgress:
-    """One progress record of a job (published on its ``jobs/<id>`` key)."""
-
-    drive: str
-    job: str
-    state: str                       # accepted, running, done, failed
-    step: str = ""                   # e.g. identify, design, commit, verify, store
-    message: str = ""
-    detail: Mapping[str, Any] = field(default_factory=dict)
-
-    def to_json(self) -> bytes:
-        return json.dumps({"schema": JOB_SCHEMA, "drive": self.drive, "job": self.job,
-                           "state": self.state, "step": self.step, "message": self.message,
-                           "detail": dict(self.detail)}, default=str).encode()
 
 
 class TuneBackend(Protocol):
@@ -64,13 +65,15 @@ class TuneBackend(Protocol):
 class JobBook:
     """Which drive is being tuned by which job (thread safe)."""
 
-    def __init__(self) -> None:
+    def __init__(self, prefix: str = "") -> None:
         self._lock = threading.Lock()
         self._running: dict[str, str] = {}
         self._ids = itertools.count(1)
+        self.prefix = prefix              # the epoch's: ids stay unique across restarts
 
     def new_id(self) -> str:
-        return f"j{next(self._ids)}"
+        n = next(self._ids)
+        return f"j{n}_{self.prefix}" if self.prefix else f"j{n}"
 
     def begin(self, drive: str, job_id: str | None = None) -> str:
         """Reserve ``drive`` for a new job; raise :class:`Busy` if one runs."""
@@ -90,3 +93,7 @@ class JobBook:
     def running(self, drive: str) -> str | None:
         with self._lock:
             return self._running.get(drive)
+
+    def all_running(self) -> dict[str, str]:
+        with self._lock:
+            return dict(self._running)

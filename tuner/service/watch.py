@@ -13,10 +13,10 @@ from pathlib import Path
 from typing import Any, Deque
 
 from protocol.errors import ConfigError
-from protocol.schemas import DriveEvent, DriveState, TelemetryBatch
+from protocol.schemas import DriveEvent, DriveState, TelemetryBatch, TelemetryGap
 from protocol.od import State402
 from tuner.service.decode import state402, state402_name
-from tuner.service.telemetry import GapDetector
+from tuner.service.telemetry import TelemetryTracker
 
 
 @dataclass(frozen=True)
@@ -46,15 +46,26 @@ class WatchView:
         self.drive = drive
         self.window = float(window)
         self.points: Deque[WatchPoint] = collections.deque()
-        self.gaps = GapDetector()
+        self.tracker = TelemetryTracker()
         self.state: DriveState | None = None
         self.events: Deque[DriveEvent] = collections.deque(maxlen=max_events)
         self.alive: bool | None = None
         self.batches = 0
 
     # ---------------------------------------------------------------- feed
+    def add_record(self, rec: TelemetryBatch | TelemetryGap) -> None:
+        """A telemetry record: a batch (its samples are kept) or a gap record."""
+        epochs = len(self.tracker.epochs)
+        self.tracker.feed(rec)
+        if len(self.tracker.epochs) != epochs and epochs:
+            self.points.clear()               # another service run: its own drive time
+        if isinstance(rec, TelemetryBatch):
+            self._points(rec)
+
     def add_batch(self, b: TelemetryBatch) -> None:
-        self.gaps.feed(b)
+        self.add_record(b)
+
+    def _points(self, b: TelemetryBatch) -> None:
         self.batches += 1
         for i in range(len(b)):
             self.points.append(WatchPoint(b.t0 + i * b.dt, b.position[i],
@@ -78,8 +89,10 @@ class WatchView:
         return {
             "drive": self.drive, "alive": self.alive,
             "state": None if self.state is None else self.state.to_dict(),
-            "samples": self.gaps.received_samples, "batches": self.batches,
-            "lost_samples": self.gaps.lost_samples, "lost_batches": self.gaps.lost_batches,
+            "samples": self.tracker.received, "batches": self.batches,
+            "missing_samples": self.tracker.missing,
+            "lost_samples": self.tracker.lost, "lost_records": self.tracker.lost_records,
+            "epoch_changes": self.tracker.epoch_changes, "telemetry": self.tracker.to_dict(),
             "last": None if last is None else {
                 "t": last.t, "position": last.position,
                 "following_error": last.following_error,
@@ -95,14 +108,20 @@ class WatchView:
                  f"{'yes' if self.alive else 'no' if self.alive is False else '?'}"]
         if st is not None:
             lines.append(f"NMT {st.nmt:<16} CiA 402 {st.cia402:<22} mode {st.mode}")
-            lines.append(f"active set id {st.active_set_id}  CRC {st.active_set_crc}")
+            if st.active_set_id is None:
+                lines.append("active set: not read yet")
+            else:
+                ver = {True: "verified", False: "UNVERIFIED", None: "?"}[st.set_verified]
+                lines.append(f"active set id {st.active_set_id}  CRC "
+                             f"{st.active_set_crc}  {ver}")
         last = s["last"]
         if last is not None:
             lines.append(f"t {last['t']:10.3f} s   position {last['position']:12.0f} inc   "
                          f"following error {last['following_error']:8.0f} inc   "
                          f"statusword 0x{last['statusword']:04X}")
-        lines.append(f"samples {s['samples']}  batches {s['batches']}  lost samples "
-                     f"{s['lost_samples']}")
+        lines.append(f"samples received {s['samples']}  missing {s['missing_samples']} "
+                     f"(reported by the service)  lost in transit {s['lost_samples']}  "
+                     f"service restarts {s['epoch_changes']}")
         for e in self.events:
             lines.append(f"  [{e.kind}] {e.message}")
         return "\n".join(lines)

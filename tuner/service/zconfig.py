@@ -1,21 +1,33 @@
 """Zenoh session settings of the tuner service, built at the CLI edge.
 
 Precedence (lowest to highest): zenoh's defaults, ``--zenoh-config FILE`` (JSON5), then the
-flags ``--zenoh-mode``, ``--connect``, ``--listen``, ``--zenoh-user``/``--zenoh-password``.
+flags ``--zenoh-mode``, ``--connect``, ``--listen``, ``--zenoh-user``.
 With no flags at all the service opens an embedded router listening on loopback, so one
 machine needs nothing else. Multicast scouting stays off unless asked for.
+
+Credentials (:func:`credentials_from_args`) come from a file or the environment, so that
+no password shows in ``ps``: ``--zenoh-password-file FILE`` (first line; a Docker secret
+such as ``/run/secrets/zenoh_password``), else ``$SERVOTWIN_ZENOH_PASSWORD_FILE``, else
+``$SERVOTWIN_ZENOH_PASSWORD``; the user from ``--zenoh-user`` else
+``$SERVOTWIN_ZENOH_USER``. ``--zenoh-password`` on the command line still works but is
+visible to every user of the machine.
 """
 from __future__ import annotations
 
 import argparse
 import json
+import os
 from dataclasses import dataclass
-from typing import Sequence
+from pathlib import Path
+from typing import Any, Mapping, Sequence
 
 from protocol.errors import ConfigError
 
 MODES = ("peer", "client", "router")
 DEFAULT_LISTEN = ("tcp/127.0.0.1:7447",)
+ENV_USER = "SERVOTWIN_ZENOH_USER"
+ENV_PASSWORD = "SERVOTWIN_ZENOH_PASSWORD"
+ENV_PASSWORD_FILE = "SERVOTWIN_ZENOH_PASSWORD_FILE"
 
 
 @dataclass(frozen=True)
@@ -59,6 +71,27 @@ class ZenohSettings:
                              json.dumps({"user": self.user, "password": self.password}))
         return cfg
 
+    def effective(self) -> dict[str, Any]:
+        """Mode, listen and connect endpoints as the session will use them (the config
+        file's included): what a ``ready`` line reports."""
+        cfg = self.to_config()
+
+        def get(k: str, default: Any) -> Any:
+            try:
+                v = json.loads(cfg.get_json(k))
+            except Exception:  # noqa: BLE001 - key absent in this zenoh version
+                return default
+            return default if v is None else v
+
+        listen = get("listen/endpoints", list(self.listen))
+        connect = get("connect/endpoints", list(self.connect))
+        if isinstance(listen, dict):            # per-mode form {router: [...], ...}
+            listen = listen.get(self.mode, [])
+        if isinstance(connect, dict):
+            connect = connect.get(self.mode, [])
+        return {"mode": self.mode, "listen": list(listen) if self.mode != "client" else [],
+                "connect": list(connect), "user": self.user}
+
 
 def add_zenoh_arguments(parser: argparse.ArgumentParser) -> None:
     g = parser.add_argument_group("zenoh")
@@ -69,15 +102,73 @@ def add_zenoh_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
                    help="endpoint to listen on (repeatable)")
     g.add_argument("--zenoh-config", default=None, metavar="FILE", help="JSON5 config file")
-    g.add_argument("--zenoh-user", default=None)
-    g.add_argument("--zenoh-password", default=None)
+    g.add_argument("--zenoh-user", default=None, help=f"user name (or ${ENV_USER})")
+    g.add_argument("--zenoh-password-file", default=None, metavar="FILE",
+                   help=f"file whose first line is the password (or ${ENV_PASSWORD_FILE}, "
+                        f"or ${ENV_PASSWORD})")
+    g.add_argument("--zenoh-password", default=None,
+                   help="password on the command line (visible in ps: prefer "
+                        "--zenoh-password-file)")
 
 
-def settings_from_args(args: argparse.Namespace) -> ZenohSettings:
-    mode = args.zenoh_mode or ("client" if args.connect and not args.listen else "router")
+def read_password_file(path: str | os.PathLike[str], what: str = "--zenoh-password-file"
+                       ) -> str:
+    """The first line of a password file (a Docker secret), without its newline.
+
+    Raises
+    ------
+    ConfigError
+        The file cannot be read or its first line is empty.
+    """
+    try:
+        text = Path(path).read_text()
+    except OSError as err:
+        raise ConfigError(f"{what} {str(path)!r} cannot be read: {err.strerror}") from err
+    line = text.splitlines()[0].strip() if text.strip() else ""
+    if not line:
+        raise ConfigError(f"{what} {str(path)!r} holds no password (first line empty)")
+    return line
+
+
+def credentials_from_args(args: argparse.Namespace, file_cfg: Mapping[str, Any] | None = None,
+                          env: Mapping[str, str] | None = None
+                          ) -> tuple[str | None, str | None]:
+    """``(user, password)``: flags, then the environment, then a config file's ``user`` /
+    ``password`` / ``password_file`` (see the module docstring). Both or neither."""
+    env = os.environ if env is None else env
+    f = dict(file_cfg or {})
+    user = getattr(args, "zenoh_user", None) or env.get(ENV_USER) or f.get("user")
+    pw_file = getattr(args, "zenoh_password_file", None)
+    password: str | None = None
+    if pw_file:
+        password = read_password_file(pw_file)
+    elif getattr(args, "zenoh_password", None):
+        password = args.zenoh_password
+    elif env.get(ENV_PASSWORD_FILE):
+        password = read_password_file(env[ENV_PASSWORD_FILE], f"${ENV_PASSWORD_FILE}")
+    elif env.get(ENV_PASSWORD):
+        password = env[ENV_PASSWORD]
+    elif f.get("password_file"):
+        password = read_password_file(f["password_file"], "config file password_file")
+    elif f.get("password"):
+        password = str(f["password"])
+    if (user is None) != (password is None):
+        missing = "a password (--zenoh-password-file FILE or $" + ENV_PASSWORD + ")" \
+            if password is None else "a user (--zenoh-user or $" + ENV_USER + ")"
+        raise ConfigError(f"zenoh credentials need {missing}: user and password go together")
+    return user, password
+
+
+def settings_from_args(args: argparse.Namespace, default_mode: str | None = None,
+                       default_connect: Sequence[str] = ()) -> ZenohSettings:
+    """The session settings of the zenoh flags. ``default_mode`` / ``default_connect``:
+    a client command's defaults (``tuner watch``, ``tuner tune``)."""
+    connect = tuple(args.connect) or (() if args.zenoh_config else tuple(default_connect))
+    mode = args.zenoh_mode or default_mode or ("client" if connect and not args.listen
+                                               else "router")
     listen: Sequence[str] = tuple(args.listen)
     if not listen and mode == "router" and args.zenoh_config is None:
         listen = DEFAULT_LISTEN
-    return ZenohSettings(mode=mode, connect=tuple(args.connect), listen=tuple(listen),
-                         config_file=args.zenoh_config, user=args.zenoh_user,
-                         password=args.zenoh_password)
+    user, password = credentials_from_args(args)
+    return ZenohSettings(mode=mode, connect=connect, listen=tuple(listen),
+                         config_file=args.zenoh_config, user=user, password=password)
