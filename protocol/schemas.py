@@ -608,14 +608,14 @@ class TuneRequest:
             min_vibration_ratio=_num(v, "min_vibration_ratio", lo=0, required=False, path=p),
             max_prediction_error=_num(v, "max_prediction_error", lo=0, required=False,
                                       default=VerifyThresholds.max_prediction_error, path=p))
-        tau = _num(d, "tau", lo=0, hi=10, required=False)
-        if tau is not None and tau <= 0:
-            raise SchemaError("tau", f"(={tau!r}) must be > 0 s")
+        tau = _num(d, "tau", required=False)
+        if tau is not None and not 0 < tau <= 10:
+            raise SchemaError("tau", f"(={tau!r}) must be in (0, 10] s")
         store = d.get("store", True)
         if not isinstance(store, bool):
             raise SchemaError("store", f"(={_short(store)}) must be true or false")
-        radius = _num(d, "radius", lo=0, hi=1, required=False)
-        if radius is not None and radius <= 0:
+        radius = _num(d, "radius", required=False)
+        if radius is not None and not 0 < radius <= 1:
             raise SchemaError("radius", f"(={radius!r}) must be in (0, 1]")
         if tau is not None and radius is not None:
             raise SchemaError("radius", "and tau both choose tau: give one of them")

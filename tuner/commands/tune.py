@@ -147,13 +147,14 @@ def result_rows(rec: JobRecord) -> list[tuple[str, str]]:
 
 def render_table(rec: JobRecord) -> str:
     from rich.console import Console
+    from rich.markup import escape
     from rich.table import Table
 
     t = Table(title=f"tuner tune {rec.drive}: {rec.state.upper()}", show_header=False)
     t.add_column("what", style="bold")
     t.add_column("value", overflow="fold")
     for k, v in result_rows(rec):
-        t.add_row(k, v)
+        t.add_row(escape(k), escape(v))
     con = Console(width=110, record=True, file=open("/dev/null", "w"))   # noqa: SIM115
     con.print(t)
     return con.export_text()
@@ -211,6 +212,14 @@ class _Bar:
 
 
 def run(args: argparse.Namespace) -> int:
+    try:
+        return _run(args)
+    except Refused as err:                  # a failure at run time, not bad input
+        print(f"tuner: error: {err}", file=sys.stderr)
+        return 1
+
+
+def _run(args: argparse.Namespace) -> int:
     import zenoh
 
     parse_drive_id(args.drive)
