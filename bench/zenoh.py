@@ -43,7 +43,7 @@ from drive_emulator.testing import (  # noqa: E402
 from protocol.bus import BusConfig  # noqa: E402
 from protocol.launcher import EmulatorProcess  # noqa: E402
 from tuner.service import ServiceConfig, SyncSettings, TunerService, decode_telemetry  # noqa: E402
-from tuner.service.telemetry import GapDetector, Sample, TelemetryBatcher  # noqa: E402
+from tuner.service.telemetry import Sample, TelemetryBatcher, TelemetryTracker  # noqa: E402
 
 
 def pct(xs: list[float], q: float) -> float:
@@ -150,11 +150,11 @@ def throughput_raw(router, seconds: float) -> dict:
                                   encoding=zenoh.Encoding.APPLICATION_CBOR,
                                   congestion_control=zenoh.CongestionControl.BLOCK)
     time.sleep(0.3)
-    b = TelemetryBatcher("udp-1", 50)
-    payload = None
+    b = TelemetryBatcher("udp-1", 50, epoch="bench")
+    out = []
     for i in range(50):
-        payload = b.add(Sample(i * 1e-3, 0.0, 0.0, float("nan"), 0x637))
-    assert payload is not None
+        out += b.add(Sample(i * 1e-3, 0.0, 0.0, float("nan"), 0x637, cycle=i))
+    (payload,) = out
     n = 0
     t0 = time.perf_counter()
     while time.perf_counter() - t0 < seconds:
@@ -182,29 +182,31 @@ def latency_service(router, seconds: float) -> dict:
     lat: list[float] = []
     split: list[float] = []
 
-    class Timed(TunerService):
-        """Notes when each batch leaves the bus loop for the publisher queue."""
-
-        def _enqueue(self, batch):
-            enq_t[round(batch.t0 / 1e-3)] = time.time()
-            super()._enqueue(batch)
-
     client = router.client()
     try:
-        with Timed(cfg) as svc:
+        with TunerService(cfg) as svc:
+            put = svc._q.put
+
+            def timed_put(rec):
+                """Notes when each record leaves the bus loop for the publisher queue."""
+                if rec is not None:
+                    enq_t[rec.cycle] = time.time()
+                put(rec)
+
+            svc._q.put = timed_put
             def tap(cid, data, t):
                 if cid in (0x185, 0x285, 0x385):
                     idx = svc.monitor.sync_index
                     tpdo_t[idx] = max(tpdo_t.get(idx, 0.0), t)
 
             svc.loop.tap(tap)
-            gap = GapDetector()
+            gap = TelemetryTracker()
 
             def on(s):
                 now = time.time()
                 b = decode_telemetry(s)
                 gap.feed(b)
-                idx = round(b.t0 / 1e-3)
+                idx = b.cycle
                 if idx in tpdo_t:
                     lat.append(now - tpdo_t[idx])
                     if idx in enq_t:
@@ -221,7 +223,7 @@ def latency_service(router, seconds: float) -> dict:
         emu.stop(grace=10.0)
     return {"samples": len(lat), "median_us": statistics.median(lat) * 1e6,
             "p99_us": pct(lat, 0.99) * 1e6, "late_sync_cycles": late,
-            "lost_samples": gap.lost_samples,
+            "lost_samples": gap.lost, "missing_samples": gap.missing,
             "bus_to_queue_median_us": statistics.median(split) * 1e6,
             "bus_to_queue_p99_us": pct(split, 0.99) * 1e6}
 
