@@ -18,7 +18,11 @@
      |                                     (tuner.master.client)
      +-- ServotwinTimeoutError (TimeoutError) a peer did not answer in time
      +-- Busy                              the drive runs a commissioning job
-                                           (tuner.service.jobs)
+     |                                     (tuner.service.jobs)
+     +-- ClockStopped                      the bus clock stopped under a waiting job
+     |                                     (tuner.master.clock)
+     +-- Refused                           the service refused a remote job
+                                           (tuner.commands.tune)
 
 Messages name the offending value and what is allowed. Both command-line tools map the
 tree onto their exit status with :func:`exit_status`: 2 for bad input

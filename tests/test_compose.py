@@ -121,7 +121,7 @@ def test_compose_services_run_locally_and_an_operator_tunes_the_lens(tmp_path):
                           20, 0.2), alive()
         req = {"schema": "servotwin.tune-request/1", "method": "lpp-pzc",
                "model": "declared"}
-        replies = list(operator.get("servo/@v1/udp-5/tune", payload=json.dumps(req).encode(),
+        replies = list(operator.get("servo/@v1/udp-5/tune?wait=1", payload=json.dumps(req).encode(),
                                     timeout=90))
         assert len(replies) == 1 and replies[0].ok is not None, \
             replies and replies[0].err.payload.to_bytes()

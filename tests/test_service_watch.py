@@ -67,8 +67,10 @@ def test_view_reports_service_gaps_and_restarts():
     from protocol.schemas import TelemetryGap
 
     v = WatchView("can0-5")
-    mk = lambda e, seq, c, n: TelemetryBatch("can0-5", e, seq, c, n, c * 1e-3, 1e-3,
-                                             (0.0,) * n, (0.0,) * n, (0.0,) * n, (0,) * n)
+    def mk(e, seq, c, n):
+        return TelemetryBatch("can0-5", e, seq, c, n, c * 1e-3, 1e-3,
+                              (0.0,) * n, (0.0,) * n, (0.0,) * n, (0,) * n)
+
     v.add_record(mk("e1", 0, 1, 50))
     v.add_record(TelemetryGap("can0-5", "e1", 1, 51, 7, "no_tpdo", 1e-3))
     v.add_record(mk("e1", 2, 58, 50))

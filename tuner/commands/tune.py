@@ -175,7 +175,7 @@ class _Bar:
         self.enabled = enabled
         self.tty = enabled and sys.stderr.isatty()
         self.drive = drive
-        self._last_step = None
+        self._last_step: str | None = None
         self._p: Any = None
         if self.tty:
             from rich.console import Console

@@ -38,7 +38,7 @@ import contextlib
 import struct
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Callable, Iterator, Protocol
 
 from protocol.errors import ConfigError, ProtocolError, ServotwinError, ServotwinTimeoutError

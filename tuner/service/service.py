@@ -34,7 +34,7 @@ import secrets
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Any, Callable, Mapping, Sequence
 
 from protocol.bus import BusConfig
@@ -670,7 +670,8 @@ class TunerService:
 
     def _record(self, drive: str, job: str) -> JobRecord | None:
         with self._lock:
-            rec = self._records.get(drive, {}).get(job)
+            recs = self._records.get(drive)
+            rec = recs.get(job) if recs is not None else None
         if rec is not None:
             return rec
         e = self.journal.get(drive, job)
@@ -789,11 +790,15 @@ class TunerService:
                 prev = self._previous_set(node)
                 self.journal.begin(JournalEntry(drive, job.job, self.epoch.id, job.started,
                                                 job.request.to_dict(), prev))
-                result = jsonable(backend(node, job.request,
-                                          lambda step, msg="", detail=None: self._progress(
-                                              job, step, msg, detail)))
+                def progress(step: str, msg: str = "",
+                             detail: Mapping[str, Any] | None = None) -> None:
+                    self._progress(job, step, msg, detail)
+
+                result = jsonable(backend(node, job.request, progress))
             r = result if isinstance(result, dict) else {}
-            outcome = r.get("status") if r.get("status") in JOB_OUTCOMES else "failed"
+            status = r.get("status")
+            outcome = status if isinstance(status, str) and status in JOB_OUTCOMES \
+                else "failed"
             reason = str(r.get("reason", ""))
             if self._closing.is_set() and outcome == "failed":
                 outcome = "interrupted"
