@@ -38,6 +38,7 @@ See docs/testing.md for a complete example.
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import queue
@@ -215,10 +216,10 @@ def servotwin_service(servotwin_router: Router) -> Iterator[Callable[..., Any]]:
     def make(bus_config: Any, remote_tuning: bool = True, sync: str = "lockstep",
              speed: float | None = None, max_cycles: int | None = None,
              lockstep_timeout: float | None = None, **kw: Any) -> Any:
-        timing = {} if lockstep_timeout is None else {"lockstep_timeout": lockstep_timeout}
-        cfg = ServiceConfig(bus=bus_config,
-                            sync=SyncSettings(sync, speed=speed, max_cycles=max_cycles,
-                                              **timing),
+        settings = SyncSettings(sync, speed=speed, max_cycles=max_cycles)
+        if lockstep_timeout is not None:
+            settings = dataclasses.replace(settings, lockstep_timeout=lockstep_timeout)
+        cfg = ServiceConfig(bus=bus_config, sync=settings,
                             zenoh=servotwin_router.client_settings(),
                             enable_remote_tuning=remote_tuning, **kw)
         svc = TunerService(cfg).__enter__()

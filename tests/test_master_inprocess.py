@@ -216,8 +216,9 @@ def test_reboot_mid_commissioning_stops_and_stored_set_returns(bench_factory):
 
 @pytest.mark.parametrize("seed", [1, 2])
 def test_five_percent_frame_loss_still_verifies(bench_factory, seed):
-    """5 % of the tuner's frames (sent and received) dropped: SDO retries, SYNC resends
-    and the loss-tolerant block upload still end with the verified set active."""
+    """5 % of the tuner's frames (sent and received) dropped: SDO retries, the clock's
+    counter checks and the loss-tolerant block upload still end with the verified set
+    active."""
     b = bench_factory([lens_node()], loss=0.05, seed=seed)
     node = b.nodes[5]
     res = commission(b.net, 5, CommissionOptions(sdo_timeout=0.05, sync_timeout=0.05,
@@ -226,8 +227,10 @@ def test_five_percent_frame_loss_still_verifies(bench_factory, seed):
     vals = res.design.values(res.loop.param_names)
     assert node.values[(0x2103, 2)] == paramset.crc32(vals)
     assert res.after.metrics.overshoot_pct < 0.5
-    assert res.stats["sdo_transfer_retries"] + res.stats["syncs_resent"] + \
-        res.stats["tpdos_lost"] > 0
+    # lost SYNCs and lost cycle reports were resolved by reading the drive's counter
+    assert res.stats["lost_syncs"] + res.stats["lost_reports"] > 0
+    assert res.stats["counter_checks"] >= res.stats["lost_syncs"] + res.stats["lost_reports"]
+    assert res.stats["sdo_transfer_retries"] > 0
     lossy = b.net.bus
     assert lossy.dropped_sent + lossy.dropped_received > 50
 

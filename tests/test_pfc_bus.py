@@ -25,7 +25,6 @@ from tuner.design.pfc import PFCDesigner, paper_desired_model, paper_initial_pfc
 from tuner.design.sac_design import antiresonance, sac_parameter_set, vibratory_rms
 from tuner.master.bus import close_network, open_network
 from tuner.master.client import DriveClient
-from tuner.master.sync import SyncProducer
 
 pytestmark = pytest.mark.bus
 
@@ -81,8 +80,9 @@ def test_designed_pfc_committed_over_the_bus_suppresses_vibratory_input(paddle_b
     sets = {7: sac_parameter_set(*paper_initial_pfc(2.0)),
             8: sac_parameter_set(res.num, res.den)}
 
-    sync = SyncProducer(net, [low, designed], cycle=K_CYCLE * 2e-3)
-    sync.setup()
+    # one lease of the bus clock: drive 8 counts the cycles, drive 7 runs every SYNC too
+    sync = net.clock.lease(designed, cycle=K_CYCLE * 2e-3)
+    low.nmt_start()
     length = int(N_HALF * HALF_PERIOD_S / (2e-3 * DECIMATION))
     for cl, set_id in ((low, 101), (designed, 102)):
         names = cl.loop_config().param_names

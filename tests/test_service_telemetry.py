@@ -111,14 +111,15 @@ def test_full_queue_turns_the_oldest_batch_into_a_gap_record():
 
 
 class KillTpdos(can.BusABC):
-    """The service's bus, with some TPDOs of one node killed on the way in; each kill is
-    noted with the cycle it belonged to (drive counter and SYNC number at that moment)."""
+    """The service's bus, with some TPDOs of one node killed on the way in. Each kill is
+    noted with the cycle it belonged to: the count the node's next cycle report (TPDO4,
+    the drive's counter 0x2400:1, sent after its other TPDOs of the cycle) carries."""
 
-    def __init__(self, inner, node, rate, seed, drive, monitor_of):
+    def __init__(self, inner, node, rate, seed):
         self.inner, self.node, self.rate = inner, node, rate
         self.rng = random.Random(seed)
-        self.drive, self.monitor_of = drive, monitor_of
-        self.killed = []                # (drive cycle counter, SYNC number)
+        self.killed = []                # drive cycle of each killed frame
+        self._pending = 0               # kills waiting for their cycle's report
         super().__init__(channel="kill")
 
     def send(self, msg, timeout=None):
@@ -129,9 +130,13 @@ class KillTpdos(can.BusABC):
         if msg is None:
             return None, False
         cid = msg.arbitration_id
-        if cid in (0x180 + self.node, 0x280 + self.node, 0x380 + self.node) and \
+        if cid == 0x480 + self.node and len(msg.data) >= 4:
+            count = int.from_bytes(bytes(msg.data[:4]), "little")
+            self.killed.extend([count] * self._pending)
+            self._pending = 0
+        elif cid in (0x180 + self.node, 0x280 + self.node, 0x380 + self.node) and \
                 self.rng.random() < self.rate:
-            self.killed.append((self.drive.statistic(1), self.monitor_of().sync_index))
+            self._pending += 1
             return None, False
         return msg, False
 
@@ -144,7 +149,9 @@ class KillTpdos(can.BusABC):
 def test_killed_frames_are_reported_as_gaps_exactly(servotwin_virtual_drives,
                                                     servotwin_router, servotwin_zenoh):
     """TPDOs of drive 5 are killed at random (4 %); every cycle that lost one must come
-    out as a gap record, every other cycle as a sample: nothing more, nothing less."""
+    out as a gap record, every other cycle as a sample: nothing more, nothing less. The
+    cycles are closed by the drive's own counter (TPDO4), whatever the SYNC timing: a
+    short lockstep timeout lets late frames cross a SYNC without harm."""
     from tuner.service import ServiceConfig, SyncSettings, TunerService
     from tuner.service.link import BusLoop
 
@@ -157,19 +164,17 @@ def test_killed_frames_are_reported_as_gaps_exactly(servotwin_virtual_drives,
                                           lockstep_timeout=0.02),
                         zenoh=servotwin_router.client_settings(), batch_size=50,
                         max_batch_age=30.0)
+    bus = KillTpdos(can.Bus(**drives.bus_config.can_kwargs()), 5, 0.04, 7)
     svc = TunerService(cfg)
-    bus = KillTpdos(can.Bus(**drives.bus_config.can_kwargs()), 5, 0.04, 7,
-                    drives.nodes[0], lambda: svc.monitor)
-    loop = BusLoop(bus, svc.monitor, svc._sink, cfg.sync)
-    with TunerService(cfg, loop=loop) as svc2:
-        svc.monitor = svc2.monitor
-        assert wait_until(lambda: svc2.loop.sync_sent >= n, 90, 0.1)
+    svc._given_loop = BusLoop(bus, svc.monitor, svc._sink, cfg.sync)
+    with svc:
+        assert wait_until(lambda: svc.loop.sync_sent >= n, 90, 0.1)
         assert wait_until(lambda: records and records[-1][1].end >= n, 30, 0.1)
-        stats = svc2.statistics()
+        stats = svc.statistics()
     sub.undeclare()
     recs = [r for _, r in records]
-    base = recs[0].time_base
-    killed = {k[0] if base == "drive" else k[1] for k in bus.killed}
+    assert {r.time_base for r in recs} == {"drive"}      # every cycle on the drive's count
+    killed = set(bus.killed)
     gaps = {c for r in recs if isinstance(r, TelemetryGap) for c in range(r.cycle, r.end)}
     have = {c for r in recs if isinstance(r, TelemetryBatch) for c in range(r.cycle, r.end)}
     first, last = recs[0].cycle, recs[-1].end - 1
@@ -184,7 +189,8 @@ def test_killed_frames_are_reported_as_gaps_exactly(servotwin_virtual_drives,
     assert drive["published"] == len(have) == tracker.received
     print(f"\ngap-record test: {n} cycles, {len(bus.killed)} TPDOs killed in "
           f"{len(killed_inside)} cycles, {len(gaps)} cycles reported missing in "
-          f"{tracker.gaps} gap records, {tracker.received} samples received")
+          f"{tracker.gaps} gap records, {tracker.received} samples received, "
+          f"{svc.loop.late_cycles} late cycles")
 
 
 def test_a_partial_batch_goes_out_when_sync_stops(servotwin_virtual_drives,

@@ -4,8 +4,10 @@ The only place of the tuner that creates a python-can bus (the master and the se
 both open theirs here): :func:`open_bus` takes a :class:`protocol.bus.BusConfig`, opens
 ``can.Bus(**cfg.can_kwargs())`` (the socket as python-can makes it: see
 :meth:`~protocol.bus.BusConfig.socket_options` for why the drives' tuning is not applied
-here) and optionally wraps it (e.g. in :class:`LossyBus`); :func:`open_network` starts a
-``canopen.Network`` on it. The caller closes it with :func:`close_network` (or
+here) and optionally wraps it (e.g. in :class:`LossyBus`); :func:`open_network` starts
+the master's bus loop on it (:class:`tuner.master.loop.MasterLoop`: the one reader and
+the bus clock) and returns its ``canopen.Network``, whose ``clock`` gives the jobs
+their cycles. The caller closes it with :func:`close_network` (or
 ``network.disconnect()``).
 
 ``udp_multicast`` hands a process its own frames back. The tuner's own master only
@@ -18,7 +20,7 @@ from __future__ import annotations
 
 import random
 import threading
-from typing import Any, Callable
+from typing import TYPE_CHECKING, Any, Callable
 
 import can
 import canopen
@@ -26,7 +28,10 @@ import canopen
 from protocol.bus import BusConfig, EchoFilter
 from protocol.errors import ConfigError
 
-#: receive timeout of the network's notifier thread [s] (bounds the shutdown time)
+if TYPE_CHECKING:  # pragma: no cover
+    from tuner.master.clock import SyncSettings
+
+#: receive timeout of a third-party master's notifier thread [s] (bounds its shutdown)
 NOTIFIER_CYCLE = 0.05
 
 
@@ -130,19 +135,28 @@ class EchoFilteringNetwork(canopen.Network):
 
 
 def open_network(cfg: BusConfig, wrap: BusWrapper | None = None,
+                 sync: "SyncSettings | None" = None,
                  filter_echoes: bool = False) -> canopen.Network:
-    """A connected ``canopen.Network`` on the bus of ``cfg`` (notifier thread started).
+    """The network of a started :class:`~tuner.master.loop.MasterLoop` on the bus of
+    ``cfg`` (a :class:`~tuner.master.loop.MasterNetwork`; ``sync``: the bus clock's
+    settings, default lockstep, cycles only for the jobs that ask).
 
-    ``filter_echoes``: an :class:`EchoFilteringNetwork` when the bus echoes
-    (``cfg.echoes``, i.e. udp_multicast) -- what a third-party master such as canopen's
-    ``BaseNode402`` needs there."""
+    ``filter_echoes``: a third-party master's network instead, e.g. for canopen's
+    ``BaseNode402``: a plain ``canopen.Network`` with its notifier thread (the caller
+    produces SYNC itself; no bus clock), an :class:`EchoFilteringNetwork` when the bus
+    echoes (``cfg.echoes``, i.e. udp_multicast)."""
+    from tuner.master.clock import SyncSettings
+    from tuner.master.loop import MasterLoop
+
     bus = open_bus(cfg, wrap)
-    net = EchoFilteringNetwork(bus) if filter_echoes and cfg.echoes else \
-        canopen.Network(bus)
-    net.NOTIFIER_CYCLE = NOTIFIER_CYCLE
-    net.NOTIFIER_SHUTDOWN_TIMEOUT = 2.0
-    net.connect()
-    return net
+    if filter_echoes:
+        net = EchoFilteringNetwork(bus) if cfg.echoes else canopen.Network(bus)
+        net.NOTIFIER_CYCLE = NOTIFIER_CYCLE
+        net.NOTIFIER_SHUTDOWN_TIMEOUT = 2.0
+        net.connect()
+        return net
+    loop = MasterLoop(bus, sync or SyncSettings(free_run=False), echoes=cfg.echoes)
+    return loop.start().network
 
 
 def close_network(net: canopen.Network) -> None:

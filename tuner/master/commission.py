@@ -7,7 +7,8 @@
    the boot-up/heartbeat monitor is armed; the master's heartbeat starts and the drive
    watches it (0x1016, :mod:`tuner.master.supervision`: a tuner that dies mid-run leaves
    the drive to its abort connection option 0x6007, not enabled with an unverified
-   set); the SYNC producer maps its handshake TPDO;
+   set); the job takes its lease of the bus clock (:mod:`tuner.master.clock`: the
+   drive's cycle counter mapped to TPDO4);
 2. model -- ``declared``, ``identify`` (the drive's multisine at the torque command,
    recorder, block upload, H1/instrument FRF, rational fit) or a given PlantModel;
 3. design -- LPP + PZC (tau automatic from the radius), 2DOF PID + PZC, or PFC (descriptor
@@ -70,8 +71,8 @@ from tuner.design.excitation_plan import plan_excitation
 from tuner.design.ident import antiresonances, estimate_frf, estimate_frf_welch, \
     fit_plant_model, model_frf, resonances
 from tuner.master.client import DriveClient, DriveRebootedError
+from tuner.master.clock import BusClock, ClockLease
 from tuner.master.supervision import MasterHeartbeat, MasterWatch
-from tuner.master.sync import SyncProducer
 
 Progress = Callable[[str, str], None]
 #: (step, message, detail): detail has ``what``, ``done`` / ``total`` communication
@@ -88,9 +89,10 @@ class _Session:
     :mod:`tuner.commissioning`)."""
 
     def __init__(self, network: canopen.Network, node_id: int, opts: CommissionOptions,
-                 progress: Progress | None,
+                 progress: Progress | None, clock: BusClock,
                  on_progress: DetailedProgress | None = None) -> None:
         self.net = network
+        self.bus_clock = clock
         self.opts = opts
         self.progress = progress or (lambda step, msg: None)
         self.on_progress = on_progress
@@ -98,7 +100,7 @@ class _Session:
         self._t0, self._s0 = 0.0, 0.0
         self.client = DriveClient(network, node_id, sdo_timeout=opts.sdo_timeout,
                                   retries=opts.retries)
-        self.sync: SyncProducer | None = None
+        self.sync: ClockLease | None = None
         self.heartbeat: MasterHeartbeat | None = None
         self.master_watch: MasterWatch | None = None
         self.steps: list[StepRecord] = []
@@ -134,7 +136,7 @@ class _Session:
         return self.result.previous
 
     @property
-    def clock(self) -> SyncProducer:
+    def clock(self) -> ClockLease:
         assert self.sync is not None, "discover runs first"
         return self.sync
 
@@ -277,9 +279,9 @@ class _Session:
         self.heartbeat.acquire()
         self.master_watch = MasterWatch(c)
         self.master_watch.arm()
-        self.sync = SyncProducer(self.net, [c], loop.cycle, timeout=self.opts.sync_timeout,
-                                 realtime=loop.realtime)
-        self.sync.setup()
+        # this job's cycles from the bus clock (the drive's counter mapped to TPDO4)
+        self.sync = self.bus_clock.lease(c, loop.cycle, timeout=self.opts.sync_timeout,
+                                         realtime=loop.realtime)
         return {"device_type": f"0x{ident.device_type:08X}", "plant": c.plant_name(),
                 "nmt_state": c.nmt_state, "heartbeat_ms": hb_ms,
                 "structure": loop.structure, "Ts": loop.Ts, "cycle_ratio": loop.cycle_ratio,
@@ -432,10 +434,9 @@ class _Session:
 
     def accept_step(self) -> Detail:
         self.client.disable()
-        if self.sync is not None:
-            self.sync.close()
         if self.opts.store:
-            self.client.store()
+            with self.clock.unmapped():         # the handshake TPDO4 is not stored
+                self.client.store()
         self.result.stored = self.opts.store
         return {"stored": self.opts.store}
 
@@ -530,11 +531,13 @@ class _Session:
         except ServotwinError:
             res.active = None
         self.client.close()
+        lease = self.sync
         res.stats = {"sdo_transfer_retries": self.client.transfer_retries,
-                     "syncs_sent": self.sync.cycles_sent if self.sync else 0,
-                     "syncs_resent": self.sync.syncs_resent if self.sync else 0,
-                     "tpdos_lost": self.sync.tpdos_lost if self.sync else 0,
-                     "simulated_s": self.sync.simulated_time if self.sync else 0.0,
+                     "cycles_run": lease.cycles_run if lease else 0,
+                     "lost_syncs": lease.lost_syncs if lease else 0,
+                     "lost_reports": lease.lost_reports if lease else 0,
+                     "counter_checks": lease.checks if lease else 0,
+                     "simulated_s": lease.simulated_time if lease else 0.0,
                      "wall_s": sum(s.wall_s for s in self.steps)}
         res.steps = tuple(self.steps)
         res.checks = tuple(res.checks)
@@ -916,8 +919,13 @@ WORKFLOWS: dict[str, type[_Workflow]] = {"lpp-pzc": _MoveWorkflow, "pid-pzc": _M
 def commission(network: canopen.Network, node_id: int,
                options: CommissionOptions | None = None,
                progress: Progress | None = None,
-               on_progress: DetailedProgress | None = None) -> CommissionResult:
+               on_progress: DetailedProgress | None = None,
+               clock: BusClock | None = None) -> CommissionResult:
     """Commission drive ``node_id`` on ``network`` (see the module docstring).
+
+    The cycles come from the bus clock ``clock``, by default the network's own
+    (:func:`tuner.master.bus.open_network`, the service's bus loop): one SYNC producer
+    per bus, so jobs on other drives of the bus may run at the same time.
 
     Never raises for what happens on the drive: the result's ``status`` is
     ``accepted``, ``rejected`` (the previous set is active, ``reason`` says why) or
@@ -929,5 +937,9 @@ def commission(network: canopen.Network, node_id: int,
     ``done`` / ``total`` cycles, ``fraction``, ``sim_s``, ``wall_s``), for a progress
     bar or a service's job record.
     """
-    return _Session(network, node_id, options or CommissionOptions(), progress,
+    clk = clock if clock is not None else getattr(network, "clock", None)
+    if not isinstance(clk, BusClock):
+        raise ConfigError("commission needs the bus clock: open the network with "
+                          "tuner.master.bus.open_network (or pass clock=)")
+    return _Session(network, node_id, options or CommissionOptions(), progress, clk,
                     on_progress).run()

@@ -5,9 +5,8 @@
 :class:`~tuner.commissioning.records.CommissionResult` into the reply body with
 ``verified`` and the ``events`` (commit, rollback, store) the service publishes;
 :func:`master_backend` runs :func:`tuner.master.commission.commission` on the service's
-``canopen.Network``, with the service's own SYNC producer held in lockstep mode (the
-workflow's lockstep handshake drives the cycles; the service counts those SYNCs for
-telemetry time).
+``canopen.Network``: the job leases its cycles from the service's bus clock (the one
+SYNC producer of the bus), so jobs on other drives of the bus run at the same time.
 """
 from __future__ import annotations
 
@@ -61,27 +60,17 @@ def result_record(result: "CommissionResult") -> dict[str, Any]:
     return d
 
 
-def master_backend(loop: "BusLoop", lockstep: bool) -> "TuneBackend":
-    """A backend that runs the master's ``commission`` on ``loop``'s network; in
-    ``lockstep`` mode the loop's own SYNC is held while the workflow's handshake drives
-    the cycles."""
+def master_backend(loop: "BusLoop") -> "TuneBackend":
+    """A backend that runs the master's ``commission`` on ``loop``'s network (its cycles
+    from the loop's bus clock)."""
     from tuner.master.commission import commission
 
     def run(node: int, request: TuneRequest,
             progress: Callable[[str, str, Mapping[str, Any]], None]) -> Mapping[str, Any]:
         opts = options_from_request(request)
-        hold = loop.hold_sync() if lockstep else _null()
-        with hold:
-            res = commission(loop.network, node, opts,
-                             progress=lambda step, msg: progress(step, msg, {}))
+        res = commission(loop.network, node, opts,
+                         progress=lambda step, msg: progress(step, msg, {}),
+                         clock=loop.clock)
         return result_record(res)
 
     return run
-
-
-class _null:
-    def __enter__(self) -> None:
-        return None
-
-    def __exit__(self, *exc: Any) -> None:
-        return None

@@ -376,6 +376,7 @@ class _Drive:
     start_sent: bool = False
     pending: bool = False          # TPDOs of the last SYNC still expected
     lost: bool = False             # its heartbeat timed out (until it is seen again)
+    awaiting: bool = False         # seen or booted, not yet discovered by the service
 
 
 class BusMonitor:
@@ -447,6 +448,19 @@ class BusMonitor:
     def operational(self) -> bool:
         return any(d.nmt == NmtState.OPERATIONAL for d in self.drives.values())
 
+    def ready(self) -> bool:
+        """The free run may go: some drive is operational and, when the drives' own
+        counters close the cycles (``drive_clock``), none waits for its discovery (so
+        that its first sample already counts on the drive's clock)."""
+        return self.operational() and not (self.drive_clock and any(
+            d.awaiting and not d.lost for d in self.drives.values()))
+
+    def discovered(self, node: int) -> None:
+        """The service read ``node``'s layout (or gave up trying)."""
+        d = self.drives.get(node)
+        if d is not None:
+            d.awaiting = False
+
     def time(self, index: int | None = None) -> float:
         """Drive time of SYNC ``index`` (default: the last one) [s]."""
         return (self.sync_index if index is None else index) * self.cycle
@@ -467,6 +481,11 @@ class BusMonitor:
             except ConfigError:
                 self.bad_frames += 1
                 return []
+            if self._counted(d) and can_id in d.cycle_cobs:
+                # a frame of the next cycle: this one's report (TPDO4) was lost, and
+                # what came of it cannot be told from the next one's: no sample
+                self.incomplete_cycles += 1
+                d.cycle_cobs, d.cycle = set(), {}
             d.cycle.update(values)
             d.cycle_cobs.add(can_id)
             out: list[Output] = []
@@ -623,6 +642,7 @@ class BusMonitor:
         d = self._drive(node)
         out: list[Output] = []
         if self.heartbeat.seen(node, t, bootup):
+            d.awaiting = True
             out.append(Liveliness(d.name, node, True))
             if not bootup:
                 out.append(DriveEvent(d.name, "heartbeat_back", t,
@@ -637,6 +657,7 @@ class BusMonitor:
             d.cycle = {}
             d.pending = False
             d.boot += 1                  # a new run: its cycle counter starts again
+            d.awaiting = True
             d.counter_last = None
             d.set_id = d.set_crc = d.set_verified = None   # unknown until read again
             out.append(DriveEvent(d.name, "bootup", t, "boot-up", {"node": node}))

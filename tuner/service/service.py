@@ -22,8 +22,12 @@ interrupted) and exactly one final ``job`` event. Every query gets exactly one r
 The :class:`~tuner.service.journal.JobJournal` lets a restarted service report the jobs
 it lost ``interrupted`` and apply the restart policy to their drives.
 
-The bus side is :class:`~tuner.service.link.BusLoop` (one reader thread, SYNC producer)
-feeding the pure :class:`~tuner.service.decode.BusMonitor`.
+The bus side is :class:`~tuner.service.link.BusLoop` (one reader thread and the bus
+clock, the one SYNC producer of the bus) feeding the pure
+:class:`~tuner.service.decode.BusMonitor`. In lockstep every drive's TPDO4 carries its
+cycle counter while the service runs (the clock tracks it from its discovery on), so
+that each cycle of its telemetry is closed by the drive's own count; jobs lease their
+cycles from the same clock, so that jobs on different drives run at once.
 """
 from __future__ import annotations
 
@@ -281,6 +285,7 @@ class TunerService:
         loop = self.loop
         return {"sync_sent": loop.sync_sent if loop else 0,
                 "late_cycles": loop.late_cycles if loop else 0,
+                "clock": loop.clock.stats.to_dict() if loop else {},
                 "incomplete_cycles": self.monitor.incomplete_cycles,
                 "dropped_batches": self._q.dropped_batches, **{f"samples_{k}": v for k, v
                                                                in total.items()
@@ -334,6 +339,7 @@ class TunerService:
         self._closed = True
         self._closing.set()
         self._stop_jobs()
+        self._untrack_drives()
         if self.loop is not None:
             self._release_drives()
             self.loop.stop()
@@ -360,6 +366,22 @@ class TunerService:
             self.loop.close()
         if self._own_session and self.session is not None:
             self.session.close()
+
+    def _untrack_drives(self) -> None:
+        """Each live drive's TPDO4 back as the service found it (its counter was mapped
+        there for the telemetry); drives whose heartbeat is lost are left alone."""
+        loop = self.loop
+        if loop is None or loop.error is not None or self.config.sync.mode != "lockstep":
+            return
+        with loop.locked():
+            live = [n for n, d in self.monitor.drives.items() if not d.lost]
+        for node in live:
+            if loop.clock.tracked(node):
+                try:
+                    with self.sdo_lock(node):
+                        loop.clock.untrack(self.drive_client(node), keep=True)
+                except Exception as err:  # noqa: BLE001 - best effort at shutdown
+                    log.warning("node %d: TPDO4 not restored: %s", node, err)
 
     def run_forever(self, stop: threading.Event) -> None:
         """Block until ``stop`` is set or the bus loop fails (then raise its error)."""
@@ -395,7 +417,10 @@ class TunerService:
             elif isinstance(o, DriveEvent):
                 self._publish_event(o)
                 if o.kind == "bootup" and not self._closing.is_set():
-                    # a rebooted drive: heartbeat, layout, active set are read again
+                    # a rebooted drive: its TPDO4 is its stored one again (the clock
+                    # maps it anew); heartbeat, layout, active set are read again
+                    if self.loop is not None:
+                        self.loop.clock.forget(self._node_of(o.drive))
                     self._workers.submit(self._discover, self._node_of(o.drive))
             elif isinstance(o, Liveliness):
                 self._liveliness(o)
@@ -550,8 +575,12 @@ class TunerService:
         drive = self.monitor.drive_name(node)
         if self.jobs.running(drive) or self._closing.is_set():
             return
+        assert self.loop is not None, "the service is entered"
         try:
             with self.sdo_lock(node):
+                if self.config.sync.mode == "lockstep":
+                    # the drive's own counter closes each cycle of its telemetry
+                    self.loop.clock.track(self.drive_client(node), keep=True)
                 up = self._upload(node)
                 hb_ms = int.from_bytes(up.upload(0x1017, 0)[:2], "little")
                 layout = read_tpdo_layout(up, node)
@@ -563,8 +592,8 @@ class TunerService:
                     active = self._apply_restart_policy(node, entry, active)
         except Exception as err:  # noqa: BLE001 - logged; the EDS defaults stay in use
             log.warning("%s: discovery by SDO failed: %s", drive, err)
+            self.loop.call_soon(lambda: self.monitor.discovered(node))   # free run on
             return
-        assert self.loop is not None, "the service is entered"
         verified = self._verified(drive, active.set_id, active.crc32)
         self.loop.call_soon(lambda: self._apply_discovery(node, hb_ms, layout, active,
                                                           verified))
@@ -594,6 +623,7 @@ class TunerService:
         if hb_ms:
             self.monitor.heartbeat.set_period(node, hb_ms / 1000.0)
         self.monitor.set_layout(node, layout)
+        self.monitor.discovered(node)
         return self.monitor.set_active_set(node, active.set_id, active.crc32, self.wall(),
                                            verified)
 
@@ -896,9 +926,8 @@ class TunerService:
             running = list(self._running.values())
         if not running:
             return
-        abort = getattr(self.loop, "abort_jobs", None)
-        if abort is not None:
-            abort("the service is stopping")
+        if self.loop is not None:
+            self.loop.clock.abort("the service is stopping")
         deadline = time.monotonic() + self.config.stop_grace
         for job in running:
             if job.thread is not None:
@@ -908,4 +937,4 @@ class TunerService:
         from tuner.service.backend import master_backend
 
         assert self.loop is not None
-        return master_backend(self.loop, self.config.sync.mode == "lockstep")
+        return master_backend(self.loop)
