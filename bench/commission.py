@@ -8,12 +8,19 @@ feedforward) on its own ``udp_multicast`` group, lockstep. Two runs per cycle le
 measured in the same run, ``--model declared`` (same drive, no identification).
 Target on the project machine: the whole identify run under 15 s wall.
 
+``--jobs N``: N lens drives (nodes 5, 6, ...) in one emulator process on one bus,
+commissioned one after the other (the baseline) and then all at once on the one bus
+clock: wall time of each and the ratio (at once / one by one), SYNCs sent.
+
     .venv/bin/python bench/commission.py
+    .venv/bin/python bench/commission.py --jobs 3 [--model identify]
 """
 from __future__ import annotations
 
+import argparse
 import os
 import tempfile
+import threading
 import time
 
 from protocol.launcher import EmulatorProcess
@@ -47,7 +54,56 @@ def run(cycle: str, model: str) -> tuple[object, float]:
     return res, wall
 
 
+def jobs(n: int, model: str, cycle: str = "10ms") -> None:
+    """N concurrent commissionings vs the same N one after the other (same run)."""
+    lens = design_lpp_pzc(get_model("lens"), tau=0.006, pzc=False).params
+    ids = list(range(5, 5 + n))
+    node = {"plant": "lens", "structure": "lpp",
+            "params": ParamSet.from_mapping("lpp", lens).to_dict()}
+    cfg = {"interface": "udp_multicast", "channel": GROUP, "port": PORT,
+           "mode": "lockstep", "cycle": cycle, "nodes": [{"id": i, **node} for i in ids]}
+    opts = CommissionOptions(model=model, store=False)
+    walls: dict[str, float] = {}
+    syncs: dict[str, int] = {}
+    for how in ("one by one", "at once"):
+        with tempfile.TemporaryDirectory() as tmp, EmulatorProcess(config=cfg, workdir=tmp):
+            net = open_network(BusConfig("udp_multicast", GROUP, PORT))
+            try:
+                out: dict[int, object] = {}
+                t0 = time.perf_counter()
+                if how == "one by one":
+                    for i in ids:
+                        out[i] = commission(net, i, opts)
+                else:
+                    threads = [threading.Thread(
+                        target=lambda i=i: out.__setitem__(i, commission(net, i, opts)))
+                        for i in ids]
+                    for t in threads:
+                        t.start()
+                    for t in threads:
+                        t.join()
+                walls[how] = time.perf_counter() - t0
+                syncs[how] = net.clock.stats.sent
+            finally:
+                close_network(net)
+        status = sorted({getattr(r, "status") for r in out.values()})
+        print(f"{n} lens jobs ({model}, {cycle}) {how:>10}: {walls[how]:7.2f} s wall, "
+              f"{syncs[how]:6d} SYNCs, status {status}")
+    print(f"at once / one by one = {walls['at once'] / walls['one by one']:.2f} "
+          f"(wall), {syncs['at once'] / syncs['one by one']:.2f} (SYNCs)")
+
+
 def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--jobs", type=int, default=0,
+                    help="N concurrent jobs vs N sequential (only that line)")
+    ap.add_argument("--model", default="declared", choices=("declared", "identify"))
+    args = ap.parse_args()
+    if args.jobs:
+        if not 1 <= args.jobs <= 8:
+            ap.error(f"--jobs (={args.jobs}) must be in [1, 8]")
+        jobs(args.jobs, args.model)
+        return
     for cycle in ("10ms", "1ms"):
         base, base_wall = run(cycle, "declared")
         res, wall = run(cycle, "identify")

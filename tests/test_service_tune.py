@@ -207,3 +207,51 @@ def test_the_client_may_name_the_job(servotwin_stack):
     (bad,) = list(st.zenoh.get("servo/@v1/virtual-5/tune?job=no/slash",
                                payload=json.dumps(req).encode(), timeout=10))
     assert "job id" in json.loads(bad.err.payload.to_bytes())["error"]
+
+
+@pytest.mark.timeout(240)
+def test_jobs_on_three_drives_of_one_bus_run_at_once(servotwin_router, servotwin_service,
+                                                     servotwin_virtual_drives, servotwin_zenoh):
+    """The service's bus clock serves three jobs at once (they once clashed over their
+    own SYNC handshakes); a second job on a busy drive is refused with the running
+    job's id; the jobs' SYNCs are shared with telemetry (one producer)."""
+    from drive_emulator.testing import Stack, free_port
+    from protocol.bus import BusConfig
+
+    channel = f"servotwin-{free_port()}"
+    svc = servotwin_service(BusConfig("virtual", channel))
+    drives = servotwin_virtual_drives("5:lens", "6:lens", "7:lens", channel=channel)
+    st = Stack(servotwin_router, drives, svc, servotwin_zenoh())
+    names = ["virtual-5", "virtual-6", "virtual-7"]
+    for d in names:
+        st.wait_alive(d)
+    started = {d: threading.Event() for d in names}
+    for d in names:
+        st.zenoh.declare_subscriber(
+            f"servo/@v1/{d}/jobs/*",
+            lambda s, d=d: started[d].set() if b'"started"' in s.payload.to_bytes()
+            else None)
+    req = {**REQ, "store": False}
+    finals: dict[str, dict] = {}
+
+    def tune(d):
+        (r,) = list(st.zenoh.get(f"servo/@v1/{d}/tune?job=at_once_{d[-1]};wait=1",
+                                 payload=json.dumps(req).encode(), timeout=200))
+        finals[d] = json.loads((r.ok or r.err).payload.to_bytes())
+
+    threads = [threading.Thread(target=tune, args=(d,)) for d in names]
+    for t in threads:
+        t.start()
+    assert all(e.wait(20) for e in started.values()), finals
+    busy = st.tune("virtual-5", {"method": "lpp-pzc"}, timeout=10)
+    assert busy["ok"] is False and "is being tuned by job at_once_5" in busy["error"]
+    for t in threads:
+        t.join(220)
+    for d in names:
+        body = finals[d]
+        assert body.get("state") == "accepted", (d, body)
+        assert body["result"]["verified"] is True
+    # the three drives got the same design (same drive, same model) and all ran it
+    assert len({tuple(finals[d]["result"]["committed"]["values"]) for d in names}) == 1
+    stats = svc.statistics()["clock"]
+    assert stats["demanded"] > 0 and stats["lost_syncs"] == 0
