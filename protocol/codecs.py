@@ -29,7 +29,7 @@ from typing import Mapping
 
 import numpy as np
 
-from protocol.errors import ConfigError, ProtocolError
+from protocol.errors import ChecksumError, ConfigError, ProtocolError
 from protocol.plant import PlantModel
 
 _REC_HEADER = struct.Struct("<4sHHIdQ")
@@ -105,7 +105,7 @@ class RecorderData:
             raise ProtocolError(f"recorder data too short ({len(blob)} bytes)")
         body, (crc,) = blob[:-4], _U32.unpack(blob[-4:])
         if zlib.crc32(body) & 0xFFFFFFFF != crc:
-            raise ProtocolError("recorder data CRC-32 mismatch")
+            raise ChecksumError("recorder data CRC-32 mismatch")
         magic, ver, m, n, Ts, first = _REC_HEADER.unpack_from(body)
         if magic != RECORDER_MAGIC:
             raise ProtocolError(f"recorder data magic {magic!r} != {RECORDER_MAGIC!r}")

@@ -14,6 +14,8 @@
      |                                     (tuner.design.constrained)
      +-- ProtocolError                     a wire-level violation (CAN, CANopen, Zenoh)
      |    +-- SdoAbortError                an SDO access refused with a CiA 301 abort code
+     |    +-- ChecksumError                data whose checksum does not match (lost or
+     |                                     corrupted on the way: read it again)
      |    +-- DriveRebootedError           the drive rebooted or went silent
      |                                     (tuner.master.client)
      +-- ServotwinTimeoutError (TimeoutError) a peer did not answer in time
@@ -56,6 +58,11 @@ class DesignError(ServotwinError):
 
 class ProtocolError(ServotwinError):
     """A wire-level rule was broken."""
+
+
+class ChecksumError(ProtocolError):
+    """Data arrived whose checksum does not match (e.g. the recorder capture's CRC-32):
+    frames were lost or corrupted on the way; reading it again may succeed."""
 
 
 class SdoAbortError(ProtocolError):

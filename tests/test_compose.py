@@ -125,7 +125,9 @@ def test_compose_services_run_locally_and_an_operator_tunes_the_lens(tmp_path):
                                     timeout=90))
         assert len(replies) == 1 and replies[0].ok is not None, \
             replies and replies[0].err.payload.to_bytes()
-        res = json.loads(replies[0].ok.payload.to_bytes())["result"]
+        body = json.loads(replies[0].ok.payload.to_bytes())
+        res = body["result"]
+        assert res is not None, body                      # a failed job: its reason
         assert res["verified"] is True and res["status"] == "accepted", res["reason"]
         assert res["stored"] is True
         # 0x1010 'save' wrote the lens drive's store file (the compose volume)

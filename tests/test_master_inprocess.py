@@ -4,6 +4,7 @@ under measurement noise, rollback, refused sets, 5 % frame loss, reboot detectio
 re-commissioning of a tuned drive, and the master's building blocks."""
 from __future__ import annotations
 
+import binascii
 import itertools
 import json
 
@@ -421,3 +422,77 @@ def test_report_files(bench_factory, tmp_path):
     md = (tmp_path / "summary.md").read_text()
     assert "| 6 | pid-pzc | declared | accepted | after |" in md
     assert json.loads((tmp_path / "commission.json").read_text())[0]["status"] == "accepted"
+
+
+class SpoilFirstRecorderUpload(can.BusABC):
+    """The tuner's bus, spoiling the first block upload of the recorder (0x2201) of
+    ``node`` in the one way the block upload's own checks cannot see: one data byte of
+    the first segment flipped and the end frame's CRC-16 made to match the spoiled data
+    (a 1 in 65 536 corruption). Only the capture's CRC-32 can tell."""
+
+    def __init__(self, inner, node=5):
+        self.inner, self.node = inner, node
+        self.phase = "idle"            # idle, init, blocks, last, end, done
+        self.flip = False
+        self.data = bytearray()        # the segments' data as the client gets it
+        super().__init__(channel="spoil")
+
+    def send(self, msg, timeout=None):
+        d = bytes(msg.data)
+        if msg.arbitration_id == 0x600 + self.node and d:
+            if self.phase == "idle" and d[0] & 0xE0 == 0xA0 and d[0] & 0x03 == 0 \
+                    and d[1:3] == (0x2201).to_bytes(2, "little"):
+                self.phase = "init"                         # block upload initiate
+            elif self.phase == "init" and d[0] == 0xA3:
+                self.phase, self.flip = "blocks", True      # start upload
+            elif self.phase == "last" and d[0] == 0xA2:
+                self.phase = "end"                          # the last block's ack
+        self.inner.send(msg, timeout)
+
+    def _recv_internal(self, timeout):
+        msg = self.inner.recv(timeout)
+        if msg is None or msg.arbitration_id != 0x580 + self.node:
+            return msg, False
+        data = bytearray(msg.data)
+        if self.phase == "blocks":
+            if self.flip:
+                data[1] ^= 0x5A
+                self.flip = False
+            self.data += data[1:8]
+            if data[0] & 0x80:
+                self.phase = "last"
+        elif self.phase == "end" and data[0] & 0xE3 == 0xC1:
+            n = (data[0] >> 2) & 0x7
+            body = bytes(self.data[:len(self.data) - n])
+            data[1:3] = binascii.crc_hqx(body, 0).to_bytes(2, "little")
+            self.phase = "done"
+        msg.data = data
+        return msg, False
+
+    def shutdown(self):
+        self.inner.shutdown()
+        super().shutdown()
+
+
+def test_recorder_capture_with_a_bad_crc_is_read_again(bench_factory):
+    """A capture whose CRC-32 fails is read again (bounded), and the job goes on; with no
+    rereads allowed the same spoiled upload fails the job and says why."""
+    for rereads, status in ((2, "accepted"), (0, "failed")):
+        b = bench_factory([lens_node()])
+        close_network(b.net)
+        spoil = {}
+        b.net = open_network(BusConfig("virtual", b.channel),
+                             lambda bus: spoil.setdefault("bus", SpoilFirstRecorderUpload(bus)))
+        # a long SDO timeout: no transfer retry on a loaded machine re-reads it instead
+        res = commission(b.net, 5, CommissionOptions(model="identify", store=False,
+                                                     sdo_timeout=2.0,
+                                                     upload_rereads=rereads))
+        assert spoil["bus"].phase == "done"                 # the upload was spoiled
+        assert res.status == status, res.reason
+        if rereads:
+            assert res.stats["upload_rereads"] == 1, res.stats
+            assert res.fit.resonances[0].f_hz == pytest.approx(60.0, rel=0.05)
+        else:
+            assert "CRC-32 mismatch" in res.reason and "after 1 reads" in res.reason
+    with pytest.raises(ConfigError, match=r"upload_rereads \(=11\) must be an integer in"):
+        CommissionOptions(upload_rereads=11)

@@ -111,34 +111,28 @@ def test_full_queue_turns_the_oldest_batch_into_a_gap_record():
 
 
 class KillTpdos(can.BusABC):
-    """The service's bus, with some TPDOs of one node killed on the way in. Each kill is
-    noted with the cycle it belonged to: the count the node's next cycle report (TPDO4,
-    the drive's counter 0x2400:1, sent after its other TPDOs of the cycle) carries."""
+    """The drives' bus, with some TPDOs of one node killed as the drive sends them. Each
+    kill is noted with the drive's own cycle counter (0x2400:1) at that moment, read in
+    the drive's thread (the runner sends a cycle's TPDOs right after running it): the
+    cycle the frame belonged to, known without looking at any frame the service gets."""
 
     def __init__(self, inner, node, rate, seed):
         self.inner, self.node, self.rate = inner, node, rate
         self.rng = random.Random(seed)
+        self.drive = None               # the DriveNode, set before the runner starts
         self.killed = []                # drive cycle of each killed frame
-        self._pending = 0               # kills waiting for their cycle's report
         super().__init__(channel="kill")
 
     def send(self, msg, timeout=None):
+        cid = msg.arbitration_id
+        if cid in (0x180 + self.node, 0x280 + self.node, 0x380 + self.node) and \
+                self.rng.random() < self.rate:
+            self.killed.append(self.drive.statistic(1))
+            return
         self.inner.send(msg, timeout)
 
     def _recv_internal(self, timeout):
-        msg = self.inner.recv(timeout)
-        if msg is None:
-            return None, False
-        cid = msg.arbitration_id
-        if cid == 0x480 + self.node and len(msg.data) >= 4:
-            count = int.from_bytes(bytes(msg.data[:4]), "little")
-            self.killed.extend([count] * self._pending)
-            self._pending = 0
-        elif cid in (0x180 + self.node, 0x280 + self.node, 0x380 + self.node) and \
-                self.rng.random() < self.rate:
-            self._pending += 1
-            return None, False
-        return msg, False
+        return self.inner.recv(timeout), False
 
     def shutdown(self):
         self.inner.shutdown()
@@ -146,32 +140,43 @@ class KillTpdos(can.BusABC):
 
 
 @pytest.mark.timeout(120)
-def test_killed_frames_are_reported_as_gaps_exactly(servotwin_virtual_drives,
-                                                    servotwin_router, servotwin_zenoh):
-    """TPDOs of drive 5 are killed at random (4 %); every cycle that lost one must come
-    out as a gap record, every other cycle as a sample: nothing more, nothing less. The
-    cycles are closed by the drive's own counter (TPDO4), whatever the SYNC timing: a
-    short lockstep timeout lets late frames cross a SYNC without harm."""
+def test_killed_frames_are_reported_as_gaps_exactly(servotwin_router, servotwin_zenoh):
+    """TPDOs of drive 5 are killed at random (4 %) on their way out of the drive; every
+    cycle that lost one must come out as a gap record, every other cycle as a sample:
+    nothing more, nothing less. The service closes each cycle by the drive's own counter
+    (TPDO4), whatever the SYNC timing: a short lockstep timeout lets the frames of a
+    late cycle cross the next SYNC without harm (with cycles closed by SYNC, a killed
+    cycle came out one off: 156 of 157)."""
+    from drive_emulator.cli import build_node
+    from drive_emulator.node.runner import NodeRunner, open_bus
+    from drive_emulator.testing import free_port, node_spec
+    from protocol.bus import BusConfig
     from tuner.service import ServiceConfig, SyncSettings, TunerService
-    from tuner.service.link import BusLoop
 
     n = 3000
-    drives = servotwin_virtual_drives("5:lens")
+    bus_config = BusConfig("virtual", f"kill-{free_port()}")
+    drive = build_node(node_spec("5:lens"), 1e-3, False)
+    bus = KillTpdos(open_bus(bus_config), 5, 0.04, 7)
+    bus.drive = drive
+    runner = NodeRunner(bus, [drive]).start_thread()
     client = servotwin_zenoh()
     sub, tracker, records = collect(client, "servo/@v1/virtual-5/telemetry")
-    cfg = ServiceConfig(bus=drives.bus_config,
+    cfg = ServiceConfig(bus=bus_config,
                         sync=SyncSettings("lockstep", speed=None, max_cycles=n,
                                           lockstep_timeout=0.02),
                         zenoh=servotwin_router.client_settings(), batch_size=50,
                         max_batch_age=30.0)
-    bus = KillTpdos(can.Bus(**drives.bus_config.can_kwargs()), 5, 0.04, 7)
-    svc = TunerService(cfg)
-    svc._given_loop = BusLoop(bus, svc.monitor, svc._sink, cfg.sync)
-    with svc:
-        assert wait_until(lambda: svc.loop.sync_sent >= n, 90, 0.1)
-        assert wait_until(lambda: records and records[-1][1].end >= n, 30, 0.1)
-        stats = svc.statistics()
-    sub.undeclare()
+    try:
+        with TunerService(cfg) as svc:
+            assert wait_until(lambda: svc.loop.sync_sent >= n, 90, 0.1)
+            assert wait_until(lambda: records and records[-1][1].end >= n, 30, 0.1)
+            stats = svc.statistics()
+            late = svc.loop.late_cycles
+    finally:
+        sub.undeclare()
+        runner.stop()
+        bus.shutdown()
+    assert runner.error is None
     recs = [r for _, r in records]
     assert {r.time_base for r in recs} == {"drive"}      # every cycle on the drive's count
     killed = set(bus.killed)
@@ -184,13 +189,13 @@ def test_killed_frames_are_reported_as_gaps_exactly(servotwin_virtual_drives,
     assert have | gaps == set(range(first, last + 1)) and not have & gaps
     assert {r.reason for r in recs if isinstance(r, TelemetryGap)} == {"no_tpdo"}
     assert tracker.missing == len(gaps) and tracker.lost == 0 and tracker.lost_records == 0
-    drive = stats["drives"]["virtual-5"]
-    assert drive["missed_by_reason"]["no_tpdo"] == len(gaps)
-    assert drive["published"] == len(have) == tracker.received
+    drive_stats = stats["drives"]["virtual-5"]
+    assert drive_stats["missed_by_reason"]["no_tpdo"] == len(gaps)
+    assert drive_stats["published"] == len(have) == tracker.received
     print(f"\ngap-record test: {n} cycles, {len(bus.killed)} TPDOs killed in "
           f"{len(killed_inside)} cycles, {len(gaps)} cycles reported missing in "
           f"{tracker.gaps} gap records, {tracker.received} samples received, "
-          f"{svc.loop.late_cycles} late cycles")
+          f"{late} late cycles")
 
 
 def test_a_partial_batch_goes_out_when_sync_stops(servotwin_virtual_drives,

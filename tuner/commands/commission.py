@@ -72,6 +72,9 @@ def register(subparsers: Any, group: str) -> None:
                    help="verify: relative RMS measured vs predicted (default 0.2)")
     p.add_argument("--ident-samples", type=int, default=8192,
                    help="identification record [samples] (default 8192)")
+    p.add_argument("--upload-rereads", type=int, default=3,
+                   help="read a recorder capture whose CRC fails again up to N times "
+                        "(0-10, default 3)")
     p.add_argument("--sac-amplitude", type=float, default=1.0,
                    help="pfc-sac: square wave amplitude [plant unit] (default 1)")
     p.add_argument("--sac-half-period", type=float, default=25.0,
@@ -137,6 +140,7 @@ def options_from_args(args: argparse.Namespace) -> Any:
                              ident_samples=args.ident_samples, hold_s=args.hold,
                              rest_timeout_s=args.rest_timeout,
                              loop_margins=not args.no_loop_margins,
+                             upload_rereads=args.upload_rereads,
                              sac_amplitude=args.sac_amplitude,
                              sac_half_period_s=args.sac_half_period,
                              sac_half_periods=args.sac_half_periods,

@@ -101,6 +101,9 @@ class CommissionOptions:
     sdo_timeout, retries, sync_timeout : float, int, float
         Transport: SDO response timeout [s], whole-transfer retries, SYNC handshake
         timeout [s].
+    upload_rereads : int
+        A recorder capture whose CRC-32 fails is read again up to this many times
+        before the job fails, [0, 10].
     sac_amplitude : float
         PFC/SAC square wave amplitude (+/-) [plant output unit, rad for the paddle].
     sac_half_period_s : float
@@ -152,6 +155,7 @@ class CommissionOptions:
     sdo_timeout: float = 0.3
     retries: int = 4
     sync_timeout: float = 0.25
+    upload_rereads: int = 3
     sac_amplitude: float = 1.0
     sac_half_period_s: float = 25.0
     sac_half_periods: int = 2
@@ -214,6 +218,10 @@ class CommissionOptions:
             raise ConfigError("model 'identify' is not supported by method 'pfc-sac' "
                               "(the PD-closed paddle is not identified): use 'declared' or "
                               "a plant model file")
+        if isinstance(self.upload_rereads, bool) or not isinstance(self.upload_rereads, int) \
+                or not 0 <= self.upload_rereads <= 10:
+            raise ConfigError(f"upload_rereads (={self.upload_rereads!r}) must be an "
+                              "integer in [0, 10]")
         square_wave(self.sac_amplitude, self.sac_half_periods)      # ConfigError
         if not (isinstance(self.sac_half_period_s, (int, float))
                 and math.isfinite(self.sac_half_period_s)

@@ -33,7 +33,8 @@ from canopen.sdo.exceptions import SdoAbortedError, SdoCommunicationError
 
 from protocol import codecs, paramset
 from protocol.codecs import RecorderData
-from protocol.errors import ConfigError, ProtocolError, SdoAbortError, ServotwinTimeoutError
+from protocol.errors import (ChecksumError, ConfigError, ProtocolError, SdoAbortError,
+                             ServotwinTimeoutError)
 from protocol.od import (
     OD, SAVE_SIGNATURE, Controlword, DataType, ModeOfOperation, NmtState, RecorderState,
     SdoAbort, State402, Statusword, decode_value, encode_value, state_from_statusword,
@@ -98,6 +99,7 @@ class DriveClient:
         self.retries = retries
         self.heartbeat_timeout = heartbeat_timeout
         self.transfer_retries = 0         # statistics: whole-transfer retries used
+        self.upload_rereads = 0           # statistics: recorder captures read again
         self._mon = _Monitor()
         self._watch_boots = 0
         self._lock = threading.Lock()
@@ -484,10 +486,27 @@ class DriveClient:
     def recorder_state(self) -> RecorderState:
         return RecorderState(int(self.read(0x2200, 6)))
 
-    def recorder_upload(self) -> RecorderData:
-        """Block upload of 0x2201 and decode (magic, sizes and CRC-32 checked)."""
-        blob = self.read_raw(0x2201, 0, block=True)
-        return RecorderData.decode(blob)
+    def recorder_upload(self, rereads: int = 3) -> RecorderData:
+        """Block upload of 0x2201 and decode (magic, sizes and CRC-32 checked).
+
+        A capture whose CRC-32 does not match -- frames lost or corrupted in a way the
+        block upload's own checks let through, e.g. a lost end frame, whose CRC-16 then
+        never arrives -- is read again, up to ``rereads`` times (the recorder keeps its
+        capture until it is armed again); then the :class:`ChecksumError` is raised."""
+        if isinstance(rereads, bool) or not isinstance(rereads, int) or \
+                not 0 <= rereads <= 10:
+            raise ConfigError(f"recorder rereads (={rereads!r}) must be an integer in "
+                              "[0, 10]")
+        for attempt in range(rereads + 1):
+            blob = self.read_raw(0x2201, 0, block=True)
+            try:
+                return RecorderData.decode(blob)
+            except ChecksumError as err:
+                if attempt == rereads:
+                    raise ChecksumError(f"drive {self.node_id}: {err} after "
+                                        f"{rereads + 1} reads") from err
+                self.upload_rereads += 1
+        raise AssertionError("unreachable")
 
     def excitation_configure(self, kind: int, f0: float, f1: float, amplitude: float,
                              point: int, duration_s: float, seed: int) -> None:

@@ -394,7 +394,7 @@ class _Session:
         s1 = self.clock.simulated_time
         t1 = time.perf_counter()
         self.note(f"upload of {n} samples")
-        rec = c.recorder_upload()
+        rec = c.recorder_upload(self.opts.upload_rereads)
         t2 = time.perf_counter()
         self.note("estimate and fit")
         self.ident_times["rest"] = self.wait_at_rest("identification")       # enabled
@@ -533,6 +533,7 @@ class _Session:
         self.client.close()
         lease = self.sync
         res.stats = {"sdo_transfer_retries": self.client.transfer_retries,
+                     "upload_rereads": self.client.upload_rereads,
                      "cycles_run": lease.cycles_run if lease else 0,
                      "lost_syncs": lease.lost_syncs if lease else 0,
                      "lost_reports": lease.lost_reports if lease else 0,
@@ -693,7 +694,7 @@ class _MoveWorkflow(_Workflow):
             c.disable()
             raise ProtocolError(f"drive {c.node_id} left OPERATION ENABLED during the "
                                 f"{label} move (state {st.name})")
-        rec = c.recorder_upload()
+        rec = c.recorder_upload(s.opts.upload_rereads)
         # back to the start under the same set and hold there, enabled, until measured
         # at rest: the next move (after a commit at standstill) starts at rest at the
         # same place. Disabling instead would let the arm coast away on its residual
@@ -878,7 +879,7 @@ class _SquareWorkflow(_Workflow):
         if st is not State402.OPERATION_ENABLED:
             raise ProtocolError(f"drive {c.node_id} left OPERATION ENABLED during the "
                                 f"{label} square wave (state {st.name})")
-        rec = c.recorder_upload()
+        rec = c.recorder_upload(self.s.opts.upload_rereads)
         u_p, th = rec.column("u_p")[:n], rec.column("theta_1")[:n]
         if label == "before" and o.sac_band == "measured":
             self.w_band = vibration_band(u_p, rec.Ts, self.w_model)
