@@ -20,6 +20,7 @@ the drive does not declare. ``--params`` takes a ``servotwin.params/1`` set (or 
 ``tuner design ... --json`` output that carries one under ``params``); its structure is
 the drive's unless ``--structure`` names the same one.
     drive-emulator --node 5 --node 6 --enforce-bitrate --bitrate 500000   # a real bus's limit
+    drive-emulator --node 5:lens --loss 0.05      # 5 % of the frames lost each way
 
 Precedence: command-line flags over the config file over the built-in defaults. The
 config file is JSON::
@@ -41,6 +42,8 @@ it has its ``store`` status (``none``, ``loaded``, or ``corrupt: <why>; defaults
 ``<store>.corrupt``), its ``store_file`` and the ``bus_load`` [%] its configuration puts
 on a bus of ``--bitrate`` (default 1 Mbit/s; 0x2400:8-11). ``--enforce-bitrate`` spaces
 the frames of the process so that the emulated bus never carries more than that.
+``--loss RATE`` loses that share of the frames the process sends and receives (seeded by
+``--loss-seed``): a bad bus to rehearse commissioning on; the ready line names it.
 Exit codes: 0 clean stop, 2 bad configuration (a bus that cannot be opened too), 1
 runtime failure; ``--debug`` shows the traceback instead of the one-line error.
 """
@@ -59,7 +62,7 @@ from typing import Any, Mapping, Sequence
 from drive_emulator.node.device import DriveNode, NodeConfig
 from drive_emulator.node.drive_port import servo_drive_factory
 from drive_emulator.node.runner import NodeRunner, open_bus
-from protocol.bus import INTERFACES, BusConfig
+from protocol.bus import INTERFACES, BusConfig, FrameLoss
 from protocol.busload import DEFAULT_BITRATE
 from drive_emulator.node.store import FileStore, MemoryStore
 from drive_emulator.plants.discrete import (PLANT_NAMES, check_emulatable, plant_from_json,
@@ -125,6 +128,8 @@ class EmulatorConfig:
     cycle: float | None = None     # None: 1 ms, or one servo sample when Ts is longer
     bitrate: int = DEFAULT_BITRATE  # of the emulated bus [bit/s] (load model, spacing)
     enforce_bitrate: bool = False
+    loss: float = 0.0               # share of frames lost each way (rehearsal)
+    loss_seed: int = 0
 
 
 def _is_catalog(name: str) -> bool:
@@ -211,6 +216,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--enforce-bitrate", action="store_true", default=None,
                    help="space the frames so that the emulated bus never exceeds the "
                         "bitrate (arbitration order by CAN id)")
+    p.add_argument("--loss", type=float, default=None, metavar="RATE",
+                   help="lose this share of the frames sent and received, 0-0.5 "
+                        "(rehearse a bad bus; default 0)")
+    p.add_argument("--loss-seed", type=int, default=None,
+                   help="seed of the lost frames (default 0: the same run loses the same)")
     p.add_argument("--mode", choices=("lockstep", "realtime"), default=None)
     p.add_argument("--cycle", default=None,
                    help="communication cycle (default 1ms, or Ts when the plant's is longer)")
@@ -300,7 +310,8 @@ def _structure(flag: Any, ps: ParamSet | None, where: str, default: str = "lpp")
     return str(flag)
 
 
-_FILE_KEYS = {"interface", "channel", "port", "bitrate", "enforce_bitrate", "mode", "cycle",
+_FILE_KEYS = {"interface", "channel", "port", "bitrate", "enforce_bitrate", "loss",
+              "loss_seed", "mode", "cycle",
               "nodes", "plant", "variant", "structure", "store", "params",
               "increments_per_unit", "minor_pd", "noise_std", "encoder_resolution",
               "torque_limit", "seed", "true_plant", "perturb"}
@@ -407,9 +418,14 @@ def config_from_args(args: argparse.Namespace) -> EmulatorConfig:
     bitrate = DEFAULT_BITRATE if bitrate is None else bitrate
     if isinstance(bitrate, bool) or not isinstance(bitrate, int) or bitrate <= 0:
         raise ConfigError(f"bitrate (={bitrate!r}) must be a positive integer [bit/s]")
+    loss = pick(args.loss, "loss", 0.0)
+    loss_seed = pick(args.loss_seed, "loss_seed", 0)
+    FrameLoss(loss, 0)                               # ConfigError: the range
+    if isinstance(loss_seed, bool) or not isinstance(loss_seed, int):
+        raise ConfigError(f"loss seed (={loss_seed!r}) must be an integer")
     return EmulatorConfig(bus=bus, nodes=tuple(specs), realtime=mode == "realtime",
                           cycle=None if cycle is None else parse_duration(cycle),
-                          bitrate=bitrate,
+                          bitrate=bitrate, loss=float(loss), loss_seed=loss_seed,
                           enforce_bitrate=bool(pick(args.enforce_bitrate, "enforce_bitrate",
                                                     False)))
 
@@ -466,7 +482,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"drive-emulator: error: {err}", file=sys.stderr)
         return exit_status(err)
     runner = NodeRunner(bus, nodes, realtime=cfg.realtime, echoes=cfg.bus.echoes,
-                        bitrate=cfg.bitrate if cfg.enforce_bitrate else None)
+                        bitrate=cfg.bitrate if cfg.enforce_bitrate else None,
+                        loss=FrameLoss(cfg.loss, cfg.loss_seed) if cfg.loss else None)
 
     def _stop(signum: int, frame: Any) -> None:
         runner.request_stop()
@@ -482,6 +499,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                           "channel": cfg.bus.channel, "port": cfg.bus.port,
                           "mode": "realtime" if cfg.realtime else "lockstep",
                           "bitrate": cfg.bitrate, "enforce_bitrate": cfg.enforce_bitrate,
+                          "loss": cfg.loss,
                           "nodes": [{"id": n.node_id, "plant": s.plant,
                                      "structure": s.structure,
                                      "true_plant": None if s.true_plant is None

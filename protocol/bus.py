@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import collections
 import ipaddress
+import random
 import socket
 from dataclasses import dataclass
 from typing import Any
@@ -110,6 +111,35 @@ class BusConfig:
         if family == socket.AF_INET:
             opts.append((socket.IPPROTO_IP, _IP_MULTICAST_ALL, 0))
         return tuple(opts)
+
+
+class FrameLoss:
+    """Seeded loss of CAN frames, both directions (the rehearsal of a bad bus: the
+    emulator's ``--loss``, the tuner's test wrapper ``tuner.master.bus.LossyBus``).
+
+    Parameters
+    ----------
+    rate : float
+        Probability in [0, 0.5] that one frame is lost.
+    seed : int
+        The same seed loses the same frame numbers.
+    """
+
+    def __init__(self, rate: float, seed: int = 0) -> None:
+        if isinstance(rate, bool) or not isinstance(rate, (int, float)) \
+                or not 0.0 <= float(rate) <= 0.5:
+            raise ConfigError(f"loss rate (={rate!r}) must be in [0, 0.5]")
+        self.rate = float(rate)
+        self._rng = random.Random(seed)
+        self.seen = self.lost = 0
+
+    def drop(self) -> bool:
+        """Whether the next frame is lost (counted). Not thread safe: one caller."""
+        self.seen += 1
+        if self.rate and self._rng.random() < self.rate:
+            self.lost += 1
+            return True
+        return False
 
 
 class EchoFilter:

@@ -231,6 +231,36 @@ def test_bad_arguments_exit_2():
     r = subprocess.run(emulator_command() + ["--node", "5", "--cycle", "0.15ms", "--debug"],
                        capture_output=True, text=True, timeout=60)
     assert r.returncode != 0 and "Traceback" in r.stderr and "ConfigError" in r.stderr
+    r = subprocess.run(emulator_command() + ["--node", "5", "--loss", "0.6"],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "loss rate (=0.6) must be in [0, 0.5]" in r.stderr
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(180)
+def test_loss_option_rehearses_a_bad_bus(emulators):
+    """``drive-emulator --loss 0.05``: 5 % of the drive's frames lost each way, and a
+    commissioning still ends accepted (SDO retries, the clock's counter checks)."""
+    from protocol.bus import BusConfig
+    from tuner.commissioning.options import CommissionOptions
+    from tuner.master.bus import close_network, open_network
+    from tuner.master.commission import commission
+
+    group, port = unique_group()
+    emu = start_emulator("--node", "5:lens", "--interface", "udp_multicast", "--channel",
+                         group, "--port", str(port), "--cycle", "10ms", "--loss", "0.05",
+                         "--loss-seed", "3")
+    emulators.append(emu)
+    assert emu.ready["loss"] == 0.05
+    net = open_network(BusConfig("udp_multicast", group, port))
+    try:
+        res = commission(net, 5, CommissionOptions(model="declared", store=False,
+                                                   sdo_timeout=0.1, sync_timeout=0.05))
+    finally:
+        close_network(net)
+    assert res.status == "accepted", res.reason
+    st = res.stats
+    assert st["sdo_transfer_retries"] + st["lost_syncs"] + st["lost_reports"] > 0, st
 
 
 def test_measurement_options_reach_the_drive(tmp_path):

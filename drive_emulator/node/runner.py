@@ -28,7 +28,7 @@ from typing import Any, Callable, Iterable, Sequence
 import can
 
 from drive_emulator.node.device import DriveNode, Frame
-from protocol.bus import BusConfig, EchoFilter
+from protocol.bus import BusConfig, EchoFilter, FrameLoss
 from protocol.busload import worst_case_bits
 from protocol.errors import ConfigError
 from protocol.threads import StoppableLoop
@@ -124,13 +124,15 @@ class NodeRunner(StoppableLoop):
     bitrate : int, optional
         Keep the bus within this bitrate [bit/s] (``--enforce-bitrate``); None: send at
         once.
+    loss : FrameLoss, optional
+        Lose this share of the frames sent and received (``--loss``: rehearse a bad bus).
     """
 
     thread_name = "drive-node-runner"
 
     def __init__(self, bus: can.BusABC, nodes: Sequence[DriveNode], realtime: bool = False,
                  echoes: bool = False, clock: Callable[[], float] = time.monotonic,
-                 bitrate: int | None = None) -> None:
+                 bitrate: int | None = None, loss: FrameLoss | None = None) -> None:
         ids = [n.node_id for n in nodes]
         if len(set(ids)) != len(ids):
             raise ConfigError(f"node ids must be unique on one bus, got {ids}")
@@ -145,6 +147,8 @@ class NodeRunner(StoppableLoop):
         #: heartbeat, SDO timeout and event-TPDO checks run at most this often [s]
         self.tick_period = 5e-4
         self.gate = BitrateGate(bitrate) if bitrate is not None else None
+        #: frames lost on purpose, sent and received (``drive-emulator --loss``)
+        self.loss = loss
         self._draining = False
 
     # ------------------------------------------------------------------ I/O
@@ -173,6 +177,8 @@ class NodeRunner(StoppableLoop):
             self._draining = False
 
     def _transmit(self, f: Frame, origin: DriveNode | None, depth: int) -> None:
+        if self.loss is not None and self.loss.drop():
+            return                              # lost on the wire (rehearsal)
         if self.echo is not None:
             self.echo.sent(f.can_id, f.data)
         self.bus.send(can.Message(arbitration_id=f.can_id, data=f.data,
@@ -201,6 +207,8 @@ class NodeRunner(StoppableLoop):
             if msg is None:
                 break
             now = self.clock()
+            if self.loss is not None and self.loss.drop():
+                continue                        # lost on the wire (rehearsal)
             if not msg.is_error_frame and not msg.is_extended_id:
                 rtr = bool(msg.is_remote_frame)
                 data = b"" if rtr else bytes(msg.data)

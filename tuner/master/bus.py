@@ -18,14 +18,13 @@ sending controlwords. ``open_network(cfg, filter_echoes=True)`` gives such a mas
 """
 from __future__ import annotations
 
-import random
 import threading
 from typing import TYPE_CHECKING, Any, Callable
 
 import can
 import canopen
 
-from protocol.bus import BusConfig, EchoFilter
+from protocol.bus import BusConfig, EchoFilter, FrameLoss
 from protocol.errors import ConfigError
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -52,13 +51,11 @@ class LossyBus(can.BusABC):
 
     def __init__(self, inner: can.BusABC, drop_rate: float, seed: int = 0,
                  drop_send: bool = True, drop_recv: bool = True, **kwargs: Any) -> None:
-        if not isinstance(drop_rate, (int, float)) or not 0.0 <= float(drop_rate) <= 0.5:
-            raise ConfigError(f"drop_rate (={drop_rate!r}) must be in [0, 0.5]")
+        self._loss = FrameLoss(drop_rate, seed)          # ConfigError: the range
         self.inner = inner
-        self.drop_rate = float(drop_rate)
+        self.drop_rate = self._loss.rate
         self.drop_send = drop_send
         self.drop_recv = drop_recv
-        self._rng = random.Random(seed)
         self._lock = threading.Lock()
         self.sent = self.received = self.dropped_sent = self.dropped_received = 0
         super().__init__(channel=getattr(inner, "channel_info", "lossy"), **kwargs)
@@ -66,7 +63,7 @@ class LossyBus(can.BusABC):
 
     def _drop(self) -> bool:
         with self._lock:
-            return self._rng.random() < self.drop_rate
+            return self._loss.drop()
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         self.sent += 1
