@@ -13,8 +13,17 @@
    receive time of the cycle's last TPDO at the service. Baseline in the same run: raw
    put -> subscriber latency of a payload of the same size through the same router.
 3. Context: lockstep cycles/s of the real emulated lens (in-process virtual bus).
+4. Load, ``--eight``: 8 real-time lens drives in one ``drive-emulator`` process, each
+   with ONE synchronous TPDO (TPDO1 = statusword + position, 6 bytes; TPDO2/3 off), a
+   layout that fits a real 1 Mbit/s bus at 1 kHz (the worst-case bits of 8 TPDOs and
+   the SYNC are printed); the service produces SYNC at 1 kHz. Printed: SYNC sent,
+   samples produced / published / missed (by reason) per the service's statistics, what
+   the subscriber received and missed by the gap records, and TPDO -> Zenoh latency
+   (p50, p99) of each batch's newest sample. Goal: 0 missed, p99 <= 10 ms, and the gap
+   records exact when the machine cannot keep up.
 
     .venv/bin/python bench/zenoh.py [--seconds 3] [--drives 4] [--json]
+    .venv/bin/python bench/zenoh.py --eight [--seconds 10] [--batch 10]
 """
 from __future__ import annotations
 
@@ -269,17 +278,136 @@ def lockstep_cycles(router, cycles: int) -> dict:
     return {"cycles": cycles, "cycles_per_s": cycles / dt}
 
 
+def one_tpdo_layout(net, node: int) -> None:
+    """TPDO1 = statusword (16) + position (32), synchronous; TPDO2 and TPDO3 off (the
+    re-mapping sequence of CiA 301: invalidate, count 0, entries, count, valid)."""
+    from protocol.od import pdo_mapping
+    from tuner.master.client import DriveClient
+
+    c = DriveClient(net, node, sdo_timeout=0.5)
+    for t in (1, 2):                                       # TPDO2, TPDO3 invalid
+        c.write(0x1800 + t, 1, 0x80000000 | (0x180 + 0x100 * t + node))
+    c.write(0x1800, 1, 0x80000000 | (0x180 + node))
+    c.write(0x1A00, 0, 0)
+    c.write(0x1A00, 1, pdo_mapping(0x6041, 0, 16))
+    c.write(0x1A00, 2, pdo_mapping(0x6064, 0, 32))
+    c.write(0x1A00, 0, 2)
+    c.write(0x1800, 2, 1)                                  # every SYNC
+    c.write(0x1800, 1, 0x180 + node)
+    c.close()
+
+
+def eight_drives_realtime(router, seconds: float, batch: int) -> dict:
+    """8 real-time drives, one 6-byte synchronous TPDO each, SYNC at 1 kHz."""
+    from protocol.busload import worst_case_bits
+    from tuner.master.bus import close_network, open_network
+
+    nodes = list(range(1, 9))
+    group, port = free_udp_bus()
+    args = [a for n in nodes for a in ("--node", f"{n}:lens")]
+    emu = EmulatorProcess([*args, "--interface", "udp_multicast", "--channel", group,
+                           "--port", str(port), "--mode", "realtime"]).start()
+    bus = BusConfig("udp_multicast", group, port)
+    try:
+        net = open_network(bus)
+        try:
+            for n in nodes:
+                one_tpdo_layout(net, n)
+        finally:
+            close_network(net)
+        bits = len(nodes) * worst_case_bits(6) + worst_case_bits(0)
+        cfg = ServiceConfig(bus=bus, sync=SyncSettings("realtime", cycle=1e-3),
+                            zenoh=router.client_settings(), batch_size=batch,
+                            queue_size=4096)
+        tpdo_t: dict[tuple[int, int], float] = {}
+        lat: list[float] = []
+        trackers = {n: TelemetryTracker() for n in nodes}
+        lock = threading.Lock()
+        client = router.client()
+        try:
+            with TunerService(cfg) as svc:
+                def tap(cid, data, t):
+                    if 0x181 <= cid <= 0x188:
+                        tpdo_t[(cid - 0x180, svc.monitor.sync_index)] = t
+
+                svc.loop.tap(tap)
+
+                def on(s):
+                    now = time.time()
+                    b = decode_telemetry(s)
+                    node = int(b.drive.rsplit("-", 1)[1])
+                    with lock:
+                        trackers[node].feed(b)
+                        t = tpdo_t.pop((node, b.end - 1), None) \
+                            if hasattr(b, "position") else None
+                        if t is not None:
+                            lat.append(now - t)
+
+                client.declare_subscriber("servo/@v1/*/telemetry", on)
+                names = {f"udp-{n}" for n in nodes}
+                wait_until(lambda: names <= set(svc.statistics()["drives"]), 20, 0.1)
+                wait_until(lambda: len(lat) > 200, 20, 0.05)
+                s0, sync0 = svc.statistics(), svc.loop.sync_sent
+                with lock:
+                    lat.clear()
+                    r0 = {n: (t.received, t.missing) for n, t in trackers.items()}
+                time.sleep(seconds)
+                s1, sync1 = svc.statistics(), svc.loop.sync_sent
+                late = svc.loop.late_cycles
+                with lock:
+                    r1 = {n: (t.received, t.missing) for n, t in trackers.items()}
+                    lats = list(lat)
+        finally:
+            client.close()
+    finally:
+        emu.stop(grace=10.0)
+
+    def delta(key: str) -> int:
+        return sum(s1["drives"][d][key] - s0["drives"].get(d, {}).get(key, 0)
+                   for d in s1["drives"])
+
+    return {"drives": len(nodes), "seconds": seconds, "batch_size": batch,
+            "bus_bits_per_cycle_worst": bits, "bus_load_at_1khz_pct": bits * 1000 / 1e6 * 100,
+            "sync_sent": sync1 - sync0, "late_sync": late,
+            "produced": delta("produced"), "published": delta("published"),
+            "missed": delta("missed"),
+            "received": sum(r1[n][0] - r0[n][0] for n in nodes),
+            "missing_by_gap_records": sum(r1[n][1] - r0[n][1] for n in nodes),
+            "latency_samples": len(lats),
+            "p50_ms": statistics.median(lats) * 1e3 if lats else float("nan"),
+            "p99_ms": pct(lats, 0.99) * 1e3 if lats else float("nan")}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seconds", type=float, default=3.0)
     ap.add_argument("--drives", type=int, default=4)
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--eight", action="store_true",
+                    help="only the 8-drive real-time load run (item 4 of the docstring)")
+    ap.add_argument("--batch", type=int, default=10,
+                    help="--eight: samples per batch (default 10)")
     a = ap.parse_args(argv)
     # the fake drives of the throughput run have no SDO server: discovery fails, quietly
     logging.basicConfig(level=logging.ERROR)
     logging.getLogger("canopen").setLevel(logging.CRITICAL)
     logging.getLogger("tuner.service").setLevel(logging.ERROR)
     router = open_router()
+    if a.eight:
+        try:
+            r = eight_drives_realtime(router, a.seconds, a.batch)
+        finally:
+            router.session.close()
+        print(json.dumps(r, indent=1) if a.json else
+              f"8 drives real-time 1 kHz, one 6-byte TPDO each: worst case "
+              f"{r['bus_bits_per_cycle_worst']} bit/cycle = {r['bus_load_at_1khz_pct']:.1f} % "
+              f"of 1 Mbit/s; in {r['seconds']:g} s: {r['sync_sent']} SYNC "
+              f"({r['late_sync']} late), samples produced {r['produced']}, published "
+              f"{r['published']}, missed {r['missed']} (expected 8 x SYNC = "
+              f"{8 * r['sync_sent']}); subscriber received {r['received']}, missing by gap "
+              f"records {r['missing_by_gap_records']}; TPDO -> Zenoh (newest sample of a "
+              f"batch of {r['batch_size']}) p50 {r['p50_ms']:.2f} ms, p99 {r['p99_ms']:.2f} ms")
+        return 0
     try:
         out = {
             "throughput_service": throughput_service(router, a.drives, a.seconds),

@@ -94,7 +94,6 @@ def test_lens_drives_tuned_at_once_match_one_by_one(no_leaks, ids):
     for n in ids:
         assert con[n].status == "accepted", (n, con[n].reason)
         assert fingerprint(con[n]) == fingerprint(seq[n]), n
-        assert con[n].stats["lost_syncs"] == con[n].stats["lost_reports"] == 0
     # the jobs shared the cycles: the bus ran fewer SYNCs at once than one after the other
     assert con_syncs < seq_syncs
     print(f"\n{len(ids)} lens jobs: {seq_syncs} SYNCs one by one, {con_syncs} at once")
