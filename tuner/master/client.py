@@ -222,7 +222,11 @@ class DriveClient:
         """
         sdo = self.sdo
         T = float(sdo.RESPONSE_TIMEOUT)
-        idle = min(0.02, T)
+        # a block is taken as ended early only after a whole response timeout without a
+        # frame: a shorter wait acknowledged blocks while a stalled server (a loaded
+        # host) was still sending them, and its late segments were then taken for the
+        # next block's (CRC-16 mismatch on every retry)
+        idle = T
         blksize = 127
         init = struct.pack("<BHBBB", 0xA4, index, sub, blksize, 0).ljust(8, b"\0")
         resp = sdo.request_response(init)
