@@ -19,7 +19,9 @@
 #     command: [tuner, serve, --interface, socketcan, --channel, vcan0, --lockstep,
 #               --connect, "tcp/127.0.0.1:7447", ...]      # the router's port on the host
 #
-# Passwords are in deploy/zenoh/users.txt: change them for a real site.
+# Passwords are in deploy/zenoh/users.txt (the router's dictionary) and, for the tuner's
+# own login, in the secret file deploy/zenoh/tuner.password (mounted as
+# /run/secrets/zenoh_password, never on a command line): change both for a real site.
 # tests/test_compose.py runs the commands below as local processes (no Docker engine).
 name: servotwin
 
@@ -61,9 +63,14 @@ services:
               --interface, udp_multicast, --channel, "239.74.163.12", --port, "43114",
               --lockstep, --speed, "1",
               --connect, "tcp/zenoh:7447", --zenoh-user, tuner,
-              --zenoh-password, tuner-secret,
+              --zenoh-password-file, /run/secrets/zenoh_password,
               --enable-remote-tuning]
+    secrets: [zenoh_password]
     networks: [servo]
+
+secrets:
+  zenoh_password:
+    file: ./deploy/zenoh/tuner.password
 
 volumes:
   drive-store: {}

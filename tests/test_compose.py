@@ -50,13 +50,19 @@ def test_compose_file_describes_the_deployment():
         ("lens", "lpp"), ("arm", "pid"), ("paddle", "sac")]
     assert nodes[2]["minor_pd"] is True
     t = SERVICES["tuner"]["command"]
+    # passwords come from files: none on a command line (visible in ps)
+    for s in SERVICES.values():
+        assert "--zenoh-password" not in s.get("command", [])
+    assert t[t.index("--zenoh-password-file") + 1] == "/run/secrets/zenoh_password"
+    assert SERVICES["tuner"]["secrets"] == ["zenoh_password"]
+    secret = ROOT / COMPOSE["secrets"]["zenoh_password"]["file"]
+    assert secret.read_text().strip() == USERS["tuner"]
     for cmd in (d, t):
         assert cmd[cmd.index("--interface") + 1] == "udp_multicast"
     assert d[d.index("--channel") + 1] == t[t.index("--channel") + 1]
     assert d[d.index("--port") + 1] == t[t.index("--port") + 1]
     assert t[t.index("--connect") + 1] == "tcp/zenoh:7447"
     assert t[t.index("--zenoh-user") + 1] == "tuner"
-    assert t[t.index("--zenoh-password") + 1] == USERS["tuner"]
     assert "--enable-remote-tuning" in t
     assert SERVICES["tuner"]["image"] == SERVICES["drives"]["image"]
     docker = (ROOT / "Dockerfile").read_text()
@@ -110,8 +116,9 @@ def test_compose_services_run_locally_and_an_operator_tunes_the_lens(tmp_path):
                                     port=udp_port,
                                     store=tmp_path / "drive-{node}.json",
                                     config=ROOT / "deploy" / "drives.json")))
+        secret = ROOT / COMPOSE["secrets"]["zenoh_password"]["file"]
         procs.append(start(localize(SERVICES["tuner"]["command"], channel=group,
-                                    port=udp_port, connect=ep)))
+                                    port=udp_port, connect=ep, zenoh_password_file=secret)))
         operator = zenoh.open(ZenohSettings(mode="client", connect=(ep,), listen=(),
                                             user="operator",
                                             password=USERS["operator"]).to_config())

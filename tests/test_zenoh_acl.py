@@ -84,3 +84,28 @@ def test_no_credentials_no_session(deployment):
     ep, make, *_ = deployment
     with pytest.raises(zenoh.ZError):
         make(None)
+
+
+def test_monitor_subscribes_the_whole_tree_and_gets_what_it_may_read(deployment):
+    """``servo/@v1/**`` from the monitor: telemetry, state, events and job records come
+    in; a key outside what it may read (here one the service alone may use) does not."""
+    ep, make, service, seen, drive = deployment
+    mon = make("monitor")
+    got = []
+    mon.declare_subscriber("servo/@v1/**", lambda s: got.append(str(s.key_expr)))
+    readable = [key(drive, t) for t in ("telemetry", "state", "events")] + \
+        [f"servo/@v1/{drive}/jobs/j1"]
+
+    def delivered():
+        for k in readable:
+            service.put(k, b"x")
+        return set(readable) <= set(got)
+
+    assert wait_until(delivered, 10, 0.2), got
+    service.put(f"servo/@v1/{drive}/private", b"x")
+    for k in readable:                     # a barrier: these follow the private one
+        service.put(k, b"y")
+    n = len(got)
+    assert wait_until(lambda: len(got) >= n + len(readable) - 1, 5, 0.05)
+    assert replies(mon, key(drive, "params")) == [b"{}"]
+    assert f"servo/@v1/{drive}/private" not in got
