@@ -109,3 +109,35 @@ def test_no_router_to_connect_to_is_one_line():
                        timeout=30)
     assert p.returncode == 2
     assert p.stderr.startswith("tuner: error: cannot open the Zenoh session (mode client")
+
+
+@pytest.mark.bus
+@pytest.mark.zenoh
+def test_ready_line_shows_what_a_zenoh_config_file_listens_on(tmp_path):
+    port = free_port()
+    zcfg = tmp_path / "zenoh.json5"
+    zcfg.write_text(json.dumps({"mode": "router",
+                                "listen": {"endpoints": [f"tcp/127.0.0.1:{port}"]},
+                                "scouting": {"multicast": {"enabled": False}}}))
+    p = subprocess.Popen([TUNER, "serve", "--interface", "virtual", "--channel",
+                          f"cli-{port}", "--zenoh-config", str(zcfg)],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        ready = json.loads(p.stdout.readline())
+        assert ready["event"] == "ready"
+        assert ready["zenoh"]["mode"] == "router"
+        assert ready["zenoh"]["listen"] == [f"tcp/127.0.0.1:{port}"]
+        p.send_signal(signal.SIGTERM)
+        out, err = p.communicate(timeout=20)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert p.returncode == 0, err
+
+
+def test_journal_from_the_flag_or_the_file(tmp_path):
+    f = tmp_path / "serve.json"
+    f.write_text(json.dumps({"journal": str(tmp_path / "file-jobs.json")}))
+    assert cfg("--config", str(f)).journal == str(tmp_path / "file-jobs.json")
+    assert cfg("--config", str(f), "--journal", "flag.json").journal == "flag.json"
+    assert cfg().journal is None

@@ -41,7 +41,8 @@ from tuner.service.zconfig import (
 )
 
 FILE_KEYS = {"interface", "channel", "port", "sync", "cycle", "speed", "batch_size",
-             "encoding", "enable_remote_tuning", "zenoh", "max_cycles", "bus_name"}
+             "encoding", "enable_remote_tuning", "zenoh", "max_cycles", "bus_name",
+             "journal"}
 ZENOH_KEYS = {"mode", "connect", "listen", "config", "user", "password", "password_file"}
 
 
@@ -95,6 +96,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="telemetry payload (cbor)")
     t.add_argument("--enable-remote-tuning", action="store_true", default=None,
                    help="answer tune requests (moves motors; off by default)")
+    t.add_argument("--journal", default=None, metavar="FILE",
+                   help="job journal: a restarted service reports the jobs it lost "
+                        "'interrupted' and applies the restart policy (default: memory)")
     t.add_argument("--config", default=None, metavar="FILE", help="JSON config file")
     t.add_argument("--json", action="store_true", help="JSON summary line at exit")
     add_zenoh_arguments(p)
@@ -160,7 +164,8 @@ def config_from_args(args: argparse.Namespace) -> ServiceConfig:
                          batch_size=pick(args.batch_size, "batch_size", 50),
                          encoding=pick(args.encoding, "encoding", "cbor"),
                          enable_remote_tuning=remote,
-                         bus_name=pick(args.bus_name, "bus_name", None))
+                         bus_name=pick(args.bus_name, "bus_name", None),
+                         journal=pick(args.journal, "journal", None))
 
 
 def run(args: argparse.Namespace) -> int:
@@ -180,8 +185,8 @@ def run(args: argparse.Namespace) -> int:
                 "port": cfg.bus.port, "name": cfg.name},
                 "sync": {"mode": cfg.sync.mode, "cycle": cfg.sync.cycle,
                          "speed": cfg.sync.speed},
-                "zenoh": {"mode": cfg.zenoh.mode, "listen": list(cfg.zenoh.listen),
-                          "connect": list(cfg.zenoh.connect)},
+                # as the session uses them: a --zenoh-config file's endpoints too
+                "zenoh": {k: v for k, v in cfg.zenoh.effective().items() if k != "user"},
                 "remote_tuning": cfg.enable_remote_tuning}), flush=True)
             svc.run_forever(stop)
             assert svc.loop is not None, "the service is entered"
