@@ -397,7 +397,7 @@ class DriveState:
     ``nmt`` and ``cia402`` are ``UNKNOWN`` while the drive's heartbeat is lost and after
     a boot-up until its first TPDO: the service never shows a state it has not seen.
     ``set_verified``: the active set is one a commissioning verified (True), one a job
-    committed but did not verify (False: see the README's job policy), or not known to
+    committed but did not verify (False: see the job policy in docs/service.md), or not known to
     this service (None).
     """
 

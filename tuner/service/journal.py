@@ -8,7 +8,7 @@ kept; running jobs always are.
 
 After a restart, :meth:`JobJournal.interrupted` lists the jobs that began and never
 ended: the service reports each ``interrupted`` and applies the restart policy of
-:func:`restart_action` when it next sees the drive (README, "Jobs").
+:func:`restart_action` when it next sees the drive (``docs/service.md``, "Jobs").
 
 :func:`restart_action` is pure; the file I/O is in :class:`JobJournal` alone.
 """

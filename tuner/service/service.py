@@ -628,7 +628,7 @@ class TunerService:
                                            verified)
 
     def _apply_restart_policy(self, node: int, entry: JournalEntry, active: Any) -> Any:
-        """An interrupted job's drive seen again: roll back, disable or keep (README,
+        """An interrupted job's drive seen again: roll back, disable or keep (docs/service.md,
         "Jobs"); returns the active set after it."""
         from tuner.service.params import read_active_set
 
