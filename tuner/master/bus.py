@@ -53,13 +53,21 @@ class LossyBus(can.BusABC):
                  drop_send: bool = True, drop_recv: bool = True, **kwargs: Any) -> None:
         self._loss = FrameLoss(drop_rate, seed)          # ConfigError: the range
         self.inner = inner
-        self.drop_rate = self._loss.rate
         self.drop_send = drop_send
         self.drop_recv = drop_recv
         self._lock = threading.Lock()
         self.sent = self.received = self.dropped_sent = self.dropped_received = 0
         super().__init__(channel=getattr(inner, "channel_info", "lossy"), **kwargs)
         self.channel_info = f"lossy({getattr(inner, 'channel_info', '?')})"
+
+    @property
+    def drop_rate(self) -> float:
+        return self._loss.rate
+
+    @drop_rate.setter
+    def drop_rate(self, rate: float) -> None:
+        """Change the share lost from now on (a test's outage: 1.0, then 0.0)."""
+        self._loss.rate = float(rate)
 
     def _drop(self) -> bool:
         with self._lock:
