@@ -201,7 +201,7 @@ class _Session:
         c.recorder_configure(signals, n, 1, int(RecorderTrigger.NOW))
         c.recorder_arm()
         self.run_until_recorded(n, what)
-        return c.recorder_upload()
+        return c.recorder_upload(self.opts.upload_rereads)
 
     def measure_floor(self) -> Detail:
         """The noise floor at standstill: the axis held by the active set (enabled),
@@ -769,7 +769,7 @@ class _MoveWorkflow(_Workflow):
         s.run_until_recorded(plan.n_samples, "loop margins")
         c.excitation_stop()
         s.note(f"upload of {plan.n_samples} samples")
-        rec = c.recorder_upload()
+        rec = c.recorder_upload(s.opts.upload_rereads)
         rest = s.wait_at_rest("loop-margin excitation")
         cmd, y, e = rec.column("command"), rec.column("position"), rec.column("excitation")
         Pd = estimate_frf(plan, cmd, y, r=e)                  # y / command (delay in)
