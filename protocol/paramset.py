@@ -11,8 +11,8 @@ code on the wire in 0x2010:3), its values in the structure's fixed parameter ord
 * a JSON document ``servotwin.params/1`` (:meth:`ParamSet.to_dict`)::
 
       {"schema": "servotwin.params/1", "structure": "lpp",
-       "values": {"Kpz": 2.6979, "az": 0.4096, "bz": -1.799, "cz": 0.8127,
-                  "dz": 0.8086, "ez": -0.7901},
+       "values": {"Kpz": 3.7, "az": -0.79, "bz": -1.96, "cz": 0.96,
+                  "dz": 0.82, "ez": -0.80},
        "crc32": "0x1A2B3C4D",
        "provenance": {"method": "pzc", "plant": {"name": "lens", ...}, "tau": 0.006,
                       "margins": {...}, "created": "2025-01-01T12:00:00Z"}}

@@ -5,16 +5,15 @@ reference moves on from 0x607A at it within the cycle (until the next set-point)
 torque offset 0x60B2 is added to the command."""
 from __future__ import annotations
 
-from drive_emulator.node.features.modes import OperationMode
-from protocol.od import Index, ModeOfOperation, State402, Statusword
+from drive_emulator.node.features.modes import CyclicSynchronousMode
+from protocol.od import Index, ModeOfOperation
 
 
-class CyclicSynchronousPosition(OperationMode):
+class CyclicSynchronousPosition(CyclicSynchronousMode):
     """The target position goes into the loop at each cycle while operation is enabled."""
 
     code = ModeOfOperation.CYCLIC_SYNC_POSITION
     label = "CSP"
-    torque_offset = True
 
     def power_on(self) -> None:
         self._limited = False
@@ -28,16 +27,3 @@ class CyclicSynchronousPosition(OperationMode):
         target, self._limited = self.control.limit_target(int(v[(Index.TARGET_POSITION, 0)]))
         velocity = 0.0 if self._limited else v[(Index.VELOCITY_OFFSET, 0)] / inc
         self.node.drive.set_position_setpoint(target / inc, velocity)
-
-    def enabled(self) -> None:
-        if self.active:
-            self._follow()
-
-    def before_cycle(self) -> None:
-        if self.control.state is State402.OPERATION_ENABLED and self.active:
-            self._follow()
-
-    def status_bits(self) -> int:
-        # the drive follows the command value
-        return Statusword.SETPOINT_ACK if self.control.state is State402.OPERATION_ENABLED \
-            else 0

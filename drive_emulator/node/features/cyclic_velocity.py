@@ -5,19 +5,18 @@ stops on 0x6085 so as to end on the limit, and stays there while the target velo
 points beyond it (bit 11)."""
 from __future__ import annotations
 
-from drive_emulator.node.features.modes import OperationMode
+from drive_emulator.node.features.modes import CyclicSynchronousMode
 from drive_emulator.node.features.profile_velocity import limit_speed
-from protocol.od import Index, Loop, ModeOfOperation, State402, Statusword
+from protocol.od import Index, Loop, ModeOfOperation
 
 
-class CyclicSynchronousVelocity(OperationMode):
+class CyclicSynchronousVelocity(CyclicSynchronousMode):
     """The target velocity goes into the velocity loop at each cycle."""
 
     code = ModeOfOperation.CYCLIC_SYNC_VELOCITY
     label = "CSV"
     loop = Loop.VELOCITY
     position_mode = False
-    torque_offset = True
 
     def power_on(self) -> None:
         self._limited = False
@@ -42,17 +41,7 @@ class CyclicSynchronousVelocity(OperationMode):
 
     def enabled(self) -> None:
         self._at_limit = None
-        if self.active:
-            self._follow()
-
-    def before_cycle(self) -> None:
-        if self.control.state is State402.OPERATION_ENABLED and self.active:
-            self._follow()
-
-    def status_bits(self) -> int:
-        # the drive follows the command value
-        return Statusword.SETPOINT_ACK if self.control.state is State402.OPERATION_ENABLED \
-            else 0
+        super().enabled()
 
     def limited(self) -> bool:
         return self._limited

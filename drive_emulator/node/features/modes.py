@@ -18,7 +18,7 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING, ClassVar
 
-from protocol.od import Index, Loop
+from protocol.od import Index, Loop, State402, Statusword
 
 if TYPE_CHECKING:
     from drive_emulator.node.features.device_control import DeviceControl
@@ -80,3 +80,27 @@ class OperationMode:
     def limited(self) -> bool:
         """A set-point of this mode is being limited (statusword bit 11)."""
         return False
+
+
+class CyclicSynchronousMode(OperationMode):
+    """The cyclic synchronous modes (CSP, CSV, CST): the target object is taken into the
+    drive when the loop closes and before every cycle while operation is enabled, and the
+    statusword acknowledges the set-point (the drive follows the command value)."""
+
+    torque_offset = True
+
+    def _follow(self) -> None:
+        """Take this mode's target objects into the drive."""
+        raise NotImplementedError
+
+    def enabled(self) -> None:
+        if self.active:
+            self._follow()
+
+    def before_cycle(self) -> None:
+        if self.control.state is State402.OPERATION_ENABLED and self.active:
+            self._follow()
+
+    def status_bits(self) -> int:
+        return Statusword.SETPOINT_ACK if self.control.state is State402.OPERATION_ENABLED \
+            else 0
