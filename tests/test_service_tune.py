@@ -69,6 +69,14 @@ def test_remote_tune_of_the_lens_returns_a_verified_result(servotwin_stack):
     assert {p["step"] for p in progress} >= {"discover", "design", "write", "verify"}
     fr = [p["fraction"] for p in progress if p["fraction"] is not None]
     assert fr == sorted(fr) and fr[-1] == 1.0
+    # ... and while a step runs: its waits for cycles, piece by piece (a bar moves)
+    running = [p for p in progress if p["job"] == job and p["state"] == "running"]
+    verify = [p for p in running if p["step"] == "verify" and "cycles" in p["message"]]
+    assert len(verify) >= 2, [p["message"] for p in running]
+    vf = [p["fraction"] for p in verify]
+    assert vf[0] < vf[-1] and vf == sorted(vf)
+    assert verify[0]["sim_s"] < verify[-1]["sim_s"] <= body["sim_s"] + 1e-9
+    assert progress.index(verify[-1]) < len(progress) - 1     # before the final record
     assert wait_until(lambda: {"commit", "store"} <= {e["kind"] for e in events}, 5)
     finals = [e for e in events if e["kind"] == "job"]
     assert len(finals) == 1 and finals[0]["detail"]["outcome"] == "accepted"

@@ -171,7 +171,8 @@ class _Session:
             self.on_progress(self.current, what, {
                 "what": what, "done": done, "total": n, "fraction": done / n,
                 "sim_s": self.clock.simulated_time - self._s0,
-                "wall_s": time.perf_counter() - self._t0})
+                "wall_s": time.perf_counter() - self._t0,
+                "job_sim_s": self.clock.simulated_time})
 
     def note(self, what: str) -> None:
         """A progress event without a fraction (an upload, a fit)."""
@@ -179,7 +180,8 @@ class _Session:
             self.on_progress(self.current, what, {
                 "what": what, "fraction": None,
                 "sim_s": (self.clock.simulated_time if self.sync else 0.0) - self._s0,
-                "wall_s": time.perf_counter() - self._t0})
+                "wall_s": time.perf_counter() - self._t0,
+                "job_sim_s": self.clock.simulated_time if self.sync else 0.0})
 
     def run_until_recorded(self, n_samples: int, what: str) -> None:
         self.advance(int(math.ceil(n_samples / self.loop.cycle_ratio)) + 1, what)
@@ -935,8 +937,9 @@ def commission(network: canopen.Network, node_id: int,
 
     ``progress(step, message)`` hears each step start and end; ``on_progress(step,
     message, detail)`` also hears the long waits piece by piece (``detail``: ``what``,
-    ``done`` / ``total`` cycles, ``fraction``, ``sim_s``, ``wall_s``), for a progress
-    bar or a service's job record.
+    ``done`` / ``total`` cycles, ``fraction`` of the wait, ``sim_s`` and ``wall_s`` of
+    the step so far, ``job_sim_s`` since the run started), for a progress bar or a
+    service's job record.
     """
     clk = clock if clock is not None else getattr(network, "clock", None)
     if not isinstance(clk, BusClock):

@@ -6,7 +6,10 @@
 ``verified`` and the ``events`` (commit, rollback, store) the service publishes;
 :func:`master_backend` runs :func:`tuner.master.commission.commission` on the service's
 ``canopen.Network``: the job leases its cycles from the service's bus clock (the one
-SYNC producer of the bus), so jobs on other drives of the bus run at the same time.
+SYNC producer of the bus), so jobs on other drives of the bus run at the same time. The
+workflow's detailed progress (each wait for cycles in pieces, with simulated and wall
+time) becomes the job's ``running`` records, so a remote progress bar moves as
+``tuner commission``'s does.
 """
 from __future__ import annotations
 
@@ -60,17 +63,35 @@ def result_record(result: "CommissionResult") -> dict[str, Any]:
     return d
 
 
+def detail_message(what: str, d: Mapping[str, Any]) -> str:
+    """The ``message`` of a job record made of the master's detailed progress: what the
+    step waits for, the cycles run of those asked, the step's simulated and wall time."""
+    cycles = f" {d['done']}/{d['total']} cycles," if "done" in d and "total" in d else ""
+    return (f"{what}:{cycles} {float(d.get('sim_s', 0.0)):.3f} s simulated, "
+            f"{float(d.get('wall_s', 0.0)):.1f} s wall in the step")
+
+
 def master_backend(loop: "BusLoop") -> "TuneBackend":
     """A backend that runs the master's ``commission`` on ``loop``'s network (its cycles
     from the loop's bus clock)."""
     from tuner.master.commission import commission
+    from tuner.service.jobs import JobProgress
 
     def run(node: int, request: TuneRequest,
             progress: Callable[[str, str, Mapping[str, Any]], None]) -> Mapping[str, Any]:
         opts = options_from_request(request)
-        res = commission(loop.network, node, opts,
-                         progress=lambda step, msg: progress(step, msg, {}),
-                         clock=loop.clock)
+        done = JobProgress()
+
+        def on_step(step: str, msg: str) -> None:
+            progress(step, msg, {"fraction": done.update(step, None, msg.startswith("done"))})
+
+        def on_detail(step: str, what: str, d: Mapping[str, Any]) -> None:
+            progress(step, detail_message(what, d),
+                     {"fraction": done.update(step, d.get("fraction")),
+                      "sim_s": d.get("job_sim_s", 0.0)})
+
+        res = commission(loop.network, node, opts, progress=on_step,
+                         on_progress=on_detail, clock=loop.clock)
         return result_record(res)
 
     return run

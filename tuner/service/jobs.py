@@ -23,8 +23,8 @@ from protocol.schemas import TuneRequest
 #: the workflow's steps in order and their share of a typical job's time
 STEPS: tuple[tuple[str, float], ...] = (
     ("discover", 0.02), ("model", 0.25), ("design", 0.08), ("predict", 0.05),
-    ("baseline", 0.2), ("write", 0.03), ("verify", 0.3), ("accept", 0.05),
-    ("rollback", 0.02))
+    ("noise", 0.03), ("baseline", 0.2), ("write", 0.03), ("verify", 0.3),
+    ("accept", 0.05), ("rollback", 0.02))
 
 
 def fraction(step: str, done: bool) -> float | None:
@@ -37,6 +37,33 @@ def fraction(step: str, done: bool) -> float | None:
             return min(1.0, (acc + (w if done else 0.0)) / total)
         acc += w
     return None
+
+
+class JobProgress:
+    """The fraction of a whole job from the workflow's detailed progress (pure).
+
+    The master's ``on_progress(step, what, detail)`` gives the fraction of one wait for
+    cycles within ``step``; a step may wait several times, so the job's fraction is that
+    wait's share of the step's slice of :data:`STEPS`, never below what was already
+    reported (a progress bar does not go back)."""
+
+    def __init__(self) -> None:
+        self.last = 0.0
+
+    def update(self, step: str, within: float | None, done: bool = False) -> float | None:
+        """The job's fraction after ``within`` (of the current wait, in [0, 1], None: not
+        known) of ``step``; ``done``: the step ended. None for a step not in the table."""
+        lo, hi = fraction(step, False), fraction(step, True)
+        if lo is None or hi is None:
+            return None
+        if done:
+            f = hi
+        elif within is None:
+            f = lo
+        else:
+            f = lo + min(1.0, max(0.0, float(within))) * (hi - lo)
+        self.last = max(self.last, f)
+        return self.last
 
 
 class Busy(ServotwinError):
