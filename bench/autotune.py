@@ -7,7 +7,8 @@ The population (:func:`population`): second-order resonant plants (10-300 Hz, ze
 0.01-0.6), suspended two-mass plants with an anti-resonance, Ts 1e-4...1e-3 s, delay 0-4
 samples, feedback noise and encoder quantisation at realistic levels, a declared model
 off the true plant by a few percent, and a few deliberately hopeless plants (noise far
-above the response, a resonance on top of Nyquist with a long delay). Each drive starts
+above the response; an unstable mode faster than the computation delay allows to
+hold). Each drive starts
 without a set: the tuner bootstraps from the declared model, identifies, designs,
 verifies (noise floor, rest, measured loop margins) and accepts or refuses.
 
@@ -89,9 +90,13 @@ def population(n: int = 120, seed: int = 7) -> list[Case]:
             num = K * _q(fa, float(rng.uniform(0.01, 0.05)))
             den = np.polymul(_q(f1, float(rng.uniform(0.1, 0.3))),
                              _q(fr, float(rng.uniform(0.02, 0.06))))
-        else:                                     # a mode at 0.45 Nyquist, long delay
-            Ts, d = 1e-3, 4
+        elif i % 50 == 24:                        # a mode at 0.45 Nyquist, long delay
+            Ts, d = 1e-3, 4                       # (and, below, noise far above it)
             num, den = np.array([K]), _q(0.45 * 0.5 / Ts, 0.002)
+        else:                                     # an unstable mode too fast for the
+            Ts, d = 1e-3, 4                       # delay: p * delay = 1.2 (> 1: no
+            p = 300.0                             # loop with margins exists)
+            num, den = np.array([K]), np.array([1 / p ** 2, 0.0, -1.0])
         true = _model(f"{kind}-{i}", num, den, Ts, d)
         g = float(rng.uniform(0.9, 1.1))
         fs = float(rng.uniform(0.95, 1.05))

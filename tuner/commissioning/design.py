@@ -6,7 +6,10 @@ Pure: no bus, no clock.
   the fastest tau meeting the margin constraints on the model and stable over its
   uncertainty set (:func:`tuner.design.constrained.choose_lens_tau`; ``radius``: the
   older rule, the smallest tau whose determined poles stay inside it; ``tau``: given),
-  then PZC (Eqs. 15-17) cancelling the oscillatory assigned pair.
+  then PZC (Eqs. 15-17) cancelling the oscillatory assigned pair. When no tau of the
+  LPP family meets the constraints, the lens structure is optimised directly for the
+  largest integral gain that does (:func:`tuner.design.fixed_structure.optimise_lens`,
+  :func:`fixed_structure_design`).
 * :func:`design_pid_pzc` -- the sec. 4.2 digital 2DOF PID by LPP on the model's
   low-frequency asymptote Gp/(s(T0 s+1)) (triple pole ``pole``, automatic by the same
   constraints: :func:`tuner.design.constrained.choose_pid_pole`), then alpha, beta
@@ -36,6 +39,7 @@ from tuner.design.constrained import DEFAULT_CONSTRAINTS, ConstraintsNotMet, \
     bootstrap_lens_tau, bootstrap_pid_pole, choose_lens_tau, choose_pid_pole, \
     lowfreq_onemass
 from tuner.design.discrete import DiscretePlant, zoh
+from tuner.design.fixed_structure import FixedStructureDesign, optimise_lens
 from tuner.design.lpp import design_digital_pid, lens_structure, stability_bound
 from tuner.design.pzc import digital_pzc
 from tuner.design.robustness import loop_robustness
@@ -212,7 +216,11 @@ def design_lpp_pzc(model: PlantModel, radius: float | None = None, tau: float | 
         rule = {"rule": "radius", "tau_bound": bound.tau_bound}
     else:
         pick = bootstrap_lens_tau if bootstrap else choose_lens_tau
-        ch = pick(model, constraints, uncertainty, gamma=tuple(gamma))
+        try:
+            ch = pick(model, constraints, uncertainty, gamma=tuple(gamma))
+        except ConstraintsNotMet as err:
+            fs = optimise_lens(model, constraints, uncertainty, corners=bootstrap)
+            return fixed_structure_design(model, fs, constraints, str(err))
         tau = ch.value
         rule = {"rule": "margins", "automatic": ch.as_dict()}
     d = st.design(tau)
@@ -231,6 +239,26 @@ def design_lpp_pzc(model: PlantModel, radius: float | None = None, tau: float | 
             "max_determined_radius": d.max_determined_radius, "pzc_zeros": zeros,
             "dz_scaled": d.Kpz * dz, "ez_scaled": d.Kpz * ez,
             "warnings": list(st.warnings(d)),
+            **_robust_info(plant, ctrl, constraints),
+            "max_pole_radius": float(np.max(np.abs(poles)))}
+    return Design("lpp-pzc", "lpp", params, info, poles, an.reference_zeros(plant, ctrl))
+
+
+def fixed_structure_design(model: PlantModel, fs: FixedStructureDesign,
+                           constraints: MarginConstraints, why: str = "") -> Design:
+    """The ``lpp-pzc`` set of a fixed-structure optimisation (the fallback when no tau of
+    the LPP family meets the constraints): the optimised Kpz, az, bz, cz and no
+    feedforward (dz = ez = 0). PZC cancels the oscillatory pair of a CDM target; the
+    fallback has none, and cancelling its least damped closed-loop pair instead gave
+    feedforward gains of -6 and a predicted 89 % overshoot on a plant whose 1DOF loop
+    overshoots 10 % (docs/robust-design.md)."""
+    plant = zoh(model)
+    params = {"Kpz": fs.Kpz, "az": fs.az, "bz": fs.bz, "cz": fs.cz, "dz": 0.0, "ez": 0.0}
+    ctrl = controller("lpp", params, plant.Ts)
+    poles = an.closed_loop_poles(plant, ctrl)
+    info = {"tau": None, "rule": "fixed-structure", "automatic": fs.as_dict(),
+            "lpp_family": why, "pzc_zeros": np.zeros(0, dtype=complex), "dz_scaled": 0.0,
+            "ez_scaled": 0.0, "warnings": [],
             **_robust_info(plant, ctrl, constraints),
             "max_pole_radius": float(np.max(np.abs(poles)))}
     return Design("lpp-pzc", "lpp", params, info, poles, an.reference_zeros(plant, ctrl))

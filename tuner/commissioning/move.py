@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
-from typing import Mapping
+from typing import Callable, Mapping
 
 import numpy as np
 
@@ -21,11 +21,13 @@ from protocol.errors import DesignError, require_positive
 from protocol.plant import PlantModel
 from protocol.schemas import VerifyThresholds
 from tuner.commissioning.checks import Check, vibration_ratio_check
-from tuner.commissioning.design import Design, controller, design_lpp_pzc
+from tuner.commissioning.design import Design, controller, design_lpp_pzc, \
+    fixed_structure_design
 from tuner.design.constrained import MarginConstraints, evaluate
 from tuner.design.uncertainty import UncertaintySet
 from tuner.design import analysis as an
 from tuner.design.discrete import zoh
+from tuner.design.fixed_structure import scale_gain
 
 
 @dataclass(frozen=True)
@@ -255,7 +257,7 @@ def design_for_move(model: PlantModel, d: Design, move: MoveSpec, max_overshoot_
     than the structure cancels keeps an overshoot at the fastest tau the margins
     allow). ``d`` itself when it already meets the limit or nothing slower does.
     """
-    if d.structure != "lpp" or d.info.get("rule") != "margins":
+    if d.structure != "lpp" or d.info.get("rule") not in ("margins", "fixed-structure"):
         return d
     r = move.reference(model.Ts)
 
@@ -268,6 +270,9 @@ def design_for_move(model: PlantModel, d: Design, move: MoveSpec, max_overshoot_
     first = overshoot(d)
     if first <= max_overshoot_pct or r.size < 2:
         return d
+    if d.info["rule"] == "fixed-structure":
+        return _slower_gain(model, d, overshoot, first, max_overshoot_pct, constraints,
+                            uncertainty, step, tries)
     tau = float(d.info["tau"])
     for k in range(1, tries + 1):
         t = tau * step ** k
@@ -284,6 +289,26 @@ def design_for_move(model: PlantModel, d: Design, move: MoveSpec, max_overshoot_
                           {**x.info, "rule": "margins+overshoot",
                            "automatic": d.info.get("automatic"), "fastest_tau": tau,
                            "fastest_overshoot_pct": first}, x.poles, x.zeros)
+    return d
+
+
+def _slower_gain(model: PlantModel, d: Design, overshoot: Callable[[Design], float],
+                 first: float, max_overshoot_pct: float, constraints: MarginConstraints,
+                 uncertainty: UncertaintySet, step: float, tries: int) -> Design:
+    """The fixed-structure set with its gain divided by ``step`` per try (same shape,
+    a slower loop) until the predicted overshoot is within the limit."""
+    shape = str(d.info["automatic"]["shape"])
+    for k in range(1, tries + 1):
+        x = scale_gain(model, d.params, shape, step ** -k, constraints, uncertainty)
+        if not x.candidate.feasible:
+            continue
+        y = fixed_structure_design(model, x, constraints, d.info.get("lpp_family", ""))
+        os = overshoot(y)
+        if os <= max_overshoot_pct:
+            return Design(y.method, y.structure, y.params,
+                          {**y.info, "rule": "fixed-structure+overshoot",
+                           "fastest_gain": d.params["Kpz"], "fastest_overshoot_pct": first},
+                          y.poles, y.zeros)
     return d
 
 

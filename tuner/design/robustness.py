@@ -42,6 +42,7 @@ from tuner.design import analysis as an
 from tuner.design.discrete import DiscretePlant
 
 __all__ = ["Robustness", "format_margins", "loop_robustness", "open_loop_frequency_response",
+           "plant_frequency_response",
            "continuous_pid_robustness", "N_GRID"]
 
 #: points of the log frequency grid (plus the inserted resonance frequencies)
@@ -205,6 +206,15 @@ class _OpenLoop:
             Cy = np.polyval(self.num, z) / np.polyval(self.den, z)
             L: np.ndarray = Cy * self.P(z) * z ** (-self.delay)
             return L
+
+
+def plant_frequency_response(plant: DiscretePlant, z: np.ndarray) -> np.ndarray:
+    """P(z) of the feedback output at the points ``z`` (no delay), from the ZOH state
+    space (modal residues or a solve per point, as the margins use; a ZOH plant is
+    strictly proper)."""
+    H: np.ndarray = _StateSpaceResponse(plant.Ad, plant.Bd, plant.C[0])(
+        np.asarray(z, dtype=complex))
+    return H
 
 
 def open_loop_frequency_response(plant: DiscretePlant, ctrl: an.DiscreteController,
