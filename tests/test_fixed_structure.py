@@ -101,3 +101,36 @@ def test_a_plant_no_loop_can_hold_is_refused_in_one_message():
     msg = str(ei.value)
     assert "\n" not in msg and "GM >= 10 dB" in msg
     assert math.isfinite(UNSTABLE.Ts)
+
+
+def _plant_file(tmp_path, m: PlantModel):
+    import json
+
+    f = tmp_path / "plant.json"
+    f.write_text(json.dumps({"schema": "servotwin.plant/1", "name": m.name, "Ts": m.Ts,
+                             "delay_samples": m.delay_samples, "num": list(m.num),
+                             "den": list(m.den), "input_unit": "A",
+                             "output_units": ["um"]}))
+    return str(f)
+
+
+def test_design_lens_command_falls_back_and_emits_the_set(tmp_path, capsys):
+    import json
+
+    from tuner.cli import main
+
+    f = _plant_file(tmp_path, TWO_MASS)
+    assert main(["design", "lens", "--plant-file", f, "--json"]) == 0
+    r = json.loads(capsys.readouterr().out)
+    assert r["family"] == "fixed-structure" and not r["violations"]
+    assert r["params"]["structure"] == "lpp" and r["params"]["provenance"]["method"] == \
+        "lens-fixed-structure"
+    assert r["margins"]["gain_margin_db"] >= 10.0 and r["margins"]["ms"] <= 1.7
+    # forcing the LPP family: one line, exit 2, naming the best reachable tau
+    assert main(["design", "lens", "--plant-file", f, "--family", "lpp"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "best reachable" in err
+    # the lens: LPP meets the constraints, so auto is LPP
+    assert main(["design", "lens", "--plant", "lens", "--json"]) == 0
+    r = json.loads(capsys.readouterr().out)
+    assert r["family"] == "lpp" and 4.5e-3 < r["tau"] < 7e-3

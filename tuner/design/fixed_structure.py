@@ -194,7 +194,7 @@ def optimise_lens(model: PlantModel, constraints: MarginConstraints = DEFAULT_CO
     for bz, cz, label in shapes:
         num0 = np.polyval([1.0, bz, cz], z)
         for r in POLE_RADII:
-            az = -r
+            az = -r if r else 0.0
             tried += 1
             L0 = num0 / ((z - 1.0) * (z + az)) * P
             ki0 = integral_gain(1.0, az, bz, cz)
