@@ -33,6 +33,8 @@ lint: $(VENV)/.installed-test
 	$(VENV)/bin/mypy drive_emulator tuner
 
 test: lint
+	@command -v chromium >/dev/null 2>&1 || command -v chromium-browser >/dev/null 2>&1 || \
+	  echo "no chromium: the browser tests are skipped (install it: sudo apt-get install -y chromium)"
 	$(PY) -m pytest
 
 test-fast: $(VENV)/.installed-test
