@@ -237,7 +237,7 @@ def build_app(config: ConsoleConfig) -> web.Application:
 
         def num(name: str) -> float | None:
             v = request.query.get(name)
-            if v in (None, ""):
+            if v is None or v == "":
                 return None
             try:
                 return float(v)
