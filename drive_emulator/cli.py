@@ -21,6 +21,13 @@ the drive does not declare. ``--params`` takes a ``servotwin.params/1`` set (or 
 the drive's unless ``--structure`` names the same one.
     drive-emulator --node 5 --node 6 --enforce-bitrate --bitrate 500000   # a real bus's limit
     drive-emulator --node 5:lens --loss 0.05      # 5 % of the frames lost each way
+    drive-emulator --node 6:arm-onemass --limit-switches=-0.5,0.8 --index-pulse 0.1,0.3
+
+The axis switches (``--limit-switches NEG,POS``, ``--index-pulse POS[,PERIOD]``, or the
+keys ``limit_switches: [neg, pos]`` and ``index_pulse: pos`` / ``[pos, period]`` of a
+config file, per node or for all) are positions of the plant's output [its unit]: what
+homing (mode 6) looks for, shown in 0x60FD. A negative first value needs the ``=`` form
+(``--limit-switches=-0.5,0.8``), else argparse takes it for an option.
 
 Precedence: command-line flags over the config file over the built-in defaults. The
 config file is JSON::
@@ -69,6 +76,7 @@ from drive_emulator.plants.discrete import (PLANT_NAMES, check_emulatable, plant
                                             plant_model)
 from drive_emulator.plants.perturb import Perturbation
 from drive_emulator.sim.drive import DriveConfig
+from drive_emulator.sim.switches import AxisSwitches, parse_pair
 from protocol.errors import ConfigError, ServotwinError, UnknownNameError, exit_status
 from protocol.od import DEFAULT_UDP_GROUP, DEFAULT_UDP_PORT, Statistic
 from protocol.catalog import get_model
@@ -116,6 +124,7 @@ class NodeSpec:
     model: PlantModel | None = None         # declared model from a plant file
     true_plant: PlantModel | None = None    # simulated instead of the declared one
     perturb: Perturbation | None = None     # factors on the simulated plant
+    switches: AxisSwitches = AxisSwitches()  # limit switches and index pulse of the axis
 
 
 @dataclass(frozen=True)
@@ -239,6 +248,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--torque-limit", type=float, default=None,
                    help="|torque command| limit [plant input unit] (default none)")
     p.add_argument("--seed", type=int, default=None, help="noise seed (default 0)")
+    p.add_argument("--limit-switches", default=None, metavar="NEG,POS",
+                   help="positions of the negative and positive limit switch [output "
+                        "unit] (either may be empty: ',0.5'; a negative first one: "
+                        "--limit-switches=-0.5,0.8)")
+    p.add_argument("--index-pulse", default=None, metavar="POS[,PERIOD]",
+                   help="position of the encoder index pulse [output unit], and its "
+                        "period (one per revolution) if it repeats")
     p.add_argument("--config", default=None, help="JSON config file (see module doc)")
     p.add_argument("--debug", action="store_true", help="show tracebacks on errors")
     return p
@@ -314,10 +330,34 @@ _FILE_KEYS = {"interface", "channel", "port", "bitrate", "enforce_bitrate", "los
               "loss_seed", "mode", "cycle",
               "nodes", "plant", "variant", "structure", "store", "params",
               "increments_per_unit", "minor_pd", "noise_std", "encoder_resolution",
-              "torque_limit", "seed", "true_plant", "perturb"}
+              "torque_limit", "seed", "true_plant", "perturb", "limit_switches",
+              "index_pulse"}
 _NODE_KEYS = {"id", "plant", "variant", "structure", "store", "params",
               "increments_per_unit", "minor_pd", "noise_std", "encoder_resolution",
-              "torque_limit", "seed", "true_plant", "perturb"}
+              "torque_limit", "seed", "true_plant", "perturb", "limit_switches",
+              "index_pulse"}
+
+
+def switches_arg(limits: Any, index: Any) -> AxisSwitches:
+    """The axis switches from ``--limit-switches NEG,POS`` / ``--index-pulse POS[,PERIOD]``
+    (or a config file's ``[neg, pos]`` / ``pos`` or ``[pos, period]``; null entries
+    absent)."""
+    neg = pos = ix = period = None
+    if limits is not None:
+        if isinstance(limits, str):
+            neg, pos = parse_pair(limits, "limit switches")
+        elif isinstance(limits, (list, tuple)) and len(limits) == 2:
+            neg, pos = limits
+        else:
+            raise ConfigError(f"limit switches (={limits!r}) must be NEG,POS or [neg, pos]")
+    if index is not None:
+        if isinstance(index, str):
+            ix, period = parse_pair(index if "," in index else index + ",", "index pulse")
+        elif isinstance(index, (list, tuple)) and len(index) == 2:
+            ix, period = index
+        else:
+            ix = index
+    return AxisSwitches(negative=neg, positive=pos, index=ix, period=period)
 
 
 def config_from_args(args: argparse.Namespace) -> EmulatorConfig:
@@ -375,12 +415,17 @@ def config_from_args(args: argparse.Namespace) -> EmulatorConfig:
         st = _structure(nd.get("structure", structure_flag), ps, where,
                         _default_structure(s))
         node_meas = {k: v if flags[k] is not None else nd.get(k, v) for k, v in meas.items()}
+        sw = switches_arg(
+            args.limit_switches if args.limit_switches is not None
+            else nd.get("limit_switches", file.get("limit_switches")),
+            args.index_pulse if args.index_pulse is not None
+            else nd.get("index_pulse", file.get("index_pulse")))
         return replace(s, structure=st, store=nd.get("store"),
                        params=ps.as_mapping() if ps is not None else None,
                        increments_per_unit=nd.get("increments_per_unit",
                                                   args.increments_per_unit),
                        minor_pd=bool(nd.get("minor_pd", minor_pd)), true_plant=tp,
-                       perturb=pt, **node_meas)
+                       perturb=pt, switches=sw, **node_meas)
 
     specs: list[NodeSpec] = []
     if args.node:
@@ -466,7 +511,7 @@ def build_node(spec: NodeSpec, cycle: float | None, realtime: bool,
                       torque_limit=spec.torque_limit, seed=spec.seed)
     store = FileStore(spec.store) if spec.store else MemoryStore()
     return DriveNode(NodeConfig(spec.node_id, increments_per_unit=inc, realtime=realtime,
-                                bitrate=bitrate),
+                                bitrate=bitrate, switches=spec.switches),
                      servo_drive_factory(cfg), store)
 
 

@@ -22,6 +22,10 @@ Fixtures
     ``servotwin_router`` (lockstep SYNC, as fast as the drives answer).
 ``servotwin_zenoh``
     Factory: a Zenoh client session on the router (closed at teardown).
+``LockstepSync(network, node)``
+    Not a fixture: a background SYNC producer that waits for the drive's TPDO before
+    the next SYNC, for a master's blocking calls (``BaseNode402.homing()``) on a
+    lockstep drive.
 ``servotwin_stack``
     The whole thing, ready: one lens drive (node 5) on a virtual channel, the service,
     the router and a client session (:class:`Stack`), e.g.::
@@ -143,12 +147,16 @@ def node_spec(text: str) -> Any:
 
 
 def start_virtual_drives(*specs: str, channel: str | None = None,
-                         cycle: float = 1e-3, structure: str | None = None) -> VirtualDrives:
+                         cycle: float = 1e-3, structure: str | None = None,
+                         limit_switches: str | None = None,
+                         index_pulse: str | None = None) -> VirtualDrives:
     """Start ``ID:PLANT[:VARIANT]`` drives (lockstep) on a fresh virtual channel;
-    ``structure``: the position loop's (lpp, pid, sac; default lpp)."""
+    ``structure``: the position loop's (lpp, pid, sac; default lpp);
+    ``limit_switches`` ``"NEG,POS"`` and ``index_pulse`` ``"POS[,PERIOD]"``: the axis
+    switches of every drive (as ``drive-emulator --limit-switches / --index-pulse``)."""
     from dataclasses import replace
 
-    from drive_emulator.cli import build_node
+    from drive_emulator.cli import build_node, switches_arg
     from drive_emulator.node.runner import NodeRunner, open_bus
     from protocol.bus import BusConfig
 
@@ -156,6 +164,9 @@ def start_virtual_drives(*specs: str, channel: str | None = None,
     parsed = [node_spec(s) for s in specs or ("5:lens",)]
     if structure is not None:
         parsed = [replace(p, structure=structure) for p in parsed]
+    if limit_switches is not None or index_pulse is not None:
+        sw = switches_arg(limit_switches, index_pulse)
+        parsed = [replace(p, switches=sw) for p in parsed]
     nodes = [build_node(p, cycle, False) for p in parsed]
     bus = open_bus(cfg)
     runner = NodeRunner(bus, nodes).start_thread()
@@ -167,8 +178,10 @@ def servotwin_virtual_drives() -> Iterator[Callable[..., VirtualDrives]]:
     made: list[VirtualDrives] = []
 
     def make(*specs: str, cycle: float = 1e-3, channel: str | None = None,
-             structure: str | None = None) -> VirtualDrives:
-        v = start_virtual_drives(*specs, cycle=cycle, channel=channel, structure=structure)
+             structure: str | None = None, limit_switches: str | None = None,
+             index_pulse: str | None = None) -> VirtualDrives:
+        v = start_virtual_drives(*specs, cycle=cycle, channel=channel, structure=structure,
+                                 limit_switches=limit_switches, index_pulse=index_pulse)
         made.append(v)
         return v
 
@@ -177,6 +190,59 @@ def servotwin_virtual_drives() -> Iterator[Callable[..., VirtualDrives]]:
     finally:
         for v in made:
             v.close()
+
+
+class LockstepSync:
+    """A background SYNC producer for a lockstep drive that never runs ahead of it: the
+    next SYNC goes out only once ``node``'s TPDO (by default the one with the
+    statusword 0x6041) of the previous cycle has arrived, or after ``timeout`` [s].
+
+    A free-running ``network.sync.start(period)`` queues SYNCs whenever the drive takes
+    longer than the period for a cycle, and a master that waits for "the next
+    statusword" then reads one from before its own controlword (canopen's
+    ``BaseNode402.homing()`` takes the homing bits of such a stale one for
+    "interrupted"). Here at most one SYNC is in flight: a controlword sent now is seen
+    by the second statusword from now at the latest. Use it as a context manager::
+
+        with LockstepSync(net, node):
+            assert node.homing(timeout=60)
+    """
+
+    def __init__(self, network: Any, node: Any, pdo: Any = None,
+                 timeout: float = 1.0) -> None:
+        import threading
+
+        if pdo is None:
+            ptr = getattr(node, "tpdo_pointers", {}).get(0x6041)
+            pdo = ptr.pdo_parent if ptr is not None else node.tpdo[1]
+        self.network, self.pdo, self.timeout = network, pdo, float(timeout)
+        self.cycles = 0
+        self._arrived = threading.Event()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="lockstep-sync",
+                                        daemon=True)
+
+    def _on_pdo(self, _map: Any) -> None:
+        self._arrived.set()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            self._arrived.clear()
+            self.network.sync.transmit()
+            self.cycles += 1
+            self._arrived.wait(self.timeout)
+
+    def __enter__(self) -> "LockstepSync":
+        self.pdo.add_callback(self._on_pdo)
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self._stop.set()
+        self._arrived.set()
+        self._thread.join(5.0)
+        if self._on_pdo in self.pdo.callbacks:
+            self.pdo.callbacks.remove(self._on_pdo)
 
 
 # ------------------------------------------------------------- udp emulator

@@ -193,6 +193,7 @@ class Controlword(enum.IntFlag):
     ENABLE_OPERATION = 0x0008
     NEW_SETPOINT = 0x0010        # PP: rising edge latches 0x607A
     ENABLE_IP = 0x0010           # IP: enable interpolation (level)
+    HOMING_START = 0x0010        # HM: rising edge starts homing, falling interrupts it
     CHANGE_SET_IMMEDIATELY = 0x0020
     RELATIVE = 0x0040            # PP: target relative to the current demand
     FAULT_RESET = 0x0080         # rising edge
@@ -216,7 +217,9 @@ class Statusword(enum.IntFlag):
     SETPOINT_ACK = 0x1000        # PP: set-point acknowledge; CSx: follows the command
     SPEED_ZERO = 0x1000          # PV: |velocity| below 0x606F for 0x6070
     IP_ACTIVE = 0x1000           # IP: interpolation active
+    HOMING_ATTAINED = 0x1000     # HM: homing attained
     FOLLOWING_ERROR = 0x2000
+    HOMING_ERROR = 0x2000        # HM: homing error
 
 
 #: Statusword state bits (mask 0x6F) per state (CiA 402 table; bit 4 voltage enabled
@@ -250,6 +253,7 @@ class ModeOfOperation(enum.IntEnum):
     NO_MODE = 0
     PROFILE_POSITION = 1
     PROFILE_VELOCITY = 3
+    HOMING = 6
     INTERPOLATED_POSITION = 7
     CYCLIC_SYNC_POSITION = 8
     CYCLIC_SYNC_VELOCITY = 9
@@ -274,6 +278,12 @@ class StopOption(enum.IntEnum):
     QUICK_STOP_RAMP = 2            # quick stop deceleration 0x6085
     CURRENT_LIMIT = 3              # the deceleration the max torque 0x6072 gives
     VOLTAGE_LIMIT = 4              # as the current limit (the drive has no electrical model)
+
+
+#: 0x6098 homing methods this drive runs (0x60E3 lists them): 1 negative limit switch
+#: then the index pulse, 2 positive limit switch then the index pulse, 17 / 18 the
+#: negative / positive limit switch alone, 35 / 37 the current position is home.
+HOMING_METHODS: tuple[int, ...] = (1, 2, 17, 18, 35, 37)
 
 
 class EmcyCode(enum.IntEnum):
@@ -427,6 +437,7 @@ class Index(enum.IntEnum):
     SHUTDOWN_OPTION = 0x605B
     DISABLE_OPERATION_OPTION = 0x605C
     HALT_OPTION = 0x605D
+    FAULT_REACTION_OPTION = 0x605E
     MODES_OF_OPERATION = 0x6060
     MODES_DISPLAY = 0x6061
     POSITION_DEMAND = 0x6062
@@ -447,17 +458,24 @@ class Index(enum.IntEnum):
     RATED_TORQUE = 0x6076
     TORQUE_ACTUAL = 0x6077
     TARGET_POSITION = 0x607A
+    POSITION_RANGE_LIMIT = 0x607B
+    HOME_OFFSET = 0x607C
     SOFTWARE_POSITION_LIMIT = 0x607D
     MAX_MOTOR_SPEED = 0x6080
     PROFILE_VELOCITY = 0x6081
     PROFILE_ACCELERATION = 0x6083
     PROFILE_DECELERATION = 0x6084
     QUICK_STOP_DECELERATION = 0x6085
+    HOMING_METHOD = 0x6098
+    HOMING_SPEEDS = 0x6099
+    HOMING_ACCELERATION = 0x609A
     VELOCITY_OFFSET = 0x60B1
     TORQUE_OFFSET = 0x60B2
     INTERPOLATION_DATA = 0x60C1
     INTERPOLATION_PERIOD = 0x60C2
+    SUPPORTED_HOMING_METHODS = 0x60E3
     FOLLOWING_ERROR_ACTUAL = 0x60F4
+    DIGITAL_INPUTS = 0x60FD
     TARGET_VELOCITY = 0x60FF
     SUPPORTED_MODES = 0x6502
 
@@ -1154,8 +1172,15 @@ def _build() -> ObjectDictionary:
              doc="controlword bit 8 halt in PP and PV: 1 slow down ramp 0x6084, 2 quick "
                  "stop ramp 0x6085, 3 current limit, 4 voltage limit (as 3); the drive "
                  "stays in operation enabled and holds the axis"))
+    add(_var(IX.FAULT_REACTION_OPTION, "Fault reaction option code", T.INTEGER16, RW, 2,
+             low=0, high=4, persist=True,
+             doc="a fault while the loop is closed: 0 disable drive function at once (the "
+                 "motor coasts), 1 slow down ramp 0x6084, 2 quick stop ramp 0x6085, 3 "
+                 "current limit, 4 voltage limit (as 3), in FAULT REACTION ACTIVE, then "
+                 "FAULT once the axis stands (0x606F); a runaway or a non-finite loop "
+                 "state disables at once whatever the code"))
     add(_var(IX.MODES_OF_OPERATION, "Modes of operation", T.INTEGER8, RW, 0, pdo=True,
-             doc="0 no mode, 1 profile position, 3 profile velocity, 7 interpolated "
+             doc="0 no mode, 1 profile position, 3 profile velocity, 6 homing, 7 interpolated "
                  "position, 8 / 9 / 10 cyclic "
                  "synchronous position / velocity / torque; a velocity mode without a "
                  "committed velocity loop set is refused with 0x08000022 while enabled"))
@@ -1202,6 +1227,19 @@ def _build() -> ObjectDictionary:
                  "0x6076]; the current loop is ideal"))
     add(_var(IX.TARGET_POSITION, "Target position", T.INTEGER32, RW, 0, pdo=True,
              doc="PP: latched on the new set-point edge; CSP: reference each cycle [inc]"))
+    add(_record(IX.POSITION_RANGE_LIMIT, "Position range limit", (
+        _e(IX.POSITION_RANGE_LIMIT, 1, "Min position range limit", T.INTEGER32, RW,
+           -(1 << 31), persist=True, doc="[inc]"),
+        _e(IX.POSITION_RANGE_LIMIT, 2, "Max position range limit", T.INTEGER32, RW,
+           (1 << 31) - 1, persist=True, doc="[inc]"),
+    ), doc="a modulo axis: narrower than INTEGER32, the position values (0x6062, 0x6064) "
+           "wrap in [min, max] and every position target is taken modulo max - min + 1 "
+           "and reached the shortest way (statusword bit 11 while a target was "
+           "outside); only with the software position limits 0x607D off, min < max",
+        object_type=ObjectType.ARRAY))
+    add(_var(IX.HOME_OFFSET, "Home offset", T.INTEGER32, RW, 0, persist=True, pdo=True,
+             doc="the position actual value 0x6064 at the home position after homing "
+                 "[inc]"))
     add(_record(IX.SOFTWARE_POSITION_LIMIT, "Software position limit", (
         _e(IX.SOFTWARE_POSITION_LIMIT, 1, "Min position limit", T.INTEGER32, RW, -(1 << 31),
            persist=True, doc="[inc]; the actual position below it faults (EMCY 0x8500)"),
@@ -1223,6 +1261,21 @@ def _build() -> ObjectDictionary:
     add(_var(IX.QUICK_STOP_DECELERATION, "Quick stop deceleration",
              T.UNSIGNED32, RW, 50000000, low=1,
              persist=True, doc="[inc/s^2]"))
+    add(_var(IX.HOMING_METHOD, "Homing method", T.INTEGER8, RW, 37, persist=True,
+             pdo=True,
+             doc="1 negative limit switch then the index pulse, 2 positive limit switch "
+                 "then the index pulse, 17 / 18 the negative / positive limit switch, 35 "
+                 "/ 37 the current position; another value is refused (0x06090030)"))
+    add(_record(IX.HOMING_SPEEDS, "Homing speeds", (
+        _e(IX.HOMING_SPEEDS, 1, "Speed during search for switch", T.UNSIGNED32, RW, 100000,
+           low=1, persist=True, pdo=True, doc="[inc/s]"),
+        _e(IX.HOMING_SPEEDS, 2, "Speed during search for zero", T.UNSIGNED32, RW, 10000,
+           low=1, persist=True, pdo=True,
+           doc="[inc/s] off the switch, to the index pulse, and to the home position"),
+    ), doc="homing speeds", object_type=ObjectType.ARRAY))
+    add(_var(IX.HOMING_ACCELERATION, "Homing acceleration", T.UNSIGNED32, RW, 10000000,
+             low=1, persist=True, pdo=True,
+             doc="every speed change of homing, and its halt (bit 8) [inc/s^2]"))
     add(_var(IX.VELOCITY_OFFSET, "Velocity offset", T.INTEGER32, RW, 0, pdo=True,
              doc="CSV: added to the target velocity; CSP: the position demand moves at it "
                  "between two set-points [inc/s]"))
@@ -1241,9 +1294,16 @@ def _build() -> ObjectDictionary:
         _e(IX.INTERPOLATION_PERIOD, 2, "Interpolation time index", T.INTEGER8, RW, -3,
            low=-6, high=0, persist=True, doc="period = value x 10^index s"),
     ), doc="IP interpolation period (normally the SYNC period)"))
+    add(_record(IX.SUPPORTED_HOMING_METHODS, "Supported homing methods", tuple(
+        _e(IX.SUPPORTED_HOMING_METHODS, i, f"Homing method {i}", T.INTEGER8, CONST, m)
+        for i, m in enumerate(HOMING_METHODS, 1)),
+        doc="the values 0x6098 takes", object_type=ObjectType.ARRAY))
     add(_var(IX.FOLLOWING_ERROR_ACTUAL, "Following error actual value",
              T.INTEGER32, RO, 0, pdo=True,
              doc="position demand - position actual [inc]"))
+    add(_var(IX.DIGITAL_INPUTS, "Digital inputs", T.UNSIGNED32, RO, 0, pdo=True,
+             doc="bit 0 negative limit switch, bit 1 positive limit switch (the axis "
+                 "switches of the drive configuration)"))
     add(_var(IX.TARGET_VELOCITY, "Target velocity", T.INTEGER32, RW, 0, pdo=True,
              doc="PV: the ramp target; CSV: the velocity demand each cycle [inc/s]"))
     add(_var(IX.SUPPORTED_MODES, "Supported drive modes", T.UNSIGNED32, RO, SUPPORTED_MODES,
@@ -1257,8 +1317,8 @@ OD: ObjectDictionary = _build()
 
 M = ModeOfOperation
 #: The objects each mode of operation uses besides the device control (0x6040, 0x6041,
-#: 0x6060, 0x6061, the option codes 0x605A-0x605D, 0x6085, 0x6072, 0x607D): set-points
-#: and parameters first, then the values it shows. The EDS comments and the README
+#: 0x6060, 0x6061, the option codes 0x605A-0x605E, 0x6085, 0x6072, 0x607B, 0x607D):
+#: set-points and parameters first, then the values it shows. The EDS comments and the README
 #: carry this table (:func:`mode_object_table`).
 MODE_OBJECTS: Mapping[ModeOfOperation, tuple[int, ...]] = {
     M.PROFILE_POSITION: (IX.TARGET_POSITION, IX.PROFILE_VELOCITY, IX.PROFILE_ACCELERATION,
@@ -1271,6 +1331,9 @@ MODE_OBJECTS: Mapping[ModeOfOperation, tuple[int, ...]] = {
                          IX.VELOCITY_WINDOW_TIME, IX.VELOCITY_THRESHOLD,
                          IX.VELOCITY_THRESHOLD_TIME, IX.VELOCITY_DEMAND,
                          IX.VELOCITY_ACTUAL),
+    M.HOMING: (IX.HOMING_METHOD, IX.HOMING_SPEEDS, IX.HOMING_ACCELERATION, IX.HOME_OFFSET,
+               IX.SUPPORTED_HOMING_METHODS, IX.DIGITAL_INPUTS, IX.POSITION_DEMAND,
+               IX.POSITION_ACTUAL),
     M.INTERPOLATED_POSITION: (IX.INTERPOLATION_DATA, IX.INTERPOLATION_PERIOD,
                               IX.FOLLOWING_ERROR_WINDOW, IX.POSITION_DEMAND,
                               IX.POSITION_ACTUAL, IX.FOLLOWING_ERROR_ACTUAL),
@@ -1288,6 +1351,7 @@ del M
 #: Short names of the modes in the table.
 MODE_LABELS: Mapping[ModeOfOperation, str] = {
     ModeOfOperation.PROFILE_POSITION: "PP", ModeOfOperation.PROFILE_VELOCITY: "PV",
+    ModeOfOperation.HOMING: "HM",
     ModeOfOperation.INTERPOLATED_POSITION: "IP",
     ModeOfOperation.CYCLIC_SYNC_POSITION: "CSP", ModeOfOperation.CYCLIC_SYNC_VELOCITY: "CSV",
     ModeOfOperation.CYCLIC_SYNC_TORQUE: "CST"}

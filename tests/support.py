@@ -13,6 +13,7 @@ from drive_emulator.node.drive_port import servo_drive_factory
 from drive_emulator.node.runner import NodeRunner
 from drive_emulator.node.runner import open_bus as open_config_bus
 from drive_emulator.sim.drive import DriveConfig
+from drive_emulator.sim.switches import AxisSwitches
 from protocol.bus import BusConfig
 from protocol.catalog import get_model
 from protocol.od import DEFAULT_UDP_PORT
@@ -85,10 +86,12 @@ def arm_velocity_params(tau: float = 0.01) -> dict[str, float]:
 def make_node(node_id: int = 5, store=None, realtime: bool = False,
               params: dict[str, float] | None = None, plant: str = "lens",
               structure: str = "lpp",
-              velocity_params: dict[str, float] | None = None) -> DriveNode:
+              velocity_params: dict[str, float] | None = None,
+              switches: AxisSwitches = AxisSwitches()) -> DriveNode:
     cfg = DriveConfig(plant=plant, structure=structure, cycle_ratio=10, params=params,
                       velocity_params=velocity_params)
-    return DriveNode(NodeConfig(node_id, increments_per_unit=100.0, realtime=realtime),
+    return DriveNode(NodeConfig(node_id, increments_per_unit=100.0, realtime=realtime,
+                                switches=switches),
                      servo_drive_factory(cfg), store)
 
 

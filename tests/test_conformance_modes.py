@@ -12,6 +12,8 @@ import canopen
 import pytest
 from canopen.profiles.p402 import BaseNode402
 
+from drive_emulator.sim.switches import AxisSwitches
+from drive_emulator.testing import LockstepSync
 from protocol.catalog import get_model
 from protocol.od import SUPPORTED_MODES, SdoAbort
 from support import (arm_pid_params, arm_velocity_params, make_node, open_bus, served,
@@ -26,10 +28,16 @@ CYCLE = 5e-3                   # 10 samples of 500 us per SYNC
 TAU = 0.01                     # the velocity loop's time constant (arm_velocity_params)
 
 
+#: the axis switches of the homing tests [rad]: limit switches at -0.5 and 0.8, an index
+#: pulse every 0.3 rad from 0.1 (-0.2, 0.1, 0.4, 0.7 between the switches)
+SWITCHES = AxisSwitches(negative=-0.5, positive=0.8, index=0.1, period=0.3)
+
+
 @pytest.fixture
-def arm(no_leaks):
+def arm(no_leaks, request):
     ch = unique_channel()
-    node = make_node(NODE, plant="arm-onemass", structure="pid")
+    switches = getattr(request, "param", AxisSwitches())
+    node = make_node(NODE, plant="arm-onemass", structure="pid", switches=switches)
     nbus = open_bus(interface="virtual", channel=ch)
     runner = served(nbus, [node])
     net = canopen.Network(open_bus(interface="virtual", channel=ch))
@@ -67,7 +75,7 @@ def _map(pdo, *objects) -> None:
     pdo.save()
 
 
-def _enable(net, drive, mode: str) -> None:
+def _enable(net, drive, mode: str, tpdo3: tuple = (0x606B, 0x6077, 0x6074)) -> None:
     """Both sets, RPDO2 = target velocity + target torque + torque offset, TPDO3 =
     velocity demand + torque actual + torque demand, TPDO4 = the SYNC count, then
     OPERATION ENABLED in ``mode`` with SYNCs on; the test steps the cycles itself after
@@ -77,7 +85,7 @@ def _enable(net, drive, mode: str) -> None:
     drive.rpdo.read()
     drive.tpdo.read()
     _map(drive.rpdo[2], 0x60FF, 0x6071, 0x60B2)
-    _map(drive.tpdo[3], 0x606B, 0x6077, 0x6074)
+    _map(drive.tpdo[3], *tpdo3)
     _map(drive.tpdo[4], (0x2400, 4))
     drive.sdo[0x1017].raw = 100
     drive.nmt.wait_for_heartbeat(3.0)
@@ -135,15 +143,15 @@ def _cycle(net, drive, rpdo2: dict[int, int] | None = None) -> dict[int, int]:
 
 def test_supported_modes_and_the_velocity_set_objects(arm):
     net, drive, node = arm
-    assert drive.sdo[0x6502].raw == SUPPORTED_MODES == 0b11_1100_0101   # 1 3 7 8 9 10
-    for mode in ("PROFILED POSITION", "PROFILED VELOCITY", "INTERPOLATED POSITION",
+    assert drive.sdo[0x6502].raw == SUPPORTED_MODES == 0b11_1110_0101   # 1 3 6 7 8 9 10
+    for mode in ("PROFILED POSITION", "PROFILED VELOCITY", "HOMING", "INTERPOLATED POSITION",
                  "CYCLIC SYNCHRONOUS POSITION",
                  "CYCLIC SYNCHRONOUS VELOCITY", "CYCLIC SYNCHRONOUS TORQUE"):
         assert drive.is_op_mode_supported(mode)
     assert drive.sdo[0x2010][9].raw == 4 and drive.sdo[0x2010][10].raw == "velocity-pi"
     assert drive.sdo[0x2111].raw == "Kp,Ki"
     p = arm_velocity_params(TAU)
-    cases = [(lambda: drive.sdo.download(0x6060, 0, b"\x06"), SdoAbort.INVALID_VALUE),
+    cases = [(lambda: drive.sdo.download(0x6060, 0, b"\x04"), SdoAbort.INVALID_VALUE),
              (lambda: drive.sdo.upload(0x2110, 3), SdoAbort.NO_SUBINDEX),
              (lambda: commit(drive, 0x2110, dict(p, Kp=float("nan")), 3),
               SdoAbort.INVALID_VALUE),
@@ -302,18 +310,21 @@ def test_quick_stop_option_0_lets_the_motor_coast(arm):
     assert abs(rows[-1][0x606C] - 200 * math.exp(-40 * CYCLE / t0)) <= 10
 
 
-def test_halt_stops_on_the_halt_option_and_resumes(arm):
+@pytest.mark.parametrize("option,decel_object", [(2, 0x6085), (1, 0x6084)])
+def test_halt_stops_on_the_halt_option_and_resumes(arm, option, decel_object):
     net, drive, node = arm
     drive.sdo[0x606D].raw = 5
     drive.sdo[0x606F].raw = 2
+    drive.sdo[0x6084].raw = 3000
     drive.sdo[0x6085].raw = 4000
-    drive.sdo[0x605D].raw = 2                        # halt on the quick stop ramp
+    drive.sdo[0x605D].raw = option                   # halt on 0x6085 (2) / 0x6084 (1)
     _enable(net, drive, "PROFILED VELOCITY")
     _run_pv(net, drive)
     _controlword(drive, 0x010F)                      # halt (bit 8)
     rows = [_cycle(net, drive) for _ in range(30)]
     measured = deceleration(rows, 200)
-    assert abs(measured - 4000) <= 400, measured
+    expected = drive.sdo[decel_object].raw
+    assert abs(measured - expected) <= 0.1 * expected, (measured, expected)
     assert rows[-1][0x6041] & 0x1000 and drive.state == "OPERATION ENABLED"
     _controlword(drive, 0x000F)                      # halt off: back to 0x60FF
     rows = [_cycle(net, drive) for _ in range(30)]
@@ -388,3 +399,229 @@ def test_interpolated_position_follows_the_set_points_linearly(arm):
     assert all(abs(d - t) <= 1 for d, t in zip(demand, range(6, 31))), demand
     assert abs(rows[-1][0x6064] - 40) <= 1
     assert not step(40, 0x0F)[0x6041] & 0x1000       # bit 4 off: holds
+
+
+# ------------------------------------------------------------------ homing
+def _homing_objects(drive, method: int) -> None:
+    drive.sdo[0x6098].raw = method
+    drive.sdo[0x6099][1].raw = 100                   # search for the switch at 1 rad/s
+    drive.sdo[0x6099][2].raw = 20                    # search for zero at 0.2 rad/s
+    drive.sdo[0x609A].raw = 1000                     # 10 rad/s^2
+    drive.sdo[0x607C].raw = 1000                     # home offset: 10 rad
+    drive.sdo[0x6067].raw = 1                        # at home within 0.01 rad
+
+
+def _home(net, drive, limit: int = 1000) -> list[dict[int, int]]:
+    """Controlword bit 4 (start homing), then cycles until bit 12 or bit 13."""
+    _controlword(drive, 0x1F)
+    rows = [_cycle(net, drive)]
+    while not rows[-1][0x6041] & 0x3000 and len(rows) < limit:
+        rows.append(_cycle(net, drive))
+    return rows
+
+
+#: method -> where home is on the axis of SWITCHES [rad]
+HOME = {1: -0.2,      # the first index pulse after leaving the negative limit switch
+        2: 0.7,       # ... after leaving the positive one
+        17: -0.5,     # the negative limit switch's edge
+        18: 0.8,      # the positive limit switch's edge
+        35: 0.0, 37: 0.0}                            # where the axis stands
+
+
+@pytest.mark.parametrize("arm", [SWITCHES], indirect=True)
+@pytest.mark.parametrize("method", sorted(HOME))
+def test_homing_method_ends_at_home_with_the_home_offset(arm, method):
+    net, drive, node = arm
+    _homing_objects(drive, method)
+    drive.rpdo.read()
+    _enable(net, drive, "HOMING")
+    idle = _cycle(net, drive)[0x6041]
+    assert idle & 0x3400 == 0x0400                   # not started: bit 10 only
+    rows = _home(net, drive)
+    last = rows[-1]
+    assert last[0x6041] & 0x3400 == 0x1400, hex(last[0x6041])     # attained, reached
+    assert abs(last[0x6064] - 1000) <= 1             # 0x6064 at home = 0x607C
+    assert abs(node.control.actual - HOME[method]) <= 0.01, node.control.actual
+    before = [r[0x6064] for r in rows[:-1]]          # still counted from the old origin
+    speeds = [abs(r[0x606C]) for r in rows]
+    if method in (35, 37):
+        assert len(rows) == 1 and max(speeds) <= 1   # nothing moves
+        return
+    # the plant went through the servo loop: onto the switch and back, no faster than
+    # the switch search speed, every cycle a small step
+    side = -1 if method in (1, 17) else 1
+    edge = SWITCHES.negative if side < 0 else SWITCHES.positive
+    assert max(p * side for p in before) >= edge * side * INC
+    assert max(speeds) <= 100 * 1.1
+    assert max(abs(b - a) for a, b in zip(before, before[1:])) <= 1.1 * 100 * CYCLE + 1
+    # the home is kept: still attained after more cycles, the axis at rest
+    more = [_cycle(net, drive) for _ in range(20)]
+    assert all(r[0x6041] & 0x1400 == 0x1400 for r in more)
+    assert abs(more[-1][0x6064] - 1000) <= 1
+
+
+@pytest.mark.parametrize("arm", [SWITCHES], indirect=True)
+def test_canopen_homing_runs_method_2_on_its_own(arm):
+    """BaseNode402.homing(): the master's own procedure, SYNCs in the background (one
+    in flight at a time: LockstepSync)."""
+    net, drive, node = arm
+    _homing_objects(drive, 2)
+    drive.rpdo.read()
+    _enable(net, drive, "HOMING")
+    with LockstepSync(net, drive):
+        assert drive.homing(timeout=60) is True
+        assert drive.is_homed()
+    assert abs(drive.sdo[0x6064].raw - 1000) <= 1
+    assert abs(node.control.actual - HOME[2]) <= 0.01
+
+
+def test_an_unsupported_homing_method_is_refused(arm):
+    net, drive, node = arm
+    assert [drive.sdo[0x60E3][i].raw for i in range(1, 7)] == [1, 2, 17, 18, 35, 37]
+    for method in (0, 3, 34, -1):
+        with pytest.raises(canopen.SdoAbortedError) as ei:
+            drive.sdo[0x6098].raw = method
+        assert ei.value.code == SdoAbort.INVALID_VALUE == 0x06090030
+    assert drive.sdo[0x6098].raw == 37
+
+
+@pytest.mark.parametrize("arm", [SWITCHES], indirect=True)
+def test_halt_interrupts_homing_on_the_homing_acceleration(arm):
+    net, drive, node = arm
+    _homing_objects(drive, 17)
+    drive.sdo[0x609A].raw = 2000                     # 20 rad/s^2
+    drive.rpdo.read()
+    _enable(net, drive, "HOMING")
+    _controlword(drive, 0x1F)
+    rows = [_cycle(net, drive) for _ in range(30)]    # at -1 rad/s towards the switch
+    assert abs(rows[-1][0x606C] + 100) <= 2 and rows[-1][0x6041] & 0x3400 == 0
+    _controlword(drive, 0x11F)                       # halt
+    rows = [_cycle(net, drive) for _ in range(30)]
+    v = [-r[0x606C] for r in rows]
+    measured = deceleration([{0x606C: x} for x in v], 100)
+    assert abs(measured - 2000) <= 200, measured
+    assert rows[-1][0x6041] & 0x3400 == 0x0400       # interrupted, standing
+    assert node.control.actual > SWITCHES.negative   # stopped before the switch
+    _controlword(drive, 0x0F)                        # bit 4 off, halt off; a new start
+    _cycle(net, drive)
+    rows = _home(net, drive)
+    assert rows[-1][0x6041] & 0x3400 == 0x1400
+    assert abs(node.control.actual - HOME[17]) <= 0.01
+
+
+@pytest.mark.parametrize("arm", [AxisSwitches(positive=0.8)], indirect=True)
+def test_homing_on_a_missing_switch_is_a_homing_error(arm):
+    net, drive, node = arm
+    _homing_objects(drive, 17)                       # the negative switch: none here
+    drive.rpdo.read()
+    _enable(net, drive, "HOMING")
+    rows = _home(net, drive, limit=10)
+    assert rows[-1][0x6041] & 0x3400 == 0x2400       # error, velocity 0
+    drive.sdo[0x6098].raw = 1                        # index pulse method: none either
+    _controlword(drive, 0x0F)
+    _cycle(net, drive)
+    rows = _home(net, drive, limit=10)
+    assert rows[-1][0x6041] & 0x2000
+
+
+@pytest.mark.parametrize("arm", [SWITCHES], indirect=True)
+def test_a_limit_switch_stops_a_velocity_mode_on_the_quick_stop_ramp(arm):
+    net, drive, node = arm
+    drive.sdo[0x606D].raw = 5
+    drive.sdo[0x6085].raw = 4000                     # 40 rad/s^2
+    _enable(net, drive, "PROFILED VELOCITY", tpdo3=(0x606B, 0x60FD))
+    rows = [_cycle(net, drive, {0x60FF: 200}) for _ in range(120)]
+    k = next(i for i, r in enumerate(rows) if r[0x60FD] & 0x2)
+    assert all(r[0x60FD] == 0 for r in rows[:k])
+    measured = deceleration(rows[k - 1:], 200)
+    assert abs(measured - 4000) <= 400, measured
+    pos = [r[0x6064] for r in rows]
+    stop = 200 ** 2 / (2 * 4000)                     # 5 increments past the switch
+    assert 80 <= pos[-1] <= 80 + stop + 200 * CYCLE + 2, pos[-1]
+    assert abs(rows[-1][0x606C]) <= 2
+    assert rows[-1][0x6041] & 0x0800 and drive.state == "OPERATION ENABLED"
+    # away from the switch the axis moves again, bit 11 and 0x60FD clear off it
+    rows = [_cycle(net, drive, {0x60FF: -200}) for _ in range(20)]
+    assert rows[-1][0x6064] < 80 and rows[-1][0x60FD] == 0
+    assert not rows[-1][0x6041] & 0x0800
+
+
+# ------------------------------------------------------------- fault reaction
+@pytest.mark.parametrize("option,decel_object", [(1, 0x6084), (2, 0x6085), (0, None)])
+def test_fault_reaction_option_code(arm, option, decel_object):
+    """A following error fault while a PP move cruises at 2 rad/s: 0x605E 1 / 2 stop it
+    on 0x6084 / 0x6085 in FAULT REACTION ACTIVE, then FAULT; 0 lets it coast."""
+    net, drive, node = arm
+    drive.sdo[0x606F].raw = 2
+    drive.sdo[0x6081].raw = 200
+    drive.sdo[0x6083].raw = 4000
+    drive.sdo[0x6084].raw = 2000
+    drive.sdo[0x6085].raw = 4000
+    drive.sdo[0x6066].raw = 0                        # fault at once past the window
+    drive.sdo[0x605E].raw = option
+    emcy: list[int] = []
+    drive.emcy.add_callback(lambda e: emcy.append(e.code))
+    _enable(net, drive, "PROFILED POSITION")
+    drive.rpdo[1]["Target position"].raw = 100000
+    _controlword(drive, 0x0F)
+    _cycle(net, drive)
+    _controlword(drive, 0x1F)
+    rows = [_cycle(net, drive) for _ in range(40)]
+    assert abs(rows[-1][0x606C] - 200) <= 2
+    drive.sdo[0x6065].raw = 0                        # every following error is too much
+    rows = [_cycle(net, drive) for _ in range(60)]
+    states = [r[0x6041] & 0x4F for r in rows]
+    assert emcy and emcy[0] == 0x8611
+    if decel_object is None:
+        assert states[0] == 0x08                     # FAULT at once
+        assert rows[1][0x6074] == 0                  # no torque: the axis coasts
+        assert rows[10][0x606C] > 100
+        return
+    assert states[0] == 0x0F                         # FAULT REACTION ACTIVE
+    measured = deceleration(rows, 200)
+    expected = drive.sdo[decel_object].raw
+    assert abs(measured - expected) <= 0.1 * expected, (measured, expected)
+    assert states[-1] == 0x08 and abs(rows[-1][0x606C]) <= 2
+    assert drive.state == "FAULT"
+
+
+# ------------------------------------------------------------------ modulo axis
+def test_a_modulo_axis_wraps_the_positions_and_takes_the_shortest_way(arm):
+    net, drive, node = arm
+    drive.sdo[0x607B][1].raw = 0
+    drive.sdo[0x607B][2].raw = 359                   # 360 increments a turn
+    with pytest.raises(canopen.SdoAbortedError) as ei:
+        drive.sdo[0x607D][2].raw = 100               # not with software limits
+    assert ei.value.code == SdoAbort.INVALID_VALUE
+    drive.sdo[0x606D].raw = 5
+    _enable(net, drive, "PROFILED VELOCITY")
+    rows = [_cycle(net, drive, {0x60FF: 200}) for _ in range(400)]   # 2 s: 400 inc
+    pos = [r[0x6064] for r in rows]
+    assert all(0 <= p <= 359 for p in pos)
+    wraps = [k for k in range(1, len(pos)) if pos[k] < pos[k - 1] - 180]
+    assert len(wraps) == 1 and node.control.actual * INC > 360
+    rows = [_cycle(net, drive, {0x60FF: 0}) for _ in range(40)]
+    start = rows[-1][0x6064]                         # about 40 + the ramp down
+    x0 = node.control.actual
+    # PP to 350 (= -10): the shortest way is back through 0, not forward
+    drive.sdo[0x6081].raw = 200
+    drive.sdo[0x6083].raw = 4000
+    drive.sdo[0x6084].raw = 4000
+    drive.op_mode = "PROFILED POSITION"
+    drive.rpdo[1]["Target position"].raw = 350
+    _controlword(drive, 0x0F)
+    _cycle(net, drive)
+    _controlword(drive, 0x1F)
+    rows = [_cycle(net, drive) for _ in range(200)]
+    assert all(r[0x606C] <= 2 for r in rows)         # backwards only
+    assert abs(rows[-1][0x6064] - 350) <= 1 and rows[-1][0x6041] & 0x0400
+    moved = (x0 - node.control.actual) * INC         # the plant went back this far
+    assert abs(moved - (start - 350) % 360) <= 1, (moved, start)
+    # a target outside the range is taken modulo it (bit 11 while it runs)
+    drive.rpdo[1]["Target position"].raw = 360 + 5
+    _controlword(drive, 0x0F)
+    _cycle(net, drive)
+    _controlword(drive, 0x1F)
+    rows = [_cycle(net, drive) for _ in range(200)]
+    assert rows[0][0x6041] & 0x0800
+    assert abs(rows[-1][0x6064] - 5) <= 1 and not rows[-1][0x6041] & 0x0800

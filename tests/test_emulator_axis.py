@@ -220,3 +220,43 @@ def test_a_params_set_of_another_structure_exits_2(tmp_path, capsys):
         "pid", AXIS_PID).to_dict()}))
     cfg = config_from_args(build_parser().parse_args(["--node", "5:arm", "--params", str(p)]))
     assert cfg.nodes[0].structure == "pid"
+
+
+# ------------------------------------------------------------------ axis switches
+def test_axis_switches_on_the_command_line_and_in_the_config_file(tmp_path):
+    from drive_emulator.sim.switches import AxisSwitches
+
+    cfg, node = node_of("--node", "6:arm-onemass", "--limit-switches=-0.5,0.8",
+                        "--index-pulse", "0.1,0.3")
+    sw = node.config.switches
+    assert sw == AxisSwitches(negative=-0.5, positive=0.8, index=0.1, period=0.3)
+    assert [sw.inputs(x) for x in (-0.6, -0.5, 0.0, 0.8, 0.9)] == [1, 1, 0, 2, 2]
+    assert sw.next_index(-0.5, 1) == pytest.approx(-0.2)      # every 0.3 from 0.1
+    assert sw.next_index(0.8, -1) == pytest.approx(0.7)
+    assert sw.next_index(0.1, 1) == pytest.approx(0.4)        # strictly beyond
+    cfg, node = node_of("--node", "6:arm-onemass", "--limit-switches", ",0.8",
+                        "--index-pulse", "0.1")
+    sw = node.config.switches
+    assert (sw.negative, sw.positive, sw.index, sw.period) == (None, 0.8, 0.1, None)
+    assert sw.next_index(0.0, 1) == 0.1 and sw.next_index(0.2, 1) is None
+    f = tmp_path / "drives.json"
+    f.write_text(json.dumps({"limit_switches": [-1.0, 1.0], "nodes": [
+        {"id": 5, "plant": "arm-onemass", "index_pulse": [0.0, 0.5]},
+        {"id": 6, "plant": "arm-onemass", "limit_switches": [None, 2.0]}]}))
+    cfg = config_from_args(build_parser().parse_args(["--config", str(f)]))
+    a, b = (build_node(s, None, False).config.switches for s in cfg.nodes)
+    assert a == AxisSwitches(negative=-1.0, positive=1.0, index=0.0, period=0.5)
+    assert b == AxisSwitches(positive=2.0)
+
+
+@pytest.mark.parametrize("argv, text", [
+    (["--limit-switches", "0.8,-0.5"], "negative limit switch (=0.8) must be below"),
+    (["--limit-switches", "x,1"], "'x' is not a number"),
+    (["--limit-switches", "1"], "must be two numbers"),
+    (["--index-pulse", "0.1,-1"], "index pulse period (=-1) must be > 0"),
+    (["--index-pulse", "0.1,0,2"], "must be two numbers"),
+])
+def test_bad_axis_switches_exit_2(capsys, argv, text):
+    assert main(["--node", "6:arm-onemass"] + argv + ["--interface", "virtual"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and text in err, err

@@ -79,7 +79,7 @@ def test_sdo_aborts_through_the_canopen_client(rig):
              (lambda: drive.sdo.download(0x2200, 2, struct.pack("<I", 0)),
               SdoAbort.VALUE_TOO_LOW),
              (lambda: drive.sdo.download(0x2200, 4, b"\x09"), SdoAbort.VALUE_TOO_HIGH),
-             (lambda: drive.sdo.download(0x6060, 0, b"\x06"), SdoAbort.INVALID_VALUE),
+             (lambda: drive.sdo.download(0x6060, 0, b"\x04"), SdoAbort.INVALID_VALUE),
              (lambda: drive.sdo.download(0x1010, 1, b"nope"), SdoAbort.CANNOT_STORE)]
     for call, code in cases:
         with pytest.raises(canopen.SdoAbortedError) as ei:

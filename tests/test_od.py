@@ -138,6 +138,6 @@ def test_the_mode_object_table_is_in_the_readme_and_the_eds():
     for row in mode_object_table():
         assert " | ".join(row) in eds
     # every mode of 0x6502 has its row of objects, and every object is in the dictionary
-    assert {int(m) for m in MODE_OBJECTS} == {1, 3, 7, 8, 9, 10}
+    assert {int(m) for m in MODE_OBJECTS} == {1, 3, 6, 7, 8, 9, 10}
     for objs in MODE_OBJECTS.values():
         assert all(OD.object(i) is not None for i in objs)

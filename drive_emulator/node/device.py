@@ -48,6 +48,7 @@ from drive_emulator.node.features.cyclic_torque import CyclicSynchronousTorque
 from drive_emulator.node.features.cyclic_velocity import CyclicSynchronousVelocity
 from drive_emulator.node.features.device_control import DeviceControl
 from drive_emulator.node.features.excitation import Excitation
+from drive_emulator.node.features.homing import Homing
 from drive_emulator.node.features.interpolated_position import InterpolatedPosition
 from drive_emulator.node.features.modes import OperationMode
 from drive_emulator.node.features.pdo import Pdo
@@ -60,6 +61,7 @@ from drive_emulator.node.features.statistics import Statistics
 from drive_emulator.node.frame import Frame
 from drive_emulator.node.sdo import SdoServer
 from drive_emulator.node.store import MemoryStore, ParameterStore
+from drive_emulator.sim.switches import AxisSwitches
 from protocol.busload import DEFAULT_BITRATE
 from protocol.errors import ConfigError, ServotwinError
 from protocol.od import (
@@ -70,8 +72,8 @@ from protocol.od import (
 
 __all__ = ["DriveNode", "Frame", "NodeConfig", "MODES"]
 
-#: The modes of operation a drive runs by default (0x6060 values 1, 3, 7, 8, 9, 10).
-MODES: tuple[type[OperationMode], ...] = (ProfilePosition, ProfileVelocity,
+#: The modes of operation a drive runs by default (0x6060 values 1, 3, 6, 7, 8, 9, 10).
+MODES: tuple[type[OperationMode], ...] = (ProfilePosition, ProfileVelocity, Homing,
                                           InterpolatedPosition, CyclicSynchronousPosition,
                                           CyclicSynchronousVelocity, CyclicSynchronousTorque)
 
@@ -93,6 +95,8 @@ class NodeConfig:
         client's block-upload retransmission request still finds the transfer open.
     bitrate : int
         Bitrate of the bus [bit/s] the configured load (0x2400:8-11) is computed for.
+    switches : AxisSwitches
+        The limit switches and the index pulse of the axis (plant positions).
     """
 
     node_id: int
@@ -100,6 +104,7 @@ class NodeConfig:
     realtime: bool = False
     sdo_timeout: float = 5.0
     bitrate: int = DEFAULT_BITRATE
+    switches: AxisSwitches = AxisSwitches()
 
     def __post_init__(self) -> None:
         if isinstance(self.node_id, bool) or not isinstance(self.node_id, int) \

@@ -1,5 +1,6 @@
 """Cyclic synchronous position mode (CSP, CiA 402 mode 8): 0x607A is the loop's
-reference at every cycle (limited to the software position limits 0x607D, bit 11).
+reference at every cycle (limited to the software position limits 0x607D, bit 11; on a
+modulo axis 0x607B the equivalent position nearest the demand).
 The velocity offset 0x60B1 is the velocity feedforward: the
 reference moves on from 0x607A at it within the cycle (until the next set-point); the
 torque offset 0x60B2 is added to the command."""
@@ -23,7 +24,8 @@ class CyclicSynchronousPosition(CyclicSynchronousMode):
 
     def _follow(self) -> None:
         v = self.node.values
-        inc = self.control.increments
-        target, self._limited = self.control.limit_target(int(v[(Index.TARGET_POSITION, 0)]))
-        velocity = 0.0 if self._limited else v[(Index.VELOCITY_OFFSET, 0)] / inc
-        self.node.drive.set_position_setpoint(target / inc, velocity)
+        c = self.control
+        x, self._limited = c.target_position(int(v[(Index.TARGET_POSITION, 0)]))
+        velocity = 0.0 if self._limited and not c.modulo \
+            else v[(Index.VELOCITY_OFFSET, 0)] / c.increments
+        self.node.drive.set_position_setpoint(x, velocity)

@@ -27,6 +27,22 @@ Fault reactions of the monitors:
   is). Before that the modes keep the demand inside them: PP and CSP limit the target,
   PV and CSV stop on the quick stop deceleration so as to end on the limit (bit 11);
 * the master lost (heartbeat consumer timeout, or NMT STOP) while enabled: 0x6007.
+
+A fault while the loop is closed reacts as the fault reaction option code 0x605E says
+(0 the loop opens at once; 1-4 the stop ramp of :meth:`DeviceControl.stop_deceleration`
+in FAULT REACTION ACTIVE, then FAULT once the axis stands); a runaway or a non-finite
+state opens the loop at once.
+
+The position values: the drive reports positions relative to its origin (the plant
+position where 0x6064 shows 0; homing sets it, see docs/drive-node.md), and on a modulo
+axis (0x607B narrower than INTEGER32) wraps them into the position range, every position
+target taken modulo the range and reached the shortest way. :meth:`position_out` and
+:meth:`target_position` are the one conversion between 0x607A / 0x6064 and the plant.
+
+Limit switches (:class:`drive_emulator.sim.switches.AxisSwitches`, shown in 0x60FD):
+outside homing, a limit switch that becomes active while the demand moves into it
+stops the demand on the quick stop deceleration 0x6085; no demand goes further that way
+while the switch is active (bit 11; the torque mode only shows it).
 """
 from __future__ import annotations
 
@@ -54,7 +70,7 @@ _I32 = (-(1 << 31), (1 << 31) - 1)
 _I16 = (-(1 << 15), (1 << 15) - 1)
 #: 0x6007 abort connection option codes (CiA 402)
 ABORT_NONE, ABORT_FAULT, ABORT_DISABLE_VOLTAGE, ABORT_QUICK_STOP = 0, 1, 2, 3
-#: 0x607D sub-indices
+#: 0x607D / 0x607B sub-indices
 _LIMIT_MIN, _LIMIT_MAX = 1, 2
 #: 0x6072 at this value limits nothing besides the drive's configured torque limit
 MAX_TORQUE_OFF = 0x7FFF
@@ -96,10 +112,16 @@ class DeviceControl(Feature):
         self._torque_offset = 0.0
         # a shutdown / disable operation waiting for the slow down ramp (0x605B / 0x605C)
         self._pending: tuple[Command402, State402] | None = None
+        self._reacting = False          # a fault reaction ramp runs (0x605E 1-4)
+        self.origin = 0.0               # the plant position 0x6064 shows as 0
+        self.actual = 0.0               # the position actual of the last cycle [plant]
+        self._switch_lo, self._switch_hi = -math.inf, math.inf   # limit switch stops
+        self._at_switch = False
         node.add_write_callback(Index.CONTROLWORD, self._write_controlword)
         node.add_write_callback(Index.MODES_OF_OPERATION, self._write_mode)
         node.add_read_callback(Index.SUPPORTED_MODES, self._read_supported_modes)
         node.add_write_callback(Index.SOFTWARE_POSITION_LIMIT, self._write_limit)
+        node.add_write_callback(Index.POSITION_RANGE_LIMIT, self._write_limit)
 
     # -------------------------------------------------------------- helpers
     @property
@@ -109,8 +131,13 @@ class DeviceControl(Feature):
 
     @property
     def enabled(self) -> bool:
-        """The loop is closed (OPERATION ENABLED or QUICK STOP ACTIVE)."""
-        return self.state in cia402.ENABLED_STATES
+        """The loop is closed (OPERATION ENABLED, QUICK STOP ACTIVE, or a fault reaction
+        ramp)."""
+        return self._closed(self.state)
+
+    def _closed(self, state: State402) -> bool:
+        return state in cia402.ENABLED_STATES or (
+            state is S.FAULT_REACTION_ACTIVE and self._reacting)
 
     @property
     def mode(self) -> "OperationMode | None":
@@ -126,7 +153,8 @@ class DeviceControl(Feature):
         loop = m.loop if m is not None else Loop.POSITION
         if loop is Loop.VELOCITY and not self.node.drive.has_velocity_params:
             loop = Loop.POSITION
-        if loop is Loop.TORQUE and self.state is S.QUICK_STOP_ACTIVE:
+        if loop is Loop.TORQUE and self.state in (S.QUICK_STOP_ACTIVE,
+                                                  S.FAULT_REACTION_ACTIVE):
             loop = Loop.POSITION
         return loop.value
 
@@ -152,18 +180,62 @@ class DeviceControl(Feature):
         return abs(a) * limit
 
     def position_limits(self) -> tuple[float, float]:
-        """The software position limits 0x607D [plant unit]."""
+        """Where the demand may go [plant unit]: inside the software position limits
+        0x607D and short of an active limit switch's stop."""
         v = self.node.values
-        return (v[(Index.SOFTWARE_POSITION_LIMIT, _LIMIT_MIN)] / self.increments,
-                v[(Index.SOFTWARE_POSITION_LIMIT, _LIMIT_MAX)] / self.increments)
+        o, inc = self.origin, self.increments
+        return (max(o + v[(Index.SOFTWARE_POSITION_LIMIT, _LIMIT_MIN)] / inc,
+                    self._switch_lo),
+                min(o + v[(Index.SOFTWARE_POSITION_LIMIT, _LIMIT_MAX)] / inc,
+                    self._switch_hi))
 
-    def limit_target(self, target: int) -> tuple[int, bool]:
-        """A position target [inc] inside 0x607D, and whether it was limited."""
+    def _range(self) -> tuple[int, int] | None:
+        """The position range 0x607B of a modulo axis (None: the whole INTEGER32)."""
         v = self.node.values
-        lo = int(v[(Index.SOFTWARE_POSITION_LIMIT, _LIMIT_MIN)])
-        hi = int(v[(Index.SOFTWARE_POSITION_LIMIT, _LIMIT_MAX)])
-        clipped = min(max(int(target), lo), hi)
-        return clipped, clipped != target
+        lo = int(v[(Index.POSITION_RANGE_LIMIT, _LIMIT_MIN)])
+        hi = int(v[(Index.POSITION_RANGE_LIMIT, _LIMIT_MAX)])
+        return None if (lo, hi) == _I32 else (lo, hi)
+
+    @property
+    def modulo(self) -> bool:
+        """A modulo axis: 0x607B narrower than INTEGER32 (the positions wrap)."""
+        return self._range() is not None
+
+    def position_out(self, x: float) -> int:
+        """The position value [inc] (0x6062, 0x6064) of plant position ``x``."""
+        r = (x - self.origin) * self.increments
+        span = self._range()
+        if span is None or not math.isfinite(r):
+            return saturate(r, *_I32)
+        lo, hi = span
+        return lo + (round(r) - lo) % (hi - lo + 1)
+
+    def set_origin(self, x: float, value: int) -> None:
+        """From now on plant position ``x`` shows as ``value`` [inc] (homing)."""
+        self.origin = x - value / self.increments
+
+    def target_position(self, target: int) -> tuple[float, bool]:
+        """The plant position an absolute position target [inc] (0x607A, 0x60C1) is,
+        and whether it was limited (bit 11): on a modulo axis the equivalent position
+        nearest the present demand (limited: outside the range); else clipped to
+        :meth:`position_limits`."""
+        inc = self.increments
+        span = self._range()
+        if span is not None:
+            lo, hi = span
+            m = hi - lo + 1
+            wrapped = lo + (int(target) - lo) % m
+            x = self.origin + wrapped / inc
+            x += round((self.node.drive.reference - x) * inc / m) * m / inc
+            return x, wrapped != target
+        return self.limit_position(self.origin + int(target) / inc)
+
+    def limit_position(self, x: float) -> tuple[float, bool]:
+        """Plant position ``x`` inside :meth:`position_limits`, and whether it was
+        limited."""
+        lo, hi = self.position_limits()
+        clipped = min(max(x, lo), hi)
+        return clipped, clipped != x
 
     def stop_at_limit(self) -> bool:
         """Velocity modes: brake on 0x6085 when the demand would otherwise pass a
@@ -212,6 +284,10 @@ class DeviceControl(Feature):
         self._pos_prev = None
         self._torque_limit = None
         self._torque_offset = 0.0
+        self.origin = 0.0                # a new plant: the position values start over
+        self.actual = 0.0
+        self._switch_lo, self._switch_hi = -math.inf, math.inf
+        self._at_switch = False
 
     def drive_rebuilt(self, saved: Mapping[Key, Any]) -> None:
         self.node.drive.enabled = False
@@ -231,15 +307,18 @@ class DeviceControl(Feature):
     def set_state(self, new: State402) -> None:
         """Enter ``new``: open or close the loop, start a quick stop, statusword."""
         old = self.state
+        was = self._closed(old)
+        if new is not S.FAULT_REACTION_ACTIVE:
+            self._reacting = False
         self.state = new
         d = self.node.drive
-        if new in cia402.ENABLED_STATES and old not in cia402.ENABLED_STATES:
+        if self._closed(new) and not was:
             self._apply_loop()
             self._shared_setpoints()
             d.enabled = True
             for m in self.modes.values():
                 m.enabled()
-        elif new not in cia402.ENABLED_STATES and old in cia402.ENABLED_STATES:
+        elif not self._closed(new) and was:
             d.enabled = False
         if new is not S.OPERATION_ENABLED:
             self._pending = None
@@ -252,14 +331,30 @@ class DeviceControl(Feature):
         self._apply_loop()
         self.update_statusword()
 
-    def fault(self, code: EmcyCode, register: ErrorRegister) -> list[Frame]:
-        """Fault reaction (transitions 13, 14) with its EMCY; once until a reset."""
+    def fault(self, code: EmcyCode, register: ErrorRegister, react: bool = True
+              ) -> list[Frame]:
+        """Fault reaction (transitions 13, 14) with its EMCY; once until a reset. With
+        the loop closed and ``react``, the fault reaction option code 0x605E 1-4 stops
+        the axis on its ramp in FAULT REACTION ACTIVE first (transition 14 once it
+        stands, :meth:`after_cycle`); 0, an axis that stands already, or not ``react``
+        (the loop state is lost): the loop opens at once."""
         if self.state in (S.FAULT, S.FAULT_REACTION_ACTIVE):
             return []
+        v = self.node.values
+        d = self.node.drive
+        stands = d.move_done and d.demand_velocity == 0.0 and \
+            abs(v[(Index.VELOCITY_ACTUAL, 0)]) <= v[(Index.VELOCITY_THRESHOLD, 0)]
+        decel = self.stop_deceleration(int(v[(Index.FAULT_REACTION_OPTION, 0)])) \
+            if react and self.enabled and not stands else None
+        self._reacting = decel is not None
         self.set_state(S.FAULT_REACTION_ACTIVE)         # transition 13
         self.node.values[(Index.ERROR_CODE, 0)] = int(code)
         frame = self.node.emcy(code, register)
-        self.set_state(S.FAULT)                          # transition 14: drive disabled
+        if decel is not None:
+            self.node.drive.quick_stop(decel)
+            self.update_statusword()
+        else:
+            self.set_state(S.FAULT)                      # transition 14: drive disabled
         return [frame]
 
     def connection_lost(self, code: EmcyCode, always_report: bool) -> list[Frame]:
@@ -290,7 +385,8 @@ class DeviceControl(Feature):
         mode = self.mode
         if mode is not None:
             sw |= mode.status_bits()
-            if self.enabled and (mode.limited() or self.node.drive.saturated):
+            if self.enabled and (mode.limited() or self.node.drive.saturated
+                                 or self._at_switch):
                 sw |= Statusword.INTERNAL_LIMIT
         if self._fe_flag:
             sw |= Statusword.FOLLOWING_ERROR
@@ -385,12 +481,26 @@ class DeviceControl(Feature):
         return []
 
     def _write_limit(self, e: Entry, value: Any) -> list[Frame]:
+        """0x607D and 0x607B: min <= max (0x607B min < max); a modulo axis (0x607B
+        narrower than INTEGER32) and software limits at once are refused: the drive
+        wraps a modulo axis, it does not limit it."""
         v = self.node.values
         lo, hi = v[(e.index, _LIMIT_MIN)], v[(e.index, _LIMIT_MAX)]
         lo, hi = (int(value), hi) if e.subindex == _LIMIT_MIN else (lo, int(value))
-        if lo > hi:
-            raise abort(SdoAbort.INVALID_VALUE, f"software position limits: min (={lo}) "
-                                                f"must be <= max (={hi})")
+        soft = e.index == Index.SOFTWARE_POSITION_LIMIT
+        what = "software position limits" if soft else "position range limit"
+        if lo > hi or (not soft and lo == hi):
+            raise abort(SdoAbort.INVALID_VALUE, f"{what}: min (={lo}) must be "
+                                                f"{'<=' if soft else '<'} max (={hi})")
+        other = Index.POSITION_RANGE_LIMIT if soft else Index.SOFTWARE_POSITION_LIMIT
+        if (lo, hi) != _I32 and (int(v[(other, _LIMIT_MIN)]),
+                                 int(v[(other, _LIMIT_MAX)])) != _I32:
+            both = "position range limit 0x607B" if soft else \
+                "software position limits 0x607D"
+            raise abort(SdoAbort.INVALID_VALUE,
+                        f"{what} (={lo}, {hi}): not with the {both} set (a modulo axis "
+                        f"wraps, it is not limited): put 0x{other:04X} back to "
+                        f"[{_I32[0]}, {_I32[1]}] first")
         v[(e.index, e.subindex)] = int(value)
         return []
 
@@ -420,13 +530,12 @@ class DeviceControl(Feature):
         vel = 0.0 if self._pos_prev is None or dt <= 0 else (pos - self._pos_prev) / dt
         runaway = self._runaway(pos, ref, cmd, vel)
         if runaway is not None:
-            out.extend(self.fault(runaway, ErrorRegister.DEVICE_PROFILE))
+            out.extend(self.fault(runaway, ErrorRegister.DEVICE_PROFILE, react=False))
             self.node.rebuild_drive(self.node.plant_overrides)    # the plant at rest
             pos = ref = cmd = vel = 0.0
         self._pos_prev = pos
+        self.actual = pos
         fe = ref - pos
-        v[(Index.POSITION_ACTUAL, 0)] = saturate(pos * inc, *_I32)
-        v[(Index.POSITION_DEMAND, 0)] = saturate(ref * inc, *_I32)
         rated = v[(Index.RATED_TORQUE, 0)]
         v[(Index.TORQUE_DEMAND, 0)] = saturate(cmd * 1e6 / rated, *_I16)
         v[(Index.TORQUE_ACTUAL, 0)] = saturate(float(result.plant_input) * 1e6 / rated, *_I16)
@@ -446,11 +555,15 @@ class DeviceControl(Feature):
         else:
             self._fe_time = 0.0
             self._fe_flag = False
-        # software position limits (0x607D) while the loop is closed
+        # software position limits (0x607D) while the loop is closed (not in homing:
+        # the limits count from the home it looks for)
         tol = v[(Index.POSITION_WINDOW, 0)]
-        if self.enabled and not v[(Index.SOFTWARE_POSITION_LIMIT, _LIMIT_MIN)] - tol \
-                <= pos * inc <= v[(Index.SOFTWARE_POSITION_LIMIT, _LIMIT_MAX)] + tol:
+        rel = (pos - self.origin) * inc
+        if self.enabled and (mode is None or mode.software_limits) and not \
+                v[(Index.SOFTWARE_POSITION_LIMIT, _LIMIT_MIN)] - tol <= rel \
+                <= v[(Index.SOFTWARE_POSITION_LIMIT, _LIMIT_MAX)] + tol:
             out.extend(self.fault(EmcyCode.POSITION_CONTROL, ErrorRegister.DEVICE_PROFILE))
+        self._limit_switches(pos)
         # quick stop completion (transition 12 for option codes 1-4), a shutdown or
         # disable operation after its slow down ramp: the ramp is over and the axis
         # stands (|0x606C| within the velocity threshold 0x606F)
@@ -459,12 +572,49 @@ class DeviceControl(Feature):
         if self.state is S.QUICK_STOP_ACTIVE and stands \
                 and v[(Index.QUICK_STOP_OPTION, 0)] not in cia402.STAY_IN_QUICK_STOP:
             self.set_state(S.SWITCH_ON_DISABLED)
+        elif self.state is S.FAULT_REACTION_ACTIVE and stands:
+            self.set_state(S.FAULT)                      # transition 14 after the ramp
         elif self._pending is not None and stands and self.state is S.OPERATION_ENABLED:
             self.set_state(self._pending[1])
         for m in self.modes.values():
-            m.after_cycle(pos * inc, dt)
+            m.after_cycle(self.position_out(pos), dt)
+        # homing may have moved the origin in this cycle
+        v[(Index.POSITION_ACTUAL, 0)] = self.position_out(pos)
+        v[(Index.POSITION_DEMAND, 0)] = self.position_out(ref)
         self.update_statusword()
         return out
+
+    def _limit_switches(self, pos: float) -> None:
+        """0x60FD, and outside homing the stop at an active limit switch: a demand
+        moving into it stops on 0x6085 (the stop point becomes the limit of that side
+        while the switch is active, :meth:`position_limits`)."""
+        sw = self.node.config.switches
+        self.node.values[(Index.DIGITAL_INPUTS, 0)] = sw.inputs(pos)
+        mode = self.mode
+        watch = self.enabled and (mode is None or mode.switch_stop)
+        d = self.node.drive
+        qs = float(self.node.values[(Index.QUICK_STOP_DECELERATION, 0)]) / self.increments
+        at = False
+        for direction in (-1, 1):
+            if not (watch and sw.active(direction, pos)):
+                if direction < 0:
+                    self._switch_lo = -math.inf
+                else:
+                    self._switch_hi = math.inf
+                continue
+            at = True
+            if math.isfinite(self._switch_lo if direction < 0 else self._switch_hi):
+                continue                     # stopped for this switch already
+            x, vel = d.reference, d.demand_velocity
+            stop = x
+            if vel * direction > 0 and d.loop != Loop.TORQUE.value:
+                stop = x + direction * vel * vel / (2.0 * qs)
+                d.quick_stop(qs)
+            if direction < 0:
+                self._switch_lo = stop
+            else:
+                self._switch_hi = stop
+        self._at_switch = at
 
     def _runaway(self, pos: float, ref: float, cmd: float, vel: float) -> EmcyCode | None:
         """Why the loop state cannot go on: non-finite (0x6100), or position / velocity

@@ -37,9 +37,9 @@ class InterpolatedPosition(OperationMode):
         v = self.node.values
         d = self.node.drive
         if int(v[(Index.CONTROLWORD, 0)]) & Controlword.ENABLE_IP:
-            target, self._limited = self.control.limit_target(
+            x, self._limited = self.control.target_position(
                 int(v[(Index.INTERPOLATION_DATA, 1)]))
-            d.interpolate(target / self.control.increments, self.period())
+            d.interpolate(x, self.period())
             self._ip = True
         elif self._ip:
             d.hold(d.reference)

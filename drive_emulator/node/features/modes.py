@@ -43,6 +43,10 @@ class OperationMode:
     position_mode: ClassVar[bool] = True
     #: the mode takes the torque offset 0x60B2 (the cyclic synchronous modes)
     torque_offset: ClassVar[bool] = False
+    #: the software position limits 0x607D apply (a fault past them)
+    software_limits: ClassVar[bool] = True
+    #: an active limit switch stops the demand (not in homing, which looks for them)
+    switch_stop: ClassVar[bool] = True
 
     def __init__(self, control: "DeviceControl") -> None:
         self.control = control
@@ -71,7 +75,8 @@ class OperationMode:
         """Before a cycle: set-points into the drive."""
 
     def after_cycle(self, position: float, dt: float) -> None:
-        """After a cycle; ``position`` actual [increments], ``dt`` the cycle [s]."""
+        """After a cycle; ``position`` actual [increments, as 0x6064], ``dt`` the cycle
+        [s] (the plant position is ``control.actual``)."""
 
     def status_bits(self) -> int:
         """Mode-specific statusword bits (10, 12, 13) while this mode is active."""

@@ -1,16 +1,15 @@
 """Profile position mode (PP, CiA 402 mode 1): the set-point handshake, relative moves,
 halt (controlword bit 8, decelerating as the halt option code 0x605D says), target
 reached with the position window (0x6067, 0x6068); a target past the software position
-limits 0x607D is limited to them (statusword bit 11 while that target runs)."""
+limits 0x607D is limited to them (statusword bit 11 while that target runs); on a
+modulo axis (0x607B) an absolute target is reached the shortest way, a relative one by
+its distance."""
 from __future__ import annotations
 
 import math
 
-from drive_emulator.node.features.device_control import saturate
 from drive_emulator.node.features.modes import OperationMode
 from protocol.od import Controlword, Index, ModeOfOperation, State402, Statusword
-
-_I32 = (-(1 << 31), (1 << 31) - 1)
 
 
 class ProfilePosition(OperationMode):
@@ -20,7 +19,7 @@ class ProfilePosition(OperationMode):
     label = "PP"
 
     def power_on(self) -> None:
-        self._target: int | None = None
+        self._target: float | None = None         # the move's end [plant unit]
         self._reached = True
         self._window_time = 0.0
         self._ack = False
@@ -47,16 +46,18 @@ class ProfilePosition(OperationMode):
 
     def _start(self, relative: bool) -> None:
         v = self.node.values
-        inc = self.control.increments
+        c = self.control
+        inc = c.increments
         target = int(v[(Index.TARGET_POSITION, 0)])
-        if relative:
-            base = self._target if self._target is not None else v[(Index.POSITION_DEMAND, 0)]
-            target = saturate(base + target, *_I32)
-        target, self._limited = self.control.limit_target(target)
-        self.node.drive.start_move(target / inc, v[(Index.PROFILE_VELOCITY, 0)] / inc,
+        if relative:          # from the last target (or the demand), by the distance
+            base = self._target if self._target is not None else self.node.drive.reference
+            x, self._limited = c.limit_position(base + target / inc)
+        else:
+            x, self._limited = c.target_position(target)
+        self.node.drive.start_move(x, v[(Index.PROFILE_VELOCITY, 0)] / inc,
                                    v[(Index.PROFILE_ACCELERATION, 0)] / inc,
                                    v[(Index.PROFILE_DECELERATION, 0)] / inc)
-        self._target = target
+        self._target = x
         self._reached = False
         self._window_time = 0.0
         self._ack = True
@@ -67,7 +68,8 @@ class ProfilePosition(OperationMode):
             return
         v = self.node.values
         done = self.node.drive.move_done
-        within = abs(position - self._target) <= v[(Index.POSITION_WINDOW, 0)]
+        within = abs(self.control.actual - self._target) * self.control.increments \
+            <= v[(Index.POSITION_WINDOW, 0)]
         self._window_time = self._window_time + dt if (done and within) else 0.0
         self._reached = done and within and \
             self._window_time * 1000.0 >= v[(Index.POSITION_WINDOW_TIME, 0)]
