@@ -11,9 +11,9 @@ pytestmark = pytest.mark.bus
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _example() -> str:
+def _example(section: str = "## Driving each mode of operation") -> str:
     text = (ROOT / "docs" / "testing.md").read_text()
-    part = text[text.index("## Driving each mode of operation"):]
+    part = text[text.index(section):]
     return re.search(r"```python\n(.*?)```", part, re.S).group(1)
 
 
@@ -23,3 +23,10 @@ def test_the_modes_example_runs_as_written(servotwin_virtual_drives, monkeypatch
     exec(compile(_example(), "docs/testing.md", "exec"), ns)
     ns["test_velocity_then_torque"](servotwin_virtual_drives)
     assert os.path.exists(ns["EDS"])
+
+
+def test_the_homing_example_runs_as_written(servotwin_virtual_drives, monkeypatch):
+    monkeypatch.chdir(ROOT)
+    ns: dict = {}
+    exec(compile(_example("## Homing your axis"), "docs/testing.md", "exec"), ns)
+    ns["test_homing_on_the_negative_limit_switch"](servotwin_virtual_drives)
