@@ -35,3 +35,28 @@ def test_serve_example_drives_are_both_tunable(tmp_path):
         d = json.loads(res[line].stdout)
         assert res[line].returncode == 0 and d["status"] == "accepted", d["reason"]
     assert json.loads(res[lines[2]].stdout)["method"] == "pid-pzc"
+
+
+@pytest.mark.timeout(900)
+def test_commissioning_section_runs_as_written(tmp_path):
+    """The section "Commissioning a drive over CAN", every line as written (comments
+    stripped, the test's own bus appended): two emulator processes on one bus, the lens
+    identified, the arm on its declared model, the paddle by PFC + SAC; all accepted."""
+    group, port = free_udp_bus()
+    lines = [ln.split("#", 1)[0].rstrip()
+             for ln in section("Commissioning a drive over CAN")]
+    lines = [ln for ln in lines if ln]
+    res = run_block(lines, tmp_path, ["--channel", group, "--port", str(port)])
+    scan = res["tuner scan"]
+    assert scan.returncode == 0, scan.stderr
+    for node in ("5", "6"):
+        assert node in scan.stdout, scan.stdout
+    commissions = [ln for ln in lines if ln.startswith("tuner commission")]
+    assert len(commissions) == 3
+    for line in commissions:
+        r = res[line]
+        assert r.returncode == 0, (line, r.stdout[-3000:], r.stderr[-3000:])
+    arm = json.loads(res[commissions[1]].stdout)
+    assert arm["status"] == "accepted" and arm["method"] == "pid-pzc"
+    assert (tmp_path / "out" / "n5").is_dir()
+    assert "accepted" in res[commissions[2]].stdout.lower()

@@ -72,6 +72,10 @@ def register(subparsers: Any, group: str) -> None:
                    help="verify: relative RMS measured vs predicted (default 0.2)")
     p.add_argument("--ident-samples", type=int, default=8192,
                    help="identification record [samples] (default 8192)")
+    p.add_argument("--torque-limit", type=float, default=None, metavar="LIMIT",
+                   help="the amplifier's peak command [plant input unit]; the smaller of "
+                        "it and the drive's 0x6072 x 0x6076 bounds the excitation and the "
+                        "verify move (default: the drive's)")
     p.add_argument("--upload-rereads", type=int, default=3,
                    help="read a recorder capture whose CRC fails again up to N times "
                         "(0-10, default 3)")
@@ -141,6 +145,7 @@ def options_from_args(args: argparse.Namespace) -> Any:
                              rest_timeout_s=args.rest_timeout,
                              loop_margins=not args.no_loop_margins,
                              upload_rereads=args.upload_rereads,
+                             torque_limit=args.torque_limit,
                              sac_amplitude=args.sac_amplitude,
                              sac_half_period_s=args.sac_half_period,
                              sac_half_periods=args.sac_half_periods,

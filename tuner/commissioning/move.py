@@ -8,6 +8,8 @@ Pure: no bus, no clock.
   vibration of the last output (the arm angle), tracking error; pass/fail.
 * :func:`predicted_move` -- the figures a set predicts on the model for a move;
   :func:`move_record` -- a recorded move with its prediction and figures.
+* :func:`peak_command` / :func:`within_torque` -- the predicted peak command of a move,
+  and the move slowed until it stays inside the drive's torque limit.
 """
 from __future__ import annotations
 
@@ -17,7 +19,7 @@ from typing import Callable, Mapping
 
 import numpy as np
 
-from protocol.errors import DesignError, require_positive
+from protocol.errors import ConfigError, DesignError, require_positive
 from protocol.plant import PlantModel
 from protocol.schemas import VerifyThresholds
 from tuner.commissioning.checks import Check, vibration_ratio_check
@@ -128,6 +130,77 @@ def predict(model: PlantModel, structure: str, params: Mapping[str, float], r: n
     if not np.all(np.isfinite(res.y)):
         raise DesignError("the predicted response diverges (unstable loop on the model)")
     return res.y + x0
+
+
+def peak_command(model: PlantModel, structure: str, params: Mapping[str, float],
+                 move: MoveSpec) -> float:
+    """max |command| the set ``params`` predicts on ``model`` for ``move`` from rest
+    [plant input unit] (the controller output, where the drive's torque limit acts).
+
+    Raises
+    ------
+    DesignError
+        The loop diverges on the model.
+    """
+    plant = zoh(model)
+    res = an.simulate_loop(plant, controller(structure, params, plant.Ts),
+                           move.reference(model.Ts))
+    if not np.all(np.isfinite(res.u)):
+        raise DesignError("the predicted response diverges (unstable loop on the model)")
+    return float(np.max(np.abs(res.u)))
+
+
+#: the share of the torque limit a verify move may use on the model (the rest is left
+#: for the model's error and the noise, so the drive does not saturate where the
+#: prediction assumes a linear loop)
+TORQUE_HEADROOM = 0.8
+
+
+def within_torque(model: PlantModel, structure: str, sets: list[Mapping[str, float]],
+                  move: MoveSpec, limit: float, headroom: float = TORQUE_HEADROOM,
+                  max_steps: int = 24) -> tuple[MoveSpec, float, float]:
+    """``move`` slowed until every set of ``sets`` (that is stable on the model) predicts
+    a peak command <= ``headroom`` x ``limit``: the distance stays (it was chosen from the
+    noise floor), acceleration x 0.7 and velocity x sqrt(0.7) per step, the record
+    lengthened by the longer move time.
+
+    Returns
+    -------
+    (move, peak, factor) : the move, its largest predicted peak command [input unit] and
+    the factor its acceleration was multiplied by (1: unchanged).
+
+    Raises
+    ------
+    ConfigError
+        Still above after ``max_steps`` steps (acceleration / 5000): the line names the
+        peak and the limit.
+    """
+    lim = require_positive("torque limit", limit)
+
+    def peak(m: MoveSpec) -> float:
+        out = 0.0
+        for p in sets:
+            try:
+                out = max(out, peak_command(model, structure, p, m))
+            except DesignError:
+                continue                 # a set the model says diverges: judged elsewhere
+        return out
+
+    k, m, pk = 1.0, move, peak(move)
+    for _ in range(max_steps):
+        if pk <= headroom * lim:
+            return m, pk, k
+        k *= 0.7
+        slower = replace(move, velocity=move.velocity * math.sqrt(k),
+                         acceleration=move.acceleration * k)
+        m = replace(slower, duration=move.duration + slower.move_time - move.move_time)
+        pk = peak(m)
+    if pk <= headroom * lim:
+        return m, pk, k
+    raise ConfigError(f"verify move of {move.distance:g} units needs a peak command of "
+                      f"{pk:.4g} on the model even at {k:.2g} x its acceleration, above "
+                      f"{headroom:g} x the torque limit {lim:.4g} (0x6072 x 0x6076, or "
+                      "--torque-limit): give a shorter move or a larger limit")
 
 
 def noise_tolerance_pct(tolerance: float, distance: float) -> float:

@@ -101,6 +101,11 @@ class CommissionOptions:
     sdo_timeout, retries, sync_timeout : float, int, float
         Transport: SDO response timeout [s], whole-transfer retries, SYNC handshake
         timeout [s].
+    torque_limit : float, optional
+        The amplifier's peak command [plant input unit]; the tuner also reads the
+        drive's max torque 0x6072 x rated torque 0x6076 and keeps the smaller. The
+        identification's excitation stays within half of it, and the verify move is
+        slowed until its predicted peak command stays within 80 % of it.
     upload_rereads : int
         A recorder capture whose CRC-32 fails is read again up to this many times
         before the job fails, [0, 10].
@@ -156,6 +161,7 @@ class CommissionOptions:
     retries: int = 4
     sync_timeout: float = 0.25
     upload_rereads: int = 3
+    torque_limit: float | None = None
     sac_amplitude: float = 1.0
     sac_half_period_s: float = 25.0
     sac_half_periods: int = 2
@@ -192,7 +198,8 @@ class CommissionOptions:
         for name, lo, hi in (("hold_s", 0.0, 100.0), ("rest_s", 1e-4, 100.0),
                              ("ident_max_amplitude", 1e-12, 1e12),
                              ("rest_timeout_s", 0.0, 1000.0),
-                             ("margin_amplitude", 1e-12, 1e12)):
+                             ("margin_amplitude", 1e-12, 1e12),
+                             ("torque_limit", 1e-12, 1e12)):
             v = getattr(self, name)
             if v is None and name != "rest_timeout_s":
                 continue

@@ -58,7 +58,8 @@ from tuner.design.constrained import MarginConstraints
 from tuner.commissioning.measure import NoiseFloor, controller_response, frf_margins, \
     margin_violations, margins_side_by_side, noise_floor, rest_check
 from tuner.commissioning.move import MoveRecord, design_for_move, move_record, \
-    move_to_settle, noise_tolerance_pct, predicted_move, scaled_move, verdict
+    move_to_settle, noise_tolerance_pct, predicted_move, scaled_move, verdict, \
+    within_torque
 from tuner.commissioning.checks import Check
 from tuner.commissioning.options import CommissionOptions, default_move, default_settle, \
     default_thresholds, ident_attempts, ident_record
@@ -113,6 +114,8 @@ class _Session:
         self.rest_scale = 1.0                 # move distance: the floor of rest limits
         self.new_id = 0
         self.ident_times: dict[str, Any] = {}
+        self._torque_limit: float | None = None
+        self._torque_read = False
 
     # -------------------------------------------------------------- helpers
     @property
@@ -204,6 +207,19 @@ class _Session:
         c.recorder_arm()
         self.run_until_recorded(n, what)
         return c.recorder_upload(self.opts.upload_rereads)
+
+    def torque_limit(self) -> float | None:
+        """The command limit the runs must respect [plant input unit]: the smaller of
+        the drive's max torque 0x6072 x rated torque 0x6076 (0x6072 = 0x7FFF: none) and
+        the ``torque_limit`` option; None when neither limits."""
+        if not self._torque_read:
+            c = self.client
+            mt, rated = int(c.read(0x6072)), int(c.read(0x6076))
+            drive = None if mt >= 0x7FFF else mt * rated / 1e6
+            lims = [x for x in (drive, self.opts.torque_limit) if x is not None]
+            self._torque_limit = min(lims) if lims else None
+            self._torque_read = True
+        return self._torque_limit
 
     def measure_floor(self) -> Detail:
         """The noise floor at standstill: the axis held by the active set (enabled),
@@ -340,9 +356,10 @@ class _Session:
             self.ident_times["noise_floor"] = self.measure_floor()
         tried: list[dict[str, Any]] = []
         n0 = ident_record(self.loop.Ts, int(o.ident_samples), modes, integrating, amp)
-        for k, (amp_k, n_k) in enumerate(ident_attempts(amp, n0,
-                                                        o.ident_retries,
-                                                        o.ident_max_amplitude)):
+        cap, limit = o.ident_max_amplitude, self.torque_limit()
+        if limit is not None:       # excitation + the loop's own command inside the limit
+            cap = min(cap if cap is not None else 4.0 * amp, 0.5 * limit)
+        for k, (amp_k, n_k) in enumerate(ident_attempts(amp, n0, o.ident_retries, cap)):
             plan, frf, fit = self._identify_once(amp_k, n_k, modes, integrating,
                                                  None if k == 0 else res.plan)
             if k == 0:
@@ -616,6 +633,14 @@ class _MoveWorkflow(_Workflow):
         s, res = self.s, self.s.result
         d = s.design
         out: dict[str, Any] = {}
+        limit = s.torque_limit()
+        if limit is not None:
+            sets = [d.params]
+            if not s.previous.empty:
+                sets.append(dict(zip(s.loop.param_names, s.previous.values)))
+            self.move, peak, k = within_torque(s.model, d.structure, sets, self.move, limit)
+            out["torque"] = {"limit": limit, "peak_predicted": peak,
+                             "acceleration_factor": k}
         try:
             m = predicted_move(s.model, d.structure, d.params, self.move)
             res.predicted_after = m
