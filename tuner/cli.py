@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import logging
+import os
 import pkgutil
 import sys
 from typing import Sequence
@@ -62,5 +64,21 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 130
 
 
+def script() -> None:
+    """The ``tuner`` console script: :func:`main`, then the process ends without the
+    interpreter's finalization (docs/service.md, "Ending the process"). Zenoh's native
+    threads can still call into Python while it finalizes, and such a thread is
+    unwound by a forced exit that its Rust frames do not allow: the process aborts
+    (SIGABRT) after a clean stop. Everything is closed and flushed before."""
+    rc = main()
+    logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):      # a closed pipe: nothing more to say
+            pass
+    os._exit(rc)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    script()
