@@ -23,7 +23,7 @@ from protocol.errors import ConfigError, DesignError, require_positive
 from protocol.plant import PlantModel
 from protocol.schemas import VerifyThresholds
 from tuner.commissioning.checks import Check, vibration_ratio_check
-from tuner.commissioning.design import Design, controller, design_lpp_pzc, \
+from tuner.commissioning.design import Design, controller, design_lpp_pzc, design_pid_pzc, \
     fixed_structure_design
 from tuner.design.constrained import MarginConstraints, evaluate
 from tuner.design.uncertainty import UncertaintySet
@@ -401,3 +401,31 @@ def move_to_settle(model: PlantModel, structure: str, params: Mapping[str, float
     ts = m.settling_time if math.isfinite(m.settling_time) else H
     want = min(H, 1.5 * ts)
     return replace(move, duration=want) if want > move.duration else move
+
+
+def design_move_set(method: str, model: PlantModel, move: MoveSpec, max_overshoot_pct: float,
+                    constraints: MarginConstraints, uncertainty: UncertaintySet, *,
+                    radius: float | None = None, tau: float | None = None,
+                    pole: float | None = None, fit_move: bool = True
+                    ) -> tuple[Design, MoveSpec]:
+    """The set ``lpp-pzc`` / ``pid-pzc`` design on ``model`` for the verify ``move``, and
+    the move record that sees its predicted response settle (``fit_move``): what the
+    commissioning workflow writes, and what the web console predicts before anything is
+    written (one home for both).
+
+    Raises
+    ------
+    DesignError, ConfigError
+        No set meets the constraints; the method is not a move method.
+    """
+    if method == "lpp-pzc":
+        d = design_lpp_pzc(model, radius, tau, constraints=constraints,
+                           uncertainty=uncertainty)
+        d = design_for_move(model, d, move, max_overshoot_pct, constraints, uncertainty)
+    elif method == "pid-pzc":
+        d = design_pid_pzc(model, pole, constraints=constraints, uncertainty=uncertainty)
+    else:
+        raise ConfigError(f"method (={method!r}) is not a move method: lpp-pzc or pid-pzc")
+    if fit_move:
+        move = move_to_settle(model, d.structure, d.params, move)
+    return d, move

@@ -53,11 +53,11 @@ from protocol.od import (DEVICE_TYPE, ExcitationKind, InjectionPoint, ModeOfOper
 from protocol.paramset import crc_text
 from protocol.plant import PlantModel
 from tuner.commissioning.design import STRUCTURE_OF, Design, backed_off, bootstrap_design, \
-    controller, design_lpp_pzc, design_pid_pzc, method_for_drive
+    controller, method_for_drive
 from tuner.design.constrained import MarginConstraints
 from tuner.commissioning.measure import NoiseFloor, controller_response, frf_margins, \
     margin_violations, margins_side_by_side, noise_floor, rest_check
-from tuner.commissioning.move import MoveRecord, design_for_move, move_record, \
+from tuner.commissioning.move import MoveRecord, design_move_set, move_record, \
     move_to_settle, noise_tolerance_pct, predicted_move, scaled_move, verdict, \
     within_torque
 from tuner.commissioning.checks import Check
@@ -608,17 +608,14 @@ class _MoveWorkflow(_Workflow):
         if o.params is not None:
             d = Design.given(self.method, o.params)
             d.values(s.loop.param_names)
-        elif self.method == "lpp-pzc":
-            d = design_lpp_pzc(s.model, o.radius, o.tau, constraints=self.constraints(),
-                               uncertainty=o.uncertainty)
-            d = design_for_move(s.model, d, self.move, self.thresholds.max_overshoot_pct,
-                                self.constraints(), o.uncertainty)
+            if o.move is None:               # a record that sees the response settle
+                self.move = move_to_settle(s.model, d.structure, d.params, self.move)
         else:
-            d = design_pid_pzc(s.model, o.pole, constraints=self.constraints(),
-                               uncertainty=o.uncertainty)
+            d, self.move = design_move_set(
+                self.method, s.model, self.move, self.thresholds.max_overshoot_pct,
+                self.constraints(), o.uncertainty, radius=o.radius, tau=o.tau,
+                pole=o.pole, fit_move=o.move is None)
         s.result.design = d
-        if o.move is None:                   # a record that sees the response settle
-            self.move = move_to_settle(s.model, d.structure, d.params, self.move)
         return {"params": dict(d.params), "move_duration": self.move.duration,
                 **{k: d.info[k] for k in ("tau", "pole", "rule", "margins", "violations",
                                           "warnings") if k in d.info}}
