@@ -26,6 +26,7 @@ class Topic(enum.StrEnum):
     TUNE = "tune"             # queryable: a commissioning request
     ALIVE = "alive"           # liveliness token while the heartbeat is seen
     JOBS = "jobs"             # jobs/<id>: progress of a running commissioning
+    IDENT = "ident"           # queryable: the last identification and verify moves (read only)
 
 
 def drive_id(bus: str, node: int) -> str:

@@ -50,6 +50,9 @@ EVENT = "servotwin.event/1"
 TUNE_REQUEST = "servotwin.tune-request/1"
 JOB = "servotwin.job/2"
 ERROR = "servotwin.error/1"
+#: the ``ident`` query's reply: the last identification (FRF lines, coherence, the fitted
+#: model's response, its sampled poles and zeros) and the last verification moves
+IDENT_SCHEMA = "servotwin.ident/1"
 
 #: request bounds, checked before a request is parsed
 MAX_REQUEST_BYTES = 65536

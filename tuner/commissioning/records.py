@@ -233,3 +233,57 @@ class CommissionResult:
                 "square_after": sq(self.square_after),
                 "predicted_square": None if self.predicted_square is None
                 else dict(self.predicted_square)}
+
+
+def _thin(n: int, max_points: int) -> list[int]:
+    step = max(1, -(-n // max_points))
+    idx = list(range(0, n, step))
+    if n and idx[-1] != n - 1:
+        idx.append(n - 1)
+    return idx
+
+
+def plot_lines(res: CommissionResult, max_points: int = 400) -> dict[str, Any]:
+    """The arrays :meth:`CommissionResult.to_dict` leaves out, thinned to at most about
+    ``max_points`` points each, for a viewer that was not there (the web console):
+
+    * ``identification``: the measured FRF (``f_hz``, ``re``, ``im``, ``coherence``), the
+      fitted model's response on the same lines (``model_re``, ``model_im``) and the
+      sampled model's poles and zeros (``poles_z``, ``zeros_z`` as ``[re, im]``);
+    * ``before`` / ``after``: the verification move with the previous / new set: time,
+      reference, measured feedback and the prediction on the model (``t``, ``r``, ``y``,
+      ``predicted``).
+
+    ``None`` where the step did not run.
+    """
+    import numpy as np
+
+    from tuner.design.discrete import zoh
+    from tuner.design.ident import model_frf
+
+    out: dict[str, Any] = {"identification": None, "before": None, "after": None}
+    if res.frf is not None and res.fit is not None:
+        f = np.asarray(res.frf.f, float)
+        idx = _thin(f.size, max_points)
+        H = np.asarray(res.frf.H)[idx]
+        Hm = model_frf(res.fit.model, f[idx], io_delay_samples=res.fit.io_delay_samples)
+        try:
+            zeros = np.roots(np.trim_zeros(np.asarray(zoh(res.fit.model).num, float), "f"))
+        except Exception:  # noqa: BLE001 - a model zoh refuses: no zeros shown
+            zeros = np.zeros(0, complex)
+        out["identification"] = {
+            "f_hz": f[idx].tolist(), "re": H.real.tolist(), "im": H.imag.tolist(),
+            "coherence": np.asarray(res.frf.coherence, float)[idx].tolist(),
+            "model_re": np.real(Hm).tolist(), "model_im": np.imag(Hm).tolist(),
+            "method": res.frf.method, "n_averages": res.frf.n_averages,
+            "poles_z": [[complex(p).real, complex(p).imag] for p in res.fit.poles_z],
+            "zeros_z": [[complex(z).real, complex(z).imag] for z in zeros]}
+    for label in ("before", "after"):
+        m: MoveRecord | None = getattr(res, label)
+        if m is None:
+            continue
+        idx = _thin(len(m.t), max_points)
+        out[label] = {"t": np.asarray(m.t)[idx].tolist(), "r": np.asarray(m.r)[idx].tolist(),
+                      "y": np.asarray(m.y)[idx].tolist(),
+                      "predicted": np.asarray(m.predicted)[0][idx].tolist()}
+    return out

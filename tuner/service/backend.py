@@ -33,7 +33,12 @@ def options_from_request(request: TuneRequest) -> "CommissionOptions":
 
 
 def result_record(result: "CommissionResult") -> dict[str, Any]:
-    """Reply body of a finished job: the result's dict plus ``verified`` and ``events``."""
+    """Reply body of a finished job: the result's dict plus ``verified`` and ``events``,
+    and ``lines`` (:func:`tuner.commissioning.records.plot_lines`: the FRF, the fit's
+    poles and zeros, the moves), which the service takes out of the job record and
+    answers on the drive's ``ident`` queryable."""
+    from tuner.commissioning.records import plot_lines
+
     d = result.to_dict()
     events: list[dict[str, Any]] = []
     committed = d.get("committed")
@@ -60,6 +65,7 @@ def result_record(result: "CommissionResult") -> dict[str, Any]:
                        "detail": {"active": d.get("active")}})
     d["verified"] = bool(result.accepted)
     d["events"] = events
+    d["lines"] = plot_lines(result)       # kept by the service for its ``ident`` query
     return d
 
 

@@ -45,7 +45,7 @@ from protocol.bus import BusConfig
 from protocol.errors import ConfigError, ServotwinError
 from protocol.keys import Topic, job_key, key, split_key
 from protocol.schemas import (
-    JOB_OUTCOMES, DriveEvent, DriveState, JobRecord, SchemaError, ServiceEpoch,
+    IDENT_SCHEMA, JOB_OUTCOMES, DriveEvent, DriveState, JobRecord, SchemaError, ServiceEpoch,
     TelemetryBatch, TelemetryGap, TuneRequest, decode_telemetry_record, error_reply,
     jsonable,
 )
@@ -260,6 +260,8 @@ class TunerService:
         self._watches: dict[int, Any] = {}         # node -> MasterWatch (0x1016 entry)
         self._running: dict[str, _Job] = {}
         self._records: dict[str, collections.OrderedDict[str, JobRecord]] = {}
+        # drive -> the last identification and the last verify moves (``ident`` query)
+        self._lines: dict[str, dict[str, Any]] = {}
         self._closed = False
         self._closing = threading.Event()
 
@@ -520,6 +522,8 @@ class TunerService:
             face.queryables.append(s.declare_queryable(
                 key(drive, Topic.TUNE), lambda q, d=drive, n=node: self._on_tune(q, d, n)))
             face.queryables.append(s.declare_queryable(
+                key(drive, Topic.IDENT), lambda q, d=drive: self._on_ident(q, d)))
+            face.queryables.append(s.declare_queryable(
                 f"servo/@v1/{drive}/{Topic.JOBS.value}/*",
                 lambda q, d=drive: self._on_job_query(q, d)))
             self._batchers[drive] = TelemetryBatcher(drive, self.config.batch_size,
@@ -698,6 +702,43 @@ class TunerService:
         finally:
             query.drop()
 
+    def _on_ident(self, query: Any, drive: str) -> None:
+        """``get ident``: the last identification and the last verification moves of the
+        drive in this service run (``servotwin.ident/1``; ``null`` parts when no job of
+        this run identified or moved). Read only: it touches no drive."""
+        try:
+            with self._lock:
+                rec = dict(self._lines.get(drive) or {})
+            body = {"schema": IDENT_SCHEMA, "drive": drive,
+                    "identification": rec.get("identification"), "moves": rec.get("moves")}
+            query.reply(key(drive, Topic.IDENT), json.dumps(jsonable(body)).encode(),
+                        encoding=_encoding("json"))
+        except Exception as err:  # noqa: BLE001 - every query is answered
+            query.reply_err(error_reply(f"{type(err).__name__}: {err}"),
+                            encoding=_encoding("json"))
+        finally:
+            query.drop()
+
+    def _keep_lines(self, job: _Job, result: dict[str, Any]) -> None:
+        """Take a finished job's ``lines`` out of its result (the job record stays
+        small) and keep them for the ``ident`` query."""
+        lines = result.pop("lines", None)
+        if not isinstance(lines, dict):
+            return
+        head = {"job": job.job, "time": self.wall(), "status": result.get("status")}
+        with self._lock:
+            rec = self._lines.setdefault(job.drive, {})
+            ident = lines.get("identification")
+            if ident:
+                rec["identification"] = {
+                    **head, **ident, "fit": result.get("identification"),
+                    "model": result.get("model"), "quality": result.get("quality")}
+            if lines.get("after") or lines.get("before"):
+                rec["moves"] = {**head, "before": lines.get("before"),
+                                "after": lines.get("after"),
+                                "predicted_after": result.get("predicted_after"),
+                                "checks": result.get("checks")}
+
     def _record(self, drive: str, job: str) -> JobRecord | None:
         with self._lock:
             recs = self._records.get(drive)
@@ -826,6 +867,7 @@ class TunerService:
 
                 result = jsonable(backend(node, job.request, progress))
             r = result if isinstance(result, dict) else {}
+            self._keep_lines(job, r)
             status = r.get("status")
             outcome = status if isinstance(status, str) and status in JOB_OUTCOMES \
                 else "failed"
