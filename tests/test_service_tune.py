@@ -263,3 +263,30 @@ def test_jobs_on_three_drives_of_one_bus_run_at_once(servotwin_router, servotwin
     assert len({tuple(finals[d]["result"]["committed"]["values"]) for d in names}) == 1
     stats = svc.statistics()["clock"]
     assert stats["demanded"] > 0 and stats["lost_syncs"] == 0
+
+
+def test_ident_query_answers_the_last_identification_and_moves(servotwin_stack):
+    """``get ident`` is read only: nothing before a job; after an ``identify`` job the
+    measured FRF, its coherence, the fit on the same lines, the sampled poles and zeros
+    and the verification moves -- which the job record itself leaves out."""
+    st = servotwin_stack
+    empty = st.get_json("virtual-5", "ident")
+    assert empty["ok"] and empty["schema"] == "servotwin.ident/1"
+    assert empty["identification"] is None and empty["moves"] is None
+    body = st.tune("virtual-5", {**REQ, "model": "identify"})
+    assert body["state"] == "accepted", body["reason"]
+    assert "lines" not in body["result"]                  # the job record stays small
+    got = st.get_json("virtual-5", "ident")
+    ident, moves = got["identification"], got["moves"]
+    assert ident["job"] == body["job"] == moves["job"]
+    n = len(ident["f_hz"])
+    assert n > 10 and all(len(ident[k]) == n for k in ("re", "im", "coherence",
+                                                        "model_re", "model_im"))
+    assert ident["f_hz"] == sorted(ident["f_hz"])
+    assert all(0 <= c <= 1 + 1e-9 for c in ident["coherence"])
+    # the lens: one lightly damped pair inside the unit circle
+    assert len(ident["poles_z"]) >= 2
+    assert all(abs(complex(*p)) < 1 for p in ident["poles_z"])
+    assert ident["fit"]["fit_error"] == body["result"]["identification"]["fit_error"]
+    after = moves["after"]
+    assert len(after["t"]) == len(after["y"]) == len(after["predicted"]) > 10
