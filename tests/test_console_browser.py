@@ -13,8 +13,8 @@ import os
 
 import pytest
 
-from console_support import SyntheticDrive, browser, console_process, need_browser, \
-    screenshot
+from console_support import USERS, SyntheticDrive, browser, console_process, login, \
+    need_browser, open_acl_router, screenshot
 from drive_emulator.testing import free_port
 
 pytestmark = [pytest.mark.browser, pytest.mark.zenoh, pytest.mark.bus]
@@ -118,4 +118,100 @@ def test_scope_draws_every_sample_of_1khz_telemetry_and_shows_gaps(servotwin_rou
         text = open(dl.value.path()).read().splitlines()
         assert text[0].startswith("t_s,position_inc") and len(text) > 100
         assert any(line.endswith(",,,") for line in text[1:])
+        assert not errors, errors
+
+
+@pytest.fixture
+def acl_stack(monkeypatch, servotwin_virtual_drives):
+    """The shipped deployment's router (users and ACL), the service logged in as
+    ``tuner``, one lens drive."""
+    need_browser()
+    from protocol.bus import BusConfig
+    from tuner.service import ServiceConfig, SyncSettings, TunerService, ZenohSettings
+
+    router, ep = open_acl_router(monkeypatch)
+    channel = f"servotwin-{os.getpid()}-{free_port()}"
+    z = ZenohSettings(mode="client", connect=(ep,), listen=(), user="tuner",
+                      password=USERS["tuner"])
+    svc = TunerService(ServiceConfig(bus=BusConfig("virtual", channel),
+                                     sync=SyncSettings("lockstep", speed=1.0), zenoh=z,
+                                     enable_remote_tuning=True)).__enter__()
+    servotwin_virtual_drives("5:lens", channel=channel)
+    try:
+        yield ep, svc
+    finally:
+        svc.close()
+        router.close()
+
+
+def cell(page, drive, col):
+    return page.eval_on_selector(f'tr[data-drive="{drive}"]',
+                                 f"r => r.children[{col}].textContent")
+
+
+def test_monitor_cannot_tune_and_an_operator_tune_shows_the_new_set(acl_stack, tmp_path):
+    ep, svc = acl_stack
+    with console_process(ep) as url, browser(tmp_path) as ctx:
+        page = ctx.new_page()
+        errors: list[str] = []
+        page.on("pageerror", lambda e: errors.append(str(e)))
+        page.goto(url + "/")
+        assert page.url == url + "/login"           # the router asks credentials
+        assert screenshot(page, tmp_path / "login.png") > 1e-4
+        cookie_flags = None
+        login(page, url, "monitor")
+        cookie_flags = [(c["httpOnly"], c["sameSite"]) for c in ctx.cookies()
+                        if c["name"] == "servotwin_console"]
+        assert cookie_flags == [(True, "Strict")]
+        page.wait_for_selector('tr[data-drive="virtual-5"]', timeout=20_000)
+        page.wait_for_function("() => { const r = document.querySelector("
+                               "'tr[data-drive=\"virtual-5\"]'); return r && "
+                               "r.children[12].textContent === 'watch'; }", timeout=20_000)
+        page.goto(url + "/tune/virtual-5")
+        page.wait_for_function("() => document.getElementById('may').className === 'warn'",
+                               timeout=20_000)
+        assert page.is_disabled("#tune")
+        page.click("#predict")                      # params may be read: predict works
+        page.wait_for_selector("#plot-predicted .uplot", timeout=30_000)
+        assert screenshot(page, tmp_path / "tune-monitor.png") > 1e-4
+        # a forged request: the console sends it on the monitor's session, the router
+        # drops it, the console answers 403
+        forged = page.evaluate(
+            "async () => { const r = await fetch('/api/drives/virtual-5/tune', {method: "
+            "'POST', headers: {'Content-Type': 'application/json'}, body: JSON.stringify("
+            "{model: 'declared'})}); return [r.status, (await r.json()).error]; }")
+        assert forged[0] == 403 and "access control" in forged[1], forged
+        page.click("#logout")
+        page.wait_for_url(url + "/login")
+
+        login(page, url, "operator")
+        page.goto(url + "/tune/virtual-5")
+        page.wait_for_function("() => !document.getElementById('tune').disabled",
+                               timeout=20_000)
+        page.select_option("#model", "identify")
+        page.click("#predict")          # no identification yet: the page says so
+        page.wait_for_function("() => /identification/.test(document.getElementById("
+                               "'tune-msg').textContent)", timeout=30_000)
+        page.select_option("#model", "declared")
+        page.click("#predict")
+        page.wait_for_selector("#plot-predicted .uplot", timeout=30_000)
+        page.select_option("#model", "identify")
+        page.click("#tune")
+        page.wait_for_function("() => /ACCEPTED|REJECTED|FAILED/.test("
+                               "document.getElementById('verdict').textContent)",
+                               timeout=240_000)
+        verdict = page.text_content("#verdict")
+        assert verdict.startswith("ACCEPTED"), verdict
+        page.wait_for_selector("#plot-measured .uplot", timeout=20_000)
+        assert screenshot(page, tmp_path / "tune.png") > 1e-4
+        page.goto(url + "/drives")
+        want = str(svc.journal.verified("virtual-5").set_id)
+        page.wait_for_function(f"() => {{ const r = document.querySelector("
+                               f"'tr[data-drive=\"virtual-5\"]'); return r && "
+                               f"r.children[7].textContent === '{want}'; }}",
+                               timeout=30_000)
+        assert want != "0"
+        page.goto(url + "/ident/virtual-5")
+        page.wait_for_selector("#plot-pz .uplot", timeout=20_000)
+        assert screenshot(page, tmp_path / "ident.png") > 1e-4
         assert not errors, errors

@@ -7,7 +7,7 @@ sees and may do; the console adds no rights of its own. It subscribes the whole 
 :mod:`tuner.console.model` under one lock, and hands each update to the asyncio loop of
 the HTTP server (``loop.call_soon_threadsafe``), which sends it to the user's WebSockets.
 
-Queries (``params``, ``tune``, ``rollback``, ``jobs/*``) block: the server runs them in
+Queries (``params``, ``ident``, ``tune``) block: the server runs them in
 its executor. What the user may do is probed, not assumed: a ``tune`` query with a
 request the service refuses on sight (``method: "probe"``) gets the service's error reply
 when the router lets the user's queries through, and no reply when its ACL does not
@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 from typing import Any, Callable
 
 from protocol.errors import ConfigError, ServotwinError
-from protocol.keys import PREFIX, Topic, any_drive, job_key, key, split_key
+from protocol.keys import Topic, any_drive, job_key, key, split_key
 from protocol.schemas import (
     DriveEvent, DriveState, JobRecord, SchemaError, TuneRequest,
 )
@@ -87,7 +87,6 @@ class Hub:
     feeds: dict[str, ScopeFeed] = field(default_factory=dict)
     buffers: dict[str, ScopeBuffer] = field(default_factory=dict)
     jobs: dict[str, dict[str, Any]] = field(default_factory=dict)       # drive -> last
-    idents: dict[str, dict[str, Any]] = field(default_factory=dict)     # drive -> record
     caps: dict[str, str] = field(default_factory=dict)
     clients: set[Any] = field(default_factory=set)
     schema_errors: int = 0
@@ -218,9 +217,6 @@ class Hub:
         d = rec.to_dict()
         with self.lock:
             self.jobs[rec.drive] = d
-            ident = (rec.result or {}).get("identification")
-            if rec.final and isinstance(ident, dict) and ident.get("frf"):
-                self.idents[rec.drive] = d
         self._send({"type": "job", "drive": rec.drive, "job": d})
 
     def _on_telemetry(self, sample: Any) -> None:
@@ -288,7 +284,7 @@ class Hub:
         job = "c" + secrets.token_hex(6)
         job_key(drive, job)
         return self.query_json(f"{key(drive, Topic.TUNE)}?job={job}",
-                               json.dumps(req.to_dict()).encode(), timeout=30.0)
+                               json.dumps(req.to_dict()).encode(), timeout=QUERY_TIMEOUT)
 
     def params(self, drive: str) -> dict[str, Any]:
         rec = self.query_json(key(drive, Topic.PARAMS))
@@ -296,28 +292,10 @@ class Hub:
             self.table.add_params(drive, rec)
         return rec
 
-    def recent_jobs(self, drive: str) -> list[dict[str, Any]]:
-        """The job records the service still has (``get jobs/*``), oldest first."""
-        try:
-            replies = self._replies(f"{PREFIX}/{drive}/{Topic.JOBS.value}/*", None,
-                                    QUERY_TIMEOUT)
-        except Refused:
-            return []
-        recs = [b for ok, b in replies if ok and b.get("schema") == "servotwin.job/2"]
-        return sorted(recs, key=lambda r: r.get("time", 0.0))
-
-    def last_identification(self, drive: str) -> dict[str, Any] | None:
-        with self.lock:
-            rec = self.idents.get(drive)
-        if rec is not None:
-            return rec
-        for r in reversed(self.recent_jobs(drive)):
-            ident = (r.get("result") or {}).get("identification")
-            if r.get("final") and isinstance(ident, dict) and ident.get("frf"):
-                with self.lock:
-                    self.idents[drive] = r
-                return r
-        return None
+    def identification(self, drive: str) -> dict[str, Any]:
+        """The service's ``ident`` reply (``servotwin.ident/1``): the drive's last
+        identification and last verification moves of this service run."""
+        return self.query_json(key(drive, Topic.IDENT))
 
     def scope_columns(self, drive: str) -> dict[str, list[Any]]:
         with self.lock:

@@ -302,25 +302,23 @@ def _complex(v: Any) -> complex:
 
 
 def frf_plot(ident: Mapping[str, Any]) -> dict[str, Any]:
-    """Bode data of a job's ``identification`` record: measured magnitude [dB], phase
+    """Bode data of the ``ident`` reply's identification: measured magnitude [dB], phase
     [deg, unwrapped], coherence, and the fitted model's magnitude and phase on the same
     lines.
 
     Raises
     ------
     ValueError
-        The record has no FRF (an identification of an older service).
+        The record has no FRF lines.
     """
-    frf = ident.get("frf")
-    if not isinstance(frf, Mapping) or not frf.get("f_hz"):
+    if not ident.get("f_hz"):
         raise ValueError("the identification record carries no FRF lines")
-    f = [float(x) for x in frf["f_hz"]]
-    H = [complex(a, b) for a, b in zip(frf["re"], frf["im"])]
+    f = [float(x) for x in ident["f_hz"]]
+    H = [complex(a, b) for a, b in zip(ident["re"], ident["im"])]
     out: dict[str, Any] = {"f_hz": f, "mag_db": _db(H), "phase_deg": _phase(H),
-                           "coherence": [float(c) for c in frf["coherence"]]}
-    model = frf.get("model_re")
-    if model is not None:
-        Hm = [complex(a, b) for a, b in zip(frf["model_re"], frf["model_im"])]
+                           "coherence": [float(c) for c in ident["coherence"]]}
+    if ident.get("model_re") is not None:
+        Hm = [complex(a, b) for a, b in zip(ident["model_re"], ident["model_im"])]
         out["model_mag_db"] = _db(Hm)
         out["model_phase_deg"] = _phase(Hm)
     return out

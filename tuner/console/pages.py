@@ -10,6 +10,9 @@ PAGES: dict[str, dict[str, Any]] = {
     "drives": {"path": "/drives", "title": "Drives", "script": "drives.js", "drive": False},
     "scope": {"path": "/scope/{drive}", "title": "Scope", "script": "scope.js",
               "drive": True},
+    "ident": {"path": "/ident/{drive}", "title": "Identification", "script": "ident.js",
+              "drive": True},
+    "tune": {"path": "/tune/{drive}", "title": "Tune", "script": "tune.js", "drive": True},
     "events": {"path": "/events", "title": "Events", "script": "events.js", "drive": False},
 }
 

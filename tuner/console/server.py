@@ -275,26 +275,48 @@ def build_app(config: ConsoleConfig) -> web.Application:
     async def api_ident(request: web.Request) -> web.StreamResponse:
         hub = await need_hub(request)
         drive = drive_of(request)
-        rec = await console.run_blocking(hub.last_identification, drive)
-        if rec is None:
-            return _json({"drive": drive, "identification": None})
-        ident = rec["result"]["identification"]
-        return _json({"drive": drive, "job": rec["job"], "time": rec["time"],
-                      "state": rec["state"], "frf": frf_plot(ident),
-                      "pole_zero": pole_zero(ident),
-                      "model": ident.get("model"), "fit_error": ident.get("fit_error"),
-                      "resonances_hz": ident.get("resonances_hz"),
-                      "antiresonances_hz": ident.get("antiresonances_hz")})
+        rec = await console.run_blocking(hub.identification, drive)
+        ident, moves = rec.get("identification"), rec.get("moves")
+        out: dict[str, Any] = {"drive": drive, "identification": None,
+                               "moves": None if not moves else {
+                                   "job": moves.get("job"), "status": moves.get("status"),
+                                   "after": measured_response(moves.get("after")),
+                                   "before": measured_response(moves.get("before")),
+                                   "predicted_after": moves.get("predicted_after"),
+                                   "checks": moves.get("checks")}}
+        if ident:
+            fit = ident.get("fit") or {}
+            out["identification"] = {
+                "job": ident.get("job"), "time": ident.get("time"),
+                "frf": frf_plot(ident), "pole_zero": pole_zero(ident),
+                "model": ident.get("model"), "fit_error": fit.get("fit_error"),
+                "resonances_hz": fit.get("resonances_hz"),
+                "antiresonances_hz": fit.get("antiresonances_hz"),
+                "method": ident.get("method"), "n_averages": ident.get("n_averages")}
+        return _json(out)
+
+    async def api_predict(request: web.Request) -> web.StreamResponse:
+        from tuner.console.predict import predict_request
+
+        hub = await need_hub(request)
+        drive = drive_of(request)
+        body = await body_of(request)
+        params = await console.run_blocking(hub.params, drive)
+        ident = None
+        if body.get("model") == "identify":
+            try:
+                ident = (await console.run_blocking(hub.identification, drive)
+                         ).get("identification")
+            except Refused:
+                ident = None
+        return _json(await console.run_blocking(predict_request, params, body, ident))
 
     async def api_job(request: web.Request) -> web.StreamResponse:
         hub = await need_hub(request)
         drive = drive_of(request)
         with hub.lock:
             rec = hub.jobs.get(drive)
-        out: dict[str, Any] = {"drive": drive, "job": rec}
-        if rec is not None and rec.get("final"):
-            out["response"] = measured_response(rec)
-        return _json(out)
+        return _json({"drive": drive, "job": rec})
 
     async def ws(request: web.Request) -> web.StreamResponse:
         hub = await need_hub(request)
@@ -344,6 +366,7 @@ def build_app(config: ConsoleConfig) -> web.Application:
     r.add_get("/api/drives/{drive}/scope.csv", api_csv)
     r.add_get("/api/drives/{drive}/identification", api_ident)
     r.add_get("/api/drives/{drive}/job", api_job)
+    r.add_post("/api/drives/{drive}/predict", api_predict)
     r.add_post("/api/drives/{drive}/tune", api_tune)
     r.add_get("/ws", ws)
     r.add_static("/static", STATIC, follow_symlinks=False)
@@ -355,13 +378,13 @@ def build_app(config: ConsoleConfig) -> web.Application:
     return app
 
 
-def measured_response(rec: dict[str, Any]) -> dict[str, Any] | None:
-    """Predicted vs measured verification move of a final job record (pure)."""
-    after = (rec.get("result") or {}).get("after") or {}
-    tr = after.get("trace")
-    if not isinstance(tr, dict) or not tr.get("t"):
+def measured_response(move: Any) -> dict[str, Any] | None:
+    """A verification move of the ``ident`` reply (``t``, ``r``, ``y``, ``predicted``) for
+    the plot (pure)."""
+    if not isinstance(move, dict) or not move.get("t"):
         return None
-    return response_plot(tr["t"], {k: tr[k] for k in ("r", "y", "predicted") if k in tr})
+    return response_plot(move["t"], {k: move[k] for k in ("r", "y", "predicted")
+                                     if k in move})
 
 
 async def serve(config: ConsoleConfig, ready: Callable[[dict[str, Any]], None],

@@ -20,7 +20,8 @@
       const ev = r.last_event;
       const d = encodeURIComponent(r.drive);
       const links = ST.el("td", {});
-      links.innerHTML = `<a href="/scope/${d}">scope</a>`;
+      links.innerHTML = `<a href="/scope/${d}">scope</a> · <a href="/tune/${d}">tune</a> · ` +
+        `<a href="/ident/${d}">ident</a>`;
       const tr = ST.el("tr", {"data-drive": r.drive},
         ST.el("td", {}, ST.el("b", {}, r.drive)), ST.el("td", {}, r.bus),
         ST.el("td", {}, String(r.node)), ST.el("td", {}, r.plant || "…"),
