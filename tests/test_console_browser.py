@@ -215,3 +215,25 @@ def test_monitor_cannot_tune_and_an_operator_tune_shows_the_new_set(acl_stack, t
         page.wait_for_selector("#plot-pz .uplot", timeout=20_000)
         assert screenshot(page, tmp_path / "ident.png") > 1e-4
         assert not errors, errors
+
+
+def test_demo_html_report_opens_from_disk_and_draws_every_figure(tmp_path):
+    need_browser()
+    from tuner.cli import main
+
+    out = tmp_path / "demo"
+    assert main(["demo", "--report", str(out), "--design-only"]) == 0
+    text = (out / "index.html").read_text()
+    figs = json.loads(text.split("const FIGURES = ", 1)[1].split(";</script>", 1)[0]
+                      .replace("<\\/", "</"))
+    with browser(tmp_path) as ctx:
+        page = ctx.new_page()
+        errors: list[str] = []
+        page.on("pageerror", lambda e: errors.append(str(e)))
+        page.goto((out / "index.html").as_uri())
+        page.wait_for_selector(".uplot", timeout=20_000)
+        n = page.eval_on_selector_all(".uplot", "e => e.length")
+        assert n == sum(len(f["axes"]) for f in figs) > 0
+        assert page.eval_on_selector_all("canvas", "e => e.length") >= n
+        assert screenshot(page, tmp_path / "report.png") > 1e-4
+        assert not errors, errors

@@ -140,3 +140,32 @@ def test_vendored_files_match_their_recorded_sums():
     assert set(sums) == {"uPlot.iife.min.js", "uPlot.min.css", "uPlot.LICENSE"}
     for name, want in sums.items():
         assert hashlib.sha256((VENDOR / name).read_bytes()).hexdigest() == want, name
+
+
+def test_figure_data_reads_what_the_png_shows():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from tuner.report.figures import collect, figure_data, note
+
+    fig, (a, b) = plt.subplots(1, 2)
+    a.plot([1, 2, 3], [4, float("nan"), 6], "--", color="k", label="measured")
+    a.set_xscale("log")
+    a.set_title("T")
+    sc = b.scatter([0.5, 0.5], [0.2, -0.2], c=[1, 2], label="poles")
+    fig.colorbar(sc, ax=b)
+    b.set_aspect("equal")
+    d = figure_data(fig, "x.png")
+    assert d["png"] == "x.png" and len(d["axes"]) == 2          # the colour bar left out
+    la, lb = d["axes"]
+    assert la["xlog"] and la["title"] == "T" and not la["equal"] and lb["equal"]
+    s = la["series"][0]
+    assert s["label"] == "measured" and s["dash"] and s["y"] == [4.0, None, 6.0]
+    assert lb["series"][0]["x"] == [0.5, 0.5] and not lb["series"][0]["line"]
+    with collect() as figs:
+        note(fig, "/tmp/y.png")
+    note(fig, "/tmp/z.png")                                       # outside: nothing
+    assert [f["png"] for f in figs] == ["y.png"]
+    plt.close(fig)

@@ -156,6 +156,14 @@ def test_debug_shows_traceback():
 
 
 @pytest.mark.slow
+def html_figures(path):
+    """The figures inlined in a report's index.html (and the library with them)."""
+    text = path.read_text()
+    assert "uPlot" in text and "<script src=" not in text      # opens from disk
+    return json.loads(text.split("const FIGURES = ", 1)[1].split(";</script>", 1)[0]
+                      .replace("<\\/", "</"))
+
+
 def test_demo_writes_report(capsys, tmp_path):
     out = tmp_path / "demo"
     assert main(["demo", "--report", str(out), "--json", "--design-only"]) == 0
@@ -168,6 +176,12 @@ def test_demo_writes_report(capsys, tmp_path):
         assert (out / name).stat().st_size > 0
     assert json.loads((out / "result.json").read_text())["schema"] == \
         "servotwin.demo.design/1"
+    # index.html: the same plots, from the figures' own data, the library inlined
+    figs = html_figures(out / "index.html")
+    pngs = sorted(p.name for p in out.glob("*.png"))
+    assert sorted(f["png"] for f in figs) == pngs
+    step = next(f for f in figs if f["png"] == "lens_step_pzc.png")["axes"][0]
+    assert {s["label"] for s in step["series"]} >= {"with feedforward (PZC)"}
     rv = r["arm_pid_digital"]["residual_vibration"]
     assert rv["pzc"] < rv["multiple"] / 3
 
@@ -195,6 +209,8 @@ def test_full_demo_commissions_both_drives_over_can(capsys, tmp_path):
     assert vib[0] / vib[1] >= 5.0
     for name in ("commission.json", "node5_response.png", "node6_response.png"):
         assert (out / name).stat().st_size > 0
+    assert sorted(f["png"] for f in html_figures(out / "index.html")) == \
+        sorted(p.name for p in out.glob("*.png"))
     md = (out / "summary.md").read_text()       # both parts, each once
     assert md.count("# servotwin commissioning report") == 1
     assert md.count("Drive 5: accepted") == 1 and "stability bound" in md

@@ -7,6 +7,8 @@
    lens with ``--model identify`` (LPP + PZC) and the arm with its declared model
    (PID + PZC), prints the before / after step metrics side by side, writes the report
    (``node*_*.png``, ``commission.json``) and stops the emulator.
+   ``index.html`` draws every PNG's plot again in a browser, opened from disk
+   (:mod:`tuner.console.html_report`).
 2. The design-only summary (lens LPP/PZC at tau = 6 ms and its stability bound, the
    Tustin baseline, the arm's continuous and digital PID + PZC): PNGs and
    ``result.json``; ``summary.md`` holds both parts.
@@ -237,22 +239,30 @@ def side_by_side(results: list[Any]) -> str:
 def run(args: argparse.Namespace) -> int:
     import sys
 
+    from tuner.console.html_report import write_html
+    from tuner.report.figures import collect
+
     result, curves = compute(args.arm)
-    files = write_report(args.report, result, curves)
-    out: dict[str, Any] = dict(result)
-    if not args.design_only:
-        from tuner.report.commission_report import write_report as write_commission
+    with collect() as figures:               # every PNG's data, for index.html
+        files = write_report(args.report, result, curves)
+        out: dict[str, Any] = dict(result)
+        if not args.design_only:
+            from tuner.report.commission_report import write_report as write_commission
 
-        def progress(step: str, msg: str) -> None:
-            if not args.json:
-                print(f"  {step}: {msg}", file=sys.stderr, flush=True)
+            def progress(step: str, msg: str) -> None:
+                if not args.json:
+                    print(f"  {step}: {msg}", file=sys.stderr, flush=True)
 
-        results = commissioning(args.port, progress)
-        # one summary.md: the commissioning report first, the design summary after it
-        design_md = (args.report / "summary.md").read_text()
-        cfiles = write_commission(args.report, results, extra_md=design_md)
-        files += [p.name for p in cfiles if p.name != "summary.md"]
-        out["commissioning"] = [r.to_dict() for r in results]
+            results = commissioning(args.port, progress)
+            # one summary.md: the commissioning report first, the design summary after
+            design_md = (args.report / "summary.md").read_text()
+            cfiles = write_commission(args.report, results, extra_md=design_md)
+            files += [p.name for p in cfiles if p.name != "summary.md"]
+            out["commissioning"] = [r.to_dict() for r in results]
+    # the commissioning figures first, as in summary.md
+    figures.sort(key=lambda f: not str(f["png"]).startswith("node"))
+    write_html(args.report / "index.html", figures, "demo report")
+    files.append("index.html")
     if args.json:
         print(json.dumps(jsonable(out)))
     else:

@@ -18,6 +18,7 @@ import numpy as np  # noqa: E402
 
 from tuner.report.design_plots import plot_pole_zero  # noqa: E402
 from tuner.report.ident_plots import plot_ident  # noqa: E402
+from tuner.report.figures import note  # noqa: E402
 
 
 def _fmt(x: Any, spec: str = ".3g") -> str:
@@ -46,6 +47,7 @@ def _panels(path: Path, t: np.ndarray, top: dict[str, np.ndarray],
     a1.set_title(title)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
+    note(fig, path)
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path

@@ -13,11 +13,13 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from tuner.report.figures import note  # noqa: E402
 
 
 def _save(fig: "plt.Figure", path: str | Path) -> Path:
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
+    note(fig, p)
     fig.savefig(p, dpi=110)
     plt.close(fig)
     return p

@@ -17,6 +17,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from tuner.design.ident import FrfEstimate, ModelFit, model_frf  # noqa: E402
+from tuner.report.figures import note  # noqa: E402
 
 
 def plot_ident(frf: FrfEstimate, fit: ModelFit | None, path: str | os.PathLike[str], *,
@@ -94,6 +95,7 @@ def plot_ident(frf: FrfEstimate, fit: ModelFit | None, path: str | os.PathLike[s
     if title:
         fig.suptitle(title)
     fig.tight_layout()
+    note(fig, out)
     fig.savefig(out, dpi=dpi)
     plt.close(fig)
     return out

@@ -13,6 +13,7 @@ import numpy as np  # noqa: E402
 
 from tuner.design.pfc import PFCResult  # noqa: E402
 from tuner.design.poly import Coeffs  # noqa: E402
+from tuner.report.figures import note  # noqa: E402
 
 __all__ = ["plot_pfc"]
 
@@ -76,6 +77,7 @@ def plot_pfc(path: str | Path, gp: tuple[Coeffs, Coeffs],
     fig.suptitle("PFC design: Bode of Gp, Gr, Ga and J trajectory")
     fig.tight_layout()
     out = Path(path)
+    note(fig, out)
     fig.savefig(out, dpi=110)
     plt.close(fig)
     return out
