@@ -98,3 +98,90 @@ def make_node(node_id: int = 5, store=None, realtime: bool = False,
 def served(bus: can.BusABC, nodes: list[DriveNode], realtime: bool = False,
            echoes: bool = False) -> NodeRunner:
     return NodeRunner(bus, nodes, realtime=realtime, echoes=echoes).start_thread()
+
+
+class LinkProxy:
+    """A TCP relay on 127.0.0.1 between two Zenoh routers: a real link that a test can
+    cut (:meth:`cut`: the listener and every relayed connection closed) and heal
+    (:meth:`heal`: listening again on the same port)."""
+
+    def __init__(self, target_port: int, port: int | None = None) -> None:
+        import socket
+        import threading
+
+        self._socket, self._threading = socket, threading
+        self.target = ("127.0.0.1", target_port)
+        self.port = port or _free_tcp_port()
+        self._lock = threading.Lock()
+        self._conns: list = []
+        self._listener = None
+        self.heal()
+
+    @property
+    def endpoint(self) -> str:
+        return f"tcp/127.0.0.1:{self.port}"
+
+    def heal(self) -> None:
+        s = self._socket.socket()
+        s.setsockopt(self._socket.SOL_SOCKET, self._socket.SO_REUSEADDR, 1)
+        s.bind(("127.0.0.1", self.port))
+        s.listen(8)
+        self._listener = s
+        self._threading.Thread(target=self._accept, args=(s,), daemon=True).start()
+
+    def cut(self) -> None:
+        with self._lock:
+            listener, self._listener = self._listener, None
+            conns, self._conns = self._conns, []
+        for c in ([listener] if listener else []) + conns:
+            try:
+                c.shutdown(self._socket.SHUT_RDWR)
+            except OSError:
+                pass
+            c.close()
+
+    close = cut
+
+    def _accept(self, listener) -> None:
+        while True:
+            try:
+                a, _ = listener.accept()
+            except OSError:
+                return                                      # cut
+            try:
+                b = self._socket.create_connection(self.target, timeout=5)
+                b.settimeout(None)
+            except OSError:
+                a.close()
+                continue
+            with self._lock:
+                if self._listener is not listener:           # cut meanwhile
+                    a.close()
+                    b.close()
+                    return
+                self._conns += [a, b]
+            for src, dst in ((a, b), (b, a)):
+                self._threading.Thread(target=self._pump, args=(src, dst),
+                                       daemon=True).start()
+
+    @staticmethod
+    def _pump(src, dst) -> None:
+        try:
+            while True:
+                data = src.recv(65536)
+                if not data:
+                    break
+                dst.sendall(data)
+        except OSError:
+            pass
+        for s in (src, dst):
+            try:
+                s.close()
+            except OSError:
+                pass
+
+
+def _free_tcp_port() -> int:
+    from drive_emulator.testing import free_port
+
+    return free_port()

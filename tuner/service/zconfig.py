@@ -172,3 +172,55 @@ def settings_from_args(args: argparse.Namespace, default_mode: str | None = None
     user, password = credentials_from_args(args)
     return ZenohSettings(mode=mode, connect=connect, listen=tuple(listen),
                          config_file=args.zenoh_config, user=user, password=password)
+
+
+def router_config(path: str | os.PathLike[str], listen: Sequence[str] = (),
+                  connect: Sequence[str] = ()) -> Any:
+    """A ``zenoh.Config`` for a router from a JSON5 file (``tuner router``): mode
+    ``router`` whatever the file says, ``listen`` / ``connect`` endpoints (when given)
+    in place of the file's, and a relative ``transport/auth/usrpwd/dictionary_file``
+    taken relative to the file's folder (as it reads in the file), not to the current
+    directory.
+
+    Raises
+    ------
+    ConfigError
+        The file cannot be read or parsed, or an endpoint is malformed.
+    """
+    import zenoh
+
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError(f"router config {str(p)!r} is not a file")
+    ZenohSettings(mode="router", connect=tuple(connect), listen=tuple(listen))  # endpoints
+    try:
+        cfg = zenoh.Config.from_file(str(p))
+    except (zenoh.ZError, ValueError) as err:
+        raise ConfigError(f"router config {str(p)!r} cannot be parsed: {err}") from err
+    cfg.insert_json5("mode", json.dumps("router"))
+    if listen:
+        cfg.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    if connect:
+        cfg.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    try:
+        dic = json.loads(cfg.get_json("transport/auth/usrpwd/dictionary_file"))
+    except Exception:  # noqa: BLE001 - no usrpwd section in this file
+        dic = None
+    if isinstance(dic, str) and dic and not Path(dic).is_absolute():
+        full = (p.resolve().parent / dic)
+        if not full.is_file():
+            raise ConfigError(f"router config {str(p)!r}: dictionary_file {dic!r} is not "
+                              f"a file next to it ({full})")
+        cfg.insert_json5("transport/auth/usrpwd/dictionary_file", json.dumps(str(full)))
+    return cfg
+
+
+def endpoints_of(cfg: Any, name: str, mode: str = "router") -> list[str]:
+    """``listen`` or ``connect`` endpoints of a ``zenoh.Config`` (plain or per mode)."""
+    try:
+        v = json.loads(cfg.get_json(f"{name}/endpoints"))
+    except Exception:  # noqa: BLE001 - key absent
+        return []
+    if isinstance(v, dict):
+        v = v.get(mode, [])
+    return [str(e) for e in v or []]
