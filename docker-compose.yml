@@ -23,6 +23,12 @@
 # own login, in the secret file deploy/zenoh/tuner.password (mounted as
 # /run/secrets/zenoh_password, never on a command line): change both for a real site.
 # tests/test_compose.py runs the commands below as local processes (no Docker engine).
+#
+# Two sites: `docker compose --profile two-sites up --build` adds site B -- its own
+# router (zenoh-b, deploy/zenoh/site-b/: site B's logins and ACL; it connects to site
+# A's router "zenoh"), its own bus on its own network (drives-b) and its own service
+# (tuner-b, drives siteb-<node>). A client of either router (7447: site A, 7448: site
+# B) lists, watches and tunes the drives of both sites, each router's ACL applying.
 name: servotwin
 
 services:
@@ -68,13 +74,56 @@ services:
     secrets: [zenoh_password]
     networks: [servo]
 
+  # ---- site B (profile two-sites) ------------------------------------------------
+  zenoh-b:
+    image: eclipse/zenoh:1.10.2
+    profiles: [two-sites]
+    restart: unless-stopped
+    depends_on: [zenoh]
+    # site-b/router.json5: connects to tcp/zenoh:7447 (site A), logging in as "site-b"
+    command: ["-c", "/etc/zenoh/router.json5"]
+    working_dir: /etc/zenoh
+    volumes:
+      - ./deploy/zenoh/site-b:/etc/zenoh:ro
+    ports:
+      - "7448:7447/tcp"
+    networks: [servo, servo-b]
+
+  drives-b:
+    image: servotwin:latest
+    profiles: [two-sites]
+    restart: unless-stopped
+    depends_on: [drives]              # its image is built by "drives"
+    command: [drive-emulator, --node, "5:lens",
+              --interface, udp_multicast, --channel, "239.74.163.13", --port, "43115",
+              --mode, lockstep]
+    networks: [servo-b]
+
+  tuner-b:
+    image: servotwin:latest
+    profiles: [two-sites]
+    restart: unless-stopped
+    depends_on: [zenoh-b, drives-b]
+    command: [tuner, serve,
+              --interface, udp_multicast, --channel, "239.74.163.13", --port, "43115",
+              --bus-name, siteb, --lockstep, --speed, "1",
+              --connect, "tcp/zenoh-b:7447", --zenoh-user, tuner,
+              --zenoh-password-file, /run/secrets/zenoh_password_b,
+              --enable-remote-tuning]
+    secrets: [zenoh_password_b]
+    networks: [servo-b]
+
 secrets:
   zenoh_password:
     file: ./deploy/zenoh/tuner.password
+  zenoh_password_b:
+    file: ./deploy/zenoh/site-b/tuner.password
 
 volumes:
   drive-store: {}
 
 networks:
   servo:
+    driver: bridge
+  servo-b:                            # site B's own network (its CAN bus stays there)
     driver: bridge

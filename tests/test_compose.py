@@ -36,8 +36,12 @@ def localize(command, **values):
     return cmd
 
 
+SITE_B = ("zenoh-b", "drives-b", "tuner-b")
+
+
 def test_compose_file_describes_the_deployment():
-    assert set(SERVICES) == {"zenoh", "drives", "tuner"}
+    assert set(SERVICES) == {"zenoh", "drives", "tuner", *SITE_B}
+    assert all("profiles" not in SERVICES[s] for s in ("zenoh", "drives", "tuner"))
     z = SERVICES["zenoh"]
     assert z["image"].startswith("eclipse/zenoh")
     assert "./deploy/zenoh:/etc/zenoh:ro" in z["volumes"]
@@ -68,6 +72,38 @@ def test_compose_file_describes_the_deployment():
     docker = (ROOT / "Dockerfile").read_text()
     for pkg in ("protocol", "drive_emulator", "tuner"):
         assert f"COPY {pkg} " in docker and (ROOT / pkg).is_dir()
+
+
+def test_the_second_site_is_a_profile_of_its_own():
+    """zenoh-b, drives-b, tuner-b: profile two-sites; site B's router file connects to
+    site A's router service; site B's bus is its own (group, port, network, bus name)."""
+    from tuner.service.zconfig import endpoints_of, router_config
+
+    for s in SITE_B:
+        assert SERVICES[s]["profiles"] == ["two-sites"]
+        assert "--zenoh-password" not in SERVICES[s].get("command", [])
+    zb = SERVICES["zenoh-b"]
+    assert zb["image"] == SERVICES["zenoh"]["image"] and zb["command"] == ["-c",
+                                                                         "/etc/zenoh/router.json5"]
+    assert "./deploy/zenoh/site-b:/etc/zenoh:ro" in zb["volumes"]
+    assert zb["working_dir"] == "/etc/zenoh" and set(zb["networks"]) == {"servo", "servo-b"}
+    cfg = router_config(ROOT / "deploy/zenoh/site-b/router.json5")
+    assert endpoints_of(cfg, "connect") == ["tcp/zenoh:7447"]
+    assert endpoints_of(cfg, "listen") == ["tcp/0.0.0.0:7447"]
+    d, t = SERVICES["drives-b"]["command"], SERVICES["tuner-b"]["command"]
+    a = SERVICES["drives"]["command"]
+    for flag in ("--channel", "--port"):
+        assert d[d.index(flag) + 1] == t[t.index(flag) + 1] != a[a.index(flag) + 1]
+    assert t[t.index("--bus-name") + 1] == "siteb"
+    assert t[t.index("--connect") + 1] == "tcp/zenoh-b:7447"
+    assert t[t.index("--zenoh-password-file") + 1] == "/run/secrets/zenoh_password_b"
+    assert SERVICES["tuner-b"]["secrets"] == ["zenoh_password_b"]
+    users_b = dict(line.split(":", 1) for line in
+                   (ROOT / "deploy/zenoh/site-b/users.txt").read_text().split())
+    secret = ROOT / COMPOSE["secrets"]["zenoh_password_b"]["file"]
+    assert secret.read_text().strip() == users_b["tuner"]
+    for s in ("drives-b", "tuner-b"):
+        assert SERVICES[s]["networks"] == ["servo-b"]
 
 
 def start(cmd):
@@ -154,3 +190,72 @@ def test_compose_services_run_locally_and_an_operator_tunes_the_lens(tmp_path):
         errs = [stop(p) for p in reversed(procs)][::-1]
         router.close()
     assert procs[1].returncode == 0 and procs[0].returncode == 0, errs
+
+
+def open_site_a_router():
+    port = free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    cfg = zenoh.Config.from_file(str(ROOT / "deploy/zenoh/router.json5"))
+    cfg.insert_json5("listen/endpoints", json.dumps([ep]))
+    cfg.insert_json5("transport/auth/usrpwd/dictionary_file",
+                     json.dumps(str(ROOT / "deploy/zenoh/users.txt")))
+    return zenoh.open(cfg), ep
+
+
+@pytest.mark.timeout(180)
+def test_compose_two_sites_run_locally_and_each_site_sees_the_other(tmp_path):
+    """The two-sites profile as local processes: site A (its router embedded, as above),
+    zenoh-b as ``tuner router`` with the file the compose service mounts, drives-b and
+    tuner-b; a client of router A lists and queries site B's drive, a client of router
+    B lists site A's drives."""
+    router, ep_a = open_site_a_router()
+    ep_b = f"tcp/127.0.0.1:{free_port()}"
+    (ga, pa), (gb, pb) = free_udp_bus(), free_udp_bus()
+    procs = []
+    sessions = []
+    users_b = dict(line.split(":", 1) for line in
+                   (ROOT / "deploy/zenoh/site-b/users.txt").read_text().split())
+    try:
+        procs.append(start(localize(SERVICES["drives"]["command"], channel=ga, port=pa,
+                                    store=tmp_path / "drive-{node}.json",
+                                    config=ROOT / "deploy" / "drives.json")))
+        procs.append(start(localize(SERVICES["tuner"]["command"], channel=ga, port=pa,
+                                    connect=ep_a, zenoh_password_file=ROOT / COMPOSE[
+                                        "secrets"]["zenoh_password"]["file"])))
+        # zenoh-b: zenohd -c /etc/zenoh/router.json5 with ./deploy/zenoh/site-b mounted
+        # there; the same file through tuner router, endpoints on loopback
+        host_dir = SERVICES["zenoh-b"]["volumes"][0].split(":")[0]
+        cfg_file = ROOT / host_dir / Path(SERVICES["zenoh-b"]["command"][1]).name
+        procs.append(start([str(BIN / "tuner"), "router", "--config", str(cfg_file),
+                            "--listen", ep_b, "--connect", ep_a]))
+        procs.append(start(localize(SERVICES["drives-b"]["command"], channel=gb, port=pb)))
+        procs.append(start(localize(SERVICES["tuner-b"]["command"], channel=gb, port=pb,
+                                    connect=ep_b, zenoh_password_file=ROOT / COMPOSE[
+                                        "secrets"]["zenoh_password_b"]["file"])))
+
+        def client(ep, user, users):
+            s = zenoh.open(ZenohSettings(mode="client", connect=(ep,), listen=(), user=user,
+                                         password=users[user]).to_config())
+            sessions.append(s)
+            return s
+
+        mon_a, mon_b = client(ep_a, "monitor", USERS), client(ep_b, "monitor", users_b)
+
+        def alive(s):
+            return {str(r.ok.key_expr) for r in s.liveliness().get("servo/@v1/*/alive",
+                                                                   timeout=1.0)
+                    if r.ok is not None}
+
+        every = {f"servo/@v1/udp-{n}/alive" for n in (5, 6, 7)} | {"servo/@v1/siteb-5/alive"}
+        assert wait_until(lambda: alive(mon_a) >= every, 40, 0.2), alive(mon_a)
+        assert wait_until(lambda: alive(mon_b) >= every, 20, 0.2), alive(mon_b)
+        params = [json.loads(r.ok.payload.to_bytes())
+                  for r in mon_a.get("servo/@v1/siteb-5/params", timeout=20)
+                  if r.ok is not None]
+        assert len(params) == 1 and params[0]["service"]["bus"] == "siteb"
+    finally:
+        for s in sessions:
+            s.close()
+        errs = [stop(p) for p in reversed(procs)][::-1]
+        router.close()
+    assert all(p.returncode == 0 for p in procs), errs
