@@ -195,5 +195,5 @@ def test_two_sites_readme_block_cross_site_watch_tune_and_a_cut_link(tmp_path):
             stop(p)
         proxy.close()
     serves = [p for p, ln in zip(procs, background) if " serve " in ln]
-    assert all(p.returncode == 0 for p in serves), \
+    assert all(p.returncode == 0 for p in serves), [p.returncode for p in serves] + \
         [(tmp_path / f"p{i}.log").read_text()[-2000:] for i in range(len(procs))]
