@@ -16,7 +16,7 @@ import numpy as np
 from tuner.commands._common import emit
 from tuner.commands.design_common import (add_plant_arguments, design_params, fmt_list,
                                           load_plant, plant_info)
-from tuner.design.velocity_pi import design_velocity_pi
+from tuner.design.velocity_pi import design_velocity_pi, velocity_step
 
 
 def register(subparsers: Any, group: str) -> None:
@@ -34,21 +34,6 @@ def register(subparsers: Any, group: str) -> None:
     p.set_defaults(func=run)
 
 
-def step_response(d: Any, model: Any, n: int) -> tuple[np.ndarray, np.ndarray]:
-    """Velocity / velocity demand of the digital loop for a unit step: (t, v)."""
-    from scipy import signal
-
-    from tuner.design.discrete import zoh
-
-    p = zoh(model, d.Ts, d.delay)
-    T = d.Ts
-    num = np.polymul(d.Kp * np.array([1.0 + d.Ki * T, -1.0]), p.num)
-    den = np.polyadd(np.polymul(np.polymul([T, 0.0], p.den), np.r_[1.0, np.zeros(p.delay)]),
-                     num)
-    t, (v,) = signal.dstep((num, den, T), n=n)
-    return np.asarray(t), np.asarray(v).ravel()
-
-
 def run(args: argparse.Namespace) -> int:
     model = load_plant(args)
     d = design_velocity_pi(model, args.tau, args.ts, args.delay)
@@ -57,7 +42,7 @@ def run(args: argparse.Namespace) -> int:
                          "poles": [complex(z) for z in d.poles], "max_pole": d.max_pole,
                          "stable": d.max_pole < 1.0}
     n = int(np.ceil(8 * d.tau / d.Ts)) + 1
-    t, v = step_response(d, model, n)
+    t, v = velocity_step(model, d.Kp, d.Ki, n, d.Ts, d.delay)
     k90 = np.flatnonzero(v >= 0.9)
     r["rise_90"] = float(t[k90[0]]) if k90.size else None
     r["overshoot"] = float(max(0.0, v.max() - 1.0))

@@ -27,7 +27,7 @@ from protocol.errors import ConfigError
 from protocol.plant import PlantModel
 from tuner.design.discrete import zoh
 
-__all__ = ["VelocityPi", "design_velocity_pi", "velocity_loop_poles"]
+__all__ = ["VelocityPi", "design_velocity_pi", "velocity_loop_poles", "velocity_step"]
 
 
 @dataclass(frozen=True)
@@ -94,3 +94,19 @@ def design_velocity_pi(model: PlantModel, tau: float, Ts: float | None = None,
     Kp, Ki = T0 / (Gp * float(tau)), 1.0 / T0
     poles, T, d = velocity_loop_poles(model, Kp, Ki, Ts, delay)
     return VelocityPi(Kp=Kp, Ki=Ki, tau=float(tau), poles=poles, Ts=T, delay=d)
+
+
+def velocity_step(model: PlantModel, Kp: float, Ki: float, n: int, Ts: float | None = None,
+                  delay: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The digital loop's velocity (backward difference of y, as the law sees it) for a
+    unit step of the velocity demand at k = 0, on the ZOH of ``model`` with the
+    computation delay: ``(t, v)``, ``n`` samples."""
+    from scipy import signal
+
+    p = zoh(model, Ts, delay)
+    T = p.Ts
+    num = np.polymul(Kp * np.array([1.0 + Ki * T, -1.0]), p.num)
+    den = np.polyadd(np.polymul(np.polymul([T, 0.0], p.den), np.r_[1.0, np.zeros(p.delay)]),
+                     num)
+    t, (v,) = signal.dstep((num, den, T), n=n)
+    return np.asarray(t, dtype=float), np.asarray(v, dtype=float).ravel()
