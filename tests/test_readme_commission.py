@@ -41,7 +41,8 @@ def test_serve_example_drives_are_both_tunable(tmp_path):
 def test_commissioning_section_runs_as_written(tmp_path):
     """The section "Commissioning a drive over CAN", every line as written (comments
     stripped, the test's own bus appended): two emulator processes on one bus, the lens
-    identified, the arm on its declared model, the paddle by PFC + SAC; all accepted."""
+    identified, the arm on its declared model and then its velocity loop, the paddle by
+    PFC + SAC; all accepted."""
     group, port = free_udp_bus()
     lines = [ln.split("#", 1)[0].rstrip()
              for ln in section("Commissioning a drive over CAN")]
@@ -52,11 +53,14 @@ def test_commissioning_section_runs_as_written(tmp_path):
     for node in ("5", "6"):
         assert node in scan.stdout, scan.stdout
     commissions = [ln for ln in lines if ln.startswith("tuner commission")]
-    assert len(commissions) == 3
+    assert len(commissions) == 4
     for line in commissions:
         r = res[line]
         assert r.returncode == 0, (line, r.stdout[-3000:], r.stderr[-3000:])
     arm = json.loads(res[commissions[1]].stdout)
     assert arm["status"] == "accepted" and arm["method"] == "pid-pzc"
+    velocity = res[commissions[2]].stdout
+    assert "--loop velocity" in commissions[2]
+    assert "ACCEPTED" in velocity and "velocity-pi set" in velocity, velocity
     assert (tmp_path / "out" / "n5").is_dir()
-    assert "accepted" in res[commissions[2]].stdout.lower()
+    assert "accepted" in res[commissions[3]].stdout.lower()

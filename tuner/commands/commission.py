@@ -2,7 +2,8 @@
 
 ::
 
-    tuner commission --node 5 [--method lpp-pzc|pid-pzc|pfc-sac]
+    tuner commission --node 5 [--loop position|velocity]
+                     [--method lpp-pzc|pid-pzc|pfc-sac|velocity-pi] [--velocity-step V]
                      [--model declared|identify|FILE] [--tau S | --radius R] [--pole P]
                      [--min-gm DB] [--min-pm DEG] [--max-ms MS] [--min-delay-margin N]
                      [--interface udp_multicast --channel 239.74.163.12 --port 43114]
@@ -50,13 +51,23 @@ def register(subparsers: Any, group: str) -> None:
     p = subparsers.add_parser("commission", help="identify, design, write, verify and "
                                                  "store (or roll back) a drive's tuning")
     p.add_argument("--node", type=int, required=True, help="node id (1-127)")
-    p.add_argument("--method", choices=("lpp-pzc", "pid-pzc", "pfc-sac"), default=None,
-                   help="design method (default: from the drive's controller structure)")
+    p.add_argument("--loop", choices=("position", "velocity"), default="position",
+                   help="the loop commissioned: position (0x2100, default) or velocity "
+                        "(the PV / CSV loop's set 0x2110, velocity-pi, verified with a "
+                        "velocity step)")
+    p.add_argument("--method", choices=("lpp-pzc", "pid-pzc", "pfc-sac", "velocity-pi"),
+                   default=None,
+                   help="design method (default: from the drive's controller structure; "
+                        "velocity-pi with --loop velocity)")
     p.add_argument("--model", default="declared",
                    help="declared (the drive's nominal model), identify, or a plant model "
                         "JSON file (servotwin.plant/1)")
-    p.add_argument("--tau", type=float, default=None, help="LPP tau [s], an override "
-                   "(default: the fastest tau meeting the margin constraints)")
+    p.add_argument("--tau", type=float, default=None, help="LPP (or velocity loop) tau "
+                   "[s], an override (default: the fastest tau meeting the margin "
+                   "constraints)")
+    p.add_argument("--velocity-step", type=float, default=None, metavar="V",
+                   help="--loop velocity: the verification step [plant unit/s] (default "
+                        "1, more when the noise floor needs it)")
     p.add_argument("--radius", type=float, default=None,
                    help="override: the smallest tau whose determined poles stay inside "
                         "this radius")
@@ -123,7 +134,8 @@ def options_from_args(args: argparse.Namespace) -> Any:
     verify = None
     if any(v is not None for v in (args.max_overshoot, args.max_settling,
                                    args.min_vibration_ratio, args.max_prediction_error)):
-        base = default_thresholds(args.method or "lpp-pzc")
+        base = default_thresholds(args.method or ("velocity-pi" if args.loop == "velocity"
+                                                  else "lpp-pzc"))
         kw = {}
         if args.max_overshoot is not None:
             kw["max_overshoot_pct"] = args.max_overshoot
@@ -137,7 +149,9 @@ def options_from_args(args: argparse.Namespace) -> Any:
     if args.tau is not None and args.radius is not None:
         raise ConfigError(f"--tau (={args.tau!r}) and --radius (={args.radius!r}) both "
                           "choose tau: give one of them")
-    return CommissionOptions(method=args.method, model=model, tau=check_tau_arg(args.tau),
+    return CommissionOptions(method=args.method, loop=args.loop,
+                             velocity_step=args.velocity_step,
+                             model=model, tau=check_tau_arg(args.tau),
                              radius=args.radius, pole=args.pole,
                              constraints=constraints_from_args(args), verify=verify,
                              store=not args.no_store, baseline=not args.no_baseline,
@@ -180,6 +194,22 @@ def human(d: dict[str, Any]) -> str:
             lines.append(f"  {key:6s}: overshoot {mm['overshoot_pct']:.3f} % (predicted "
                          f"{pm['overshoot_pct']:.3f}), settling {mm['settling_time'] * 1e3:.2f}"
                          f" ms, residual vibration {mm['residual_vibration']:.3g}, "
+                         f"prediction error {m['prediction_error']:.2g}")
+    vm = (des or {}).get("loop_margins")
+    if vm:
+        lines.append(f"  predicted velocity loop margins: gain {vm['gain_margin_db']:.2f} dB, "
+                     f"phase {vm['phase_margin_deg']:.1f} deg, Ms {vm['ms']:.3f}, delay "
+                     f"{vm['delay_margin_samples']:.2f} samples")
+    def ms(v: Any) -> str:
+        return f"{float(v) * 1e3:.2f} ms" if isinstance(v, (int, float)) else "never"
+
+    for key in ("velocity_before", "velocity_after"):
+        m = d.get(key)
+        if m:
+            lines.append(f"  {key[9:]:6s}: velocity step {m['step']:.4g}: overshoot "
+                         f"{m['overshoot_pct']:.3f} % (predicted "
+                         f"{m['predicted_overshoot_pct']:.3f}), settling "
+                         f"{ms(m['settling_s'])} (predicted {ms(m['predicted_settling_s'])}), "
                          f"prediction error {m['prediction_error']:.2g}")
     ps = d.get("predicted_square")
     if ps:

@@ -12,6 +12,8 @@ models and records and returns records, so it is tested without a drive.
   verdict;
 * :mod:`~tuner.commissioning.move` -- the verification move, its prediction, figures and
   verdict;
+* :mod:`~tuner.commissioning.velocity` -- the velocity loop's ``velocity-pi`` design with
+  its margins, the velocity step's prediction, figures and verdict;
 * :mod:`~tuner.commissioning.checks` -- the pass/fail :class:`Check`;
 * :mod:`~tuner.commissioning.records` -- the drive records (identity, loop, parameter
   set) and the :class:`CommissionResult` with its JSON form.

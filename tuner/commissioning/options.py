@@ -17,6 +17,7 @@ from tuner.commissioning.measure import MarginTolerance
 from tuner.commissioning.quality import QualityThresholds
 from tuner.commissioning.move import MoveSpec
 from tuner.commissioning.sac import square_wave
+from tuner.commissioning.velocity import METHOD as VELOCITY_METHOD
 from tuner.design.constrained import DEFAULT_CONSTRAINTS, MarginConstraints
 from tuner.design.uncertainty import DEFAULT_UNCERTAINTY, UncertaintySet
 
@@ -29,7 +30,15 @@ class CommissionOptions:
     ----------
     method : str, optional
         ``lpp-pzc``, ``pid-pzc`` or ``pfc-sac``; default from the drive's controller
-        structure.
+        structure. ``velocity-pi`` with ``loop="velocity"`` (its default there).
+    loop : str
+        The loop commissioned: ``position`` (the set 0x2100, default) or ``velocity``
+        (the velocity loop's set 0x2110 of PV / CSV, ``velocity-pi``, verified with a
+        velocity step in PV; the model ``declared`` or a given one).
+    velocity_step : float, optional
+        The velocity loop's verification step [plant unit/s]; default 1, raised to 100
+        times the velocity the noise floor shows (max(sigma, encoder step) / Ts) when
+        the position loop holds the axis for a floor measurement.
     model : str or PlantModel
         ``"declared"``, ``"identify"`` or a model (e.g. read from a file); ``pfc-sac``
         takes ``declared`` or a model only.
@@ -131,6 +140,8 @@ class CommissionOptions:
 
     method: str | None = None
     model: str | PlantModel = "declared"
+    loop: str = "position"
+    velocity_step: float | None = None
     tau: float | None = None
     radius: float | None = None
     pole: float | None = None
@@ -173,7 +184,29 @@ class CommissionOptions:
     sac_band: str = "measured"
 
     def __post_init__(self) -> None:
-        if self.method is not None and self.method not in METHODS:
+        if self.loop not in ("position", "velocity"):
+            raise ConfigError(f"loop (={self.loop!r}) must be 'position' or 'velocity'")
+        if self.loop == "velocity":
+            if self.method is None:
+                object.__setattr__(self, "method", VELOCITY_METHOD)
+            elif self.method != VELOCITY_METHOD:
+                raise ConfigError(f"method (={self.method!r}) designs a position loop set: "
+                                  f"the velocity loop takes {VELOCITY_METHOD!r}")
+            if self.model == "identify":
+                raise ConfigError("model 'identify' is not supported for the velocity loop: "
+                                  "commission the position loop with it (the plant is the "
+                                  "same) and give the identified model file, or 'declared'")
+            if self.velocity_step is not None and not (
+                    isinstance(self.velocity_step, (int, float))
+                    and not isinstance(self.velocity_step, bool)
+                    and math.isfinite(self.velocity_step) and self.velocity_step != 0
+                    and abs(self.velocity_step) <= 1e6):
+                raise ConfigError(f"velocity_step (={self.velocity_step!r}) must be a "
+                                  "non-zero number in [-1e6, 1e6] [plant unit/s]")
+        elif self.method == VELOCITY_METHOD:
+            raise ConfigError(f"method {VELOCITY_METHOD!r} commissions the velocity loop: "
+                              "give loop 'velocity' (--loop velocity)")
+        if self.method is not None and self.method not in METHODS + (VELOCITY_METHOD,):
             raise UnknownNameError(f"method (={self.method!r}) must be one of {list(METHODS)}")
         if isinstance(self.model, str) and self.model not in ("declared", "identify"):
             raise ConfigError(f"model (={self.model!r}) must be 'declared', 'identify' or a "
@@ -307,6 +340,8 @@ def default_thresholds(method: str) -> VerifyThresholds:
         return VerifyThresholds(max_overshoot_pct=10.0, max_prediction_error=0.2)
     if method == "pfc-sac":          # square wave: vibratory input not worse than before
         return VerifyThresholds(max_overshoot_pct=100.0, min_vibration_ratio=1.0)
+    if method == VELOCITY_METHOD:    # the velocity step (the design allows 5 %)
+        return VerifyThresholds(max_overshoot_pct=5.0, max_prediction_error=0.2)
     return VerifyThresholds(max_overshoot_pct=1.0, max_prediction_error=0.2)
 
 
@@ -334,4 +369,4 @@ def default_settle(method: str) -> tuple[float, float]:
     (each run ends disabled)."""
     if method == "pfc-sac":
         return (0.1, 0.0)
-    return (0.3, 0.2) if method == "pid-pzc" else (0.1, 0.02)
+    return (0.3, 0.2) if method in ("pid-pzc", VELOCITY_METHOD) else (0.1, 0.02)

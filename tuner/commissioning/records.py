@@ -131,6 +131,9 @@ class CommissionResult:
         The square wave with the previous and the new set (``pfc-sac``).
     predicted_square : Mapping[str, float]
         What the PFC/SAC design predicts for the square wave.
+    velocity_before, velocity_after : VelocityStepRecord
+        The velocity step with the previous and the new velocity loop set
+        (``velocity-pi``, :mod:`tuner.commissioning.velocity`).
     loop_margins : Mapping[str, Any]
         GM / PM / Ms / delay margin of the new loop: predicted on the model, predicted
         on the measured lines, measured on the drive.
@@ -171,6 +174,8 @@ class CommissionResult:
     square_before: SquareRun | None = None
     square_after: SquareRun | None = None
     predicted_square: Mapping[str, float] | None = None
+    velocity_before: Any = None
+    velocity_after: Any = None
 
     @property
     def accepted(self) -> bool:
@@ -232,7 +237,11 @@ class CommissionResult:
                 "square_before": sq(self.square_before),
                 "square_after": sq(self.square_after),
                 "predicted_square": None if self.predicted_square is None
-                else dict(self.predicted_square)}
+                else dict(self.predicted_square),
+                "velocity_before": None if self.velocity_before is None
+                else self.velocity_before.to_dict(),
+                "velocity_after": None if self.velocity_after is None
+                else self.velocity_after.to_dict()}
 
 
 def _thin(n: int, max_points: int) -> list[int]:

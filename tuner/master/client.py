@@ -36,11 +36,15 @@ from protocol.codecs import RecorderData
 from protocol.errors import (ChecksumError, ConfigError, ProtocolError, SdoAbortError,
                              ServotwinTimeoutError)
 from protocol.od import (
-    OD, SAVE_SIGNATURE, Controlword, DataType, ModeOfOperation, NmtState, RecorderState,
-    SdoAbort, State402, Statusword, decode_value, encode_value, state_from_statusword,
+    CONTROLLER_OBJECTS, OD, SAVE_SIGNATURE, ControllerObjects, Controlword, DataType, Loop,
+    ModeOfOperation, NmtState, RecorderState, SdoAbort, State402, Statusword, decode_value,
+    encode_value, state_from_statusword,
 )
 from protocol.plant import PlantModel
 from tuner.commissioning.records import ActiveSet, Identity, LoopConfig
+
+#: the position loop's set objects (0x2100-0x2106), the default of the set methods
+POSITION_SET = CONTROLLER_OBJECTS[Loop.POSITION]
 
 EDS_PATH = Path(__file__).resolve().parents[2] / "protocol" / "servotwin.eds"
 
@@ -360,13 +364,20 @@ class DriveClient:
                           increments_per_unit=self.read(0x2010, 7),
                           param_names=codecs.split_names(self.read(0x2101)))
 
-    def active_set(self) -> ActiveSet:
-        """Id, CRC-32 and values of the active controller set."""
-        sid, crc, n = self.read(0x2103, 1), self.read(0x2103, 2), self.read(0x2103, 3)
-        vals = tuple(float(self.read(0x2104, i)) for i in range(1, n + 1))
+    def active_set(self, objects: ControllerObjects = POSITION_SET) -> ActiveSet:
+        """Id, CRC-32 and values of the active controller set (of the position loop, or
+        of the loop whose set ``objects`` are: ``CONTROLLER_OBJECTS[Loop.VELOCITY]``)."""
+        a, o = objects.active_id, objects.active
+        sid, crc, n = self.read(a, 1), self.read(a, 2), self.read(a, 3)
+        vals = tuple(float(self.read(o, i)) for i in range(1, n + 1))
         return ActiveSet(sid, crc, vals)
 
-    def write_staged(self, values: Sequence[float]) -> None:
+    def param_names(self, objects: ControllerObjects = POSITION_SET) -> tuple[str, ...]:
+        """The names of the set's entries (0x2101, or the loop's)."""
+        return tuple(codecs.split_names(self.read(objects.names)))
+
+    def write_staged(self, values: Sequence[float],
+                     objects: ControllerObjects = POSITION_SET) -> None:
         """Write the whole staged set (0x2106, one segmented transfer) and read it back.
 
         Raises
@@ -375,13 +386,14 @@ class DriveClient:
             The read-back differs from what was written (nothing is committed).
         """
         data = paramset.pack(values)
-        self.write_raw(0x2106, 0, data)
-        back = self.read_raw(0x2106, 0)
+        self.write_raw(objects.packed, 0, data)
+        back = self.read_raw(objects.packed, 0)
         if back != data:
             raise ProtocolError(f"drive {self.node_id}: staged set read back "
                                 f"{paramset.unpack(back)} != written {tuple(values)}")
 
-    def commit(self, set_id: int, values: Sequence[float]) -> ActiveSet:
+    def commit(self, set_id: int, values: Sequence[float],
+               objects: ControllerObjects = POSITION_SET) -> ActiveSet:
         """Commit the staged set as ``set_id`` (0x2102) and verify id and CRC (0x2103).
 
         Raises
@@ -392,18 +404,19 @@ class DriveClient:
         ProtocolError
             The active set's id or CRC-32 is not the one committed.
         """
-        self.write(0x2102, 0, int(set_id))
-        sid, crc = self.read(0x2103, 1), self.read(0x2103, 2)
+        self.write(objects.commit, 0, int(set_id))
+        sid, crc = self.read(objects.active_id, 1), self.read(objects.active_id, 2)
         want = paramset.crc32(values)
         if sid != set_id or crc != want:
             raise ProtocolError(f"drive {self.node_id}: active set after commit is id {sid} "
                                 f"CRC 0x{crc:08X}, expected id {set_id} CRC 0x{want:08X}")
         return ActiveSet(sid, crc, tuple(float(v) for v in values))
 
-    def apply_set(self, set_id: int, values: Sequence[float]) -> ActiveSet:
+    def apply_set(self, set_id: int, values: Sequence[float],
+                  objects: ControllerObjects = POSITION_SET) -> ActiveSet:
         """:meth:`write_staged` then :meth:`commit` (the commit is the only switch)."""
-        self.write_staged(values)
-        return self.commit(set_id, values)
+        self.write_staged(values, objects)
+        return self.commit(set_id, values, objects)
 
     def store(self) -> None:
         """0x1010:1 'save': persist the parameters and the active set."""

@@ -32,10 +32,12 @@ This module is the bus side only: :class:`_Session` runs the shared steps (disco
 model, write, accept, rollback) and one :class:`_Workflow` per method runs the steps
 that differ (design, predict, baseline, verify): :class:`_MoveWorkflow` for ``lpp-pzc``
 and ``pid-pzc`` (a profile-position move), :class:`_SquareWorkflow` for ``pfc-sac``
-(the square wave in CSP). Everything that does no I/O -- options, design, prediction,
-figures, verdicts, the result record -- is in :mod:`tuner.commissioning`. A step is a
-method returning its JSON-able detail; :meth:`_Session.step` times it, reports it to
-the progress callback and records it.
+(the square wave in CSP), :class:`_VelocityWorkflow` for ``velocity-pi`` (the velocity
+loop's set 0x2110, ``loop="velocity"``: a velocity step in PV; the session then writes,
+rolls back and reads the velocity loop's set objects). Everything that does no I/O --
+options, design, prediction, figures, verdicts, the result record -- is in
+:mod:`tuner.commissioning`. A step is a method returning its JSON-able detail;
+:meth:`_Session.step` times it, reports it to the progress callback and records it.
 """
 from __future__ import annotations
 
@@ -48,8 +50,8 @@ import numpy as np
 
 from protocol.errors import ConfigError, DesignError, ProtocolError, SdoAbortError, \
     ServotwinError, ServotwinTimeoutError
-from protocol.od import (DEVICE_TYPE, ExcitationKind, InjectionPoint, ModeOfOperation,
-                         RecorderState, RecorderTrigger, State402)
+from protocol.od import (CONTROLLER_OBJECTS, DEVICE_TYPE, ExcitationKind, InjectionPoint,
+                         Loop, ModeOfOperation, RecorderState, RecorderTrigger, State402)
 from protocol.paramset import crc_text
 from protocol.plant import PlantModel
 from tuner.commissioning.design import STRUCTURE_OF, Design, backed_off, bootstrap_design, \
@@ -68,7 +70,12 @@ from tuner.commissioning.records import ActiveSet, CommissionResult, LoopConfig,
 from tuner.commissioning.sac import SquareRun, check_sac_override, design_pfc_sac, \
     predict_pfc_sac, sac_verdict, square_run, square_wave, vibration_band, \
     zero_antiresonance
+from tuner.commissioning.velocity import METHOD as VELOCITY_METHOD
+from tuner.commissioning.velocity import WINDOW as VELOCITY_WINDOW
+from tuner.commissioning.velocity import VelocityStepRecord, design_velocity_loop, \
+    settling_time, velocity_noise_pct, velocity_step_record, velocity_verdict
 from tuner.design.excitation_plan import plan_excitation
+from tuner.design.velocity_pi import velocity_step
 from tuner.design.ident import antiresonances, estimate_frf, estimate_frf_welch, \
     fit_plant_model, model_frf, resonances
 from tuner.master.client import DriveClient, DriveRebootedError
@@ -116,6 +123,10 @@ class _Session:
         self.ident_times: dict[str, Any] = {}
         self._torque_limit: float | None = None
         self._torque_read = False
+        # the set commissioned: the position loop's (0x2100-0x2106) or the velocity
+        # loop's (0x2110-0x2116, --loop velocity)
+        self.objects = CONTROLLER_OBJECTS[Loop.VELOCITY if opts.loop == "velocity"
+                                          else Loop.POSITION]
 
     # -------------------------------------------------------------- helpers
     @property
@@ -275,9 +286,12 @@ class _Session:
             declared = c.declared_model()
         except ProtocolError:                   # an abort too: no declared model
             declared = None
-        prev = c.active_set()
+        if self.opts.loop == "velocity":
+            loop, method = self._velocity_loop(loop)
+        else:
+            method = method_for_drive(c.node_id, loop.structure, declared, self.opts.method)
+        prev = c.active_set(self.objects)
         res.identity, res.loop, res.declared, res.previous = ident, loop, declared, prev
-        method = method_for_drive(c.node_id, loop.structure, declared, self.opts.method)
         flow = WORKFLOWS[method](self, method)
         if not flow.identifies and self.opts.model == "identify":
             raise ConfigError(f"model 'identify' is not supported by method {method!r} "
@@ -304,6 +318,30 @@ class _Session:
                 "nmt_state": c.nmt_state, "heartbeat_ms": hb_ms,
                 "structure": loop.structure, "Ts": loop.Ts, "cycle_ratio": loop.cycle_ratio,
                 "previous_set_id": prev.set_id, "previous_crc32": crc_text(prev.crc32)}
+
+    def _velocity_loop(self, loop: LoopConfig) -> tuple[LoopConfig, str]:
+        """The velocity loop's structure (0x2010:10) and set names (0x2111) in place of
+        the position loop's: what write, rollback and the report then use.
+
+        Raises
+        ------
+        ConfigError
+            The drive closes no velocity loop (a plant whose position does not
+            integrate: 0x2010:10 empty, docs/velocity-loop.md).
+        """
+        c = self.client
+        structure = str(c.read(0x2010, 10))
+        if structure != VELOCITY_METHOD:
+            raise ConfigError(f"drive {c.node_id} closes no velocity loop (0x2010:10 = "
+                              f"{structure!r}: its plant's position does not integrate, "
+                              "docs/velocity-loop.md): commission its position loop")
+        if c.active_set().empty:
+            raise ConfigError(f"drive {c.node_id} has no position loop set, and enables "
+                              "only with one: commission its position loop first")
+        from dataclasses import replace
+
+        return replace(loop, structure=structure,
+                       param_names=c.param_names(self.objects)), VELOCITY_METHOD
 
     def model_step(self) -> Detail:
         res, src = self.result, self.opts.model
@@ -447,7 +485,7 @@ class _Session:
         vals = self.design.values(self.loop.param_names)
         prev = self.previous
         self.new_id = prev.set_id + 1 if prev.set_id < U32_MAX else 1
-        p = self.client.apply_set(self.new_id, vals)
+        p = self.client.apply_set(self.new_id, vals, self.objects)
         self.result.committed = p
         return {"set_id": p.set_id, "crc32": crc_text(p.crc32)}
 
@@ -468,7 +506,7 @@ class _Session:
         rid = prev.set_id if prev.set_id >= 1 else self.new_id + 1
         for attempt in range(3):            # the link may be coming back
             try:
-                p = self.client.apply_set(rid, prev.values)
+                p = self.client.apply_set(rid, prev.values, self.objects)
                 break
             except ServotwinTimeoutError:
                 if attempt == 2:
@@ -546,7 +584,7 @@ class _Session:
             self.heartbeat.release()
         res = self.result
         try:
-            res.active = self.client.active_set()
+            res.active = self.client.active_set(self.objects)
         except ServotwinError:
             res.active = None
         self.client.close()
@@ -937,8 +975,148 @@ class _SquareWorkflow(_Workflow):
         return out
 
 
+class _VelocityWorkflow(_Workflow):
+    """``velocity-pi`` (``--loop velocity``): the velocity loop's set 0x2110, a velocity
+    step in PV before and after, against its prediction on the model
+    (:mod:`tuner.commissioning.velocity`)."""
+
+    identifies = False                # the model comes from the position loop's work
+
+    def __init__(self, session: _Session, method: str) -> None:
+        super().__init__(session, method)
+        self.velocity = session.opts.velocity_step    # the step [unit/s]
+        self.noise_pct = 0.0
+        self.n = 0                                    # record length [samples]
+
+    def design(self) -> Detail:
+        s, o = self.s, self.s.opts
+        if o.params is not None:
+            d = Design.given(self.method, o.params)
+        else:
+            d = design_velocity_loop(s.model, o.tau, constraints=o.constraints)
+        d.values(s.loop.param_names)                # ConfigError: names do not match
+        s.result.design = d
+        return {"params": dict(d.params), **{k: d.info[k] for k in (
+            "tau", "rule", "loop_margins", "max_pole_radius", "predicted_overshoot_pct",
+            "predicted_settling_s") if k in d.info}}
+
+    def _predicted(self, params: Mapping[str, float]) -> tuple[float, float]:
+        """(overshoot [%], settling into the window [s]) of a set's step on the model,
+        over up to 4 s."""
+        s = self.s
+        n = min(20000, max(200, int(4.0 / s.loop.Ts)))
+        _, v = velocity_step(s.model, float(params["Kp"]), float(params["Ki"]), n)
+        if not np.all(np.isfinite(v)) or np.max(np.abs(v)) > 1e6:
+            return math.inf, math.inf
+        return (float(max(0.0, v.max() - 1.0) * 100.0),
+                settling_time(v, 1.0, VELOCITY_WINDOW, s.loop.Ts))
+
+    def predict(self) -> Detail:
+        """The predicted steps of the new and the previous set; the record: three
+        times the slower one's predicted settling (at least 200 samples, at most 4 s)."""
+        s = self.s
+        d = s.design
+        over, settle = self._predicted(d.params)
+        out: dict[str, Any] = {"after": {"overshoot_pct": over, "settling_s": settle}}
+        slowest = settle
+        if not s.previous.empty:
+            pp = dict(zip(s.loop.param_names, s.previous.values))
+            try:
+                ob, sb = self._predicted(pp)
+                out["before"] = {"overshoot_pct": ob, "settling_s": sb}
+                slowest = max(slowest, sb)
+            except (KeyError, ValueError) as err:
+                out["before"] = {"error": str(err)}
+        limit = min(20000, int(4.0 / s.loop.Ts))
+        self.n = limit if not math.isfinite(slowest) else \
+            min(limit, max(200, int(math.ceil(3.0 * slowest / s.loop.Ts))))
+        out["samples"] = self.n
+        return out
+
+    def noise(self) -> Detail:
+        """The noise floor at standstill when the position loop holds the axis (its set
+        active), and the step: the given one, else 1 unit/s raised to 1000 x the
+        velocity the floor shows; the overshoot tolerance that noise gives."""
+        s = self.s
+        out: dict[str, Any] = {}
+        if not s.client.active_set().empty and s.floor is None:
+            out = dict(s.measure_floor())
+            s.client.disable()
+        if self.velocity is None:
+            self.velocity = 1.0
+            if s.floor is not None:
+                self.velocity = max(1.0, 10.0 * s.floor.min_amplitude() / s.loop.Ts)
+        if s.floor is not None:
+            self.noise_pct = velocity_noise_pct(s.floor.sigma, s.floor.step, s.loop.Ts,
+                                                self.velocity)
+        out.update({"velocity_step": self.velocity, "noise_tolerance_pct": self.noise_pct})
+        return out
+
+    def run_step(self, label: str, params: Mapping[str, float]) -> VelocityStepRecord:
+        """PV from standstill: the recorder on (velocity demand and velocity), 0x60FF
+        steps to the step velocity (0x6083 / 0x6084 at their maximum: the demand steps
+        within a sample), the record, 0x60FF back to 0 on the same ramp, disabled."""
+        s = self.s
+        c, loop = s.client, s.loop
+        assert self.velocity is not None
+        inc = loop.increments_per_unit
+        v_inc = int(round(self.velocity * inc))
+        if not 1 <= abs(v_inc) < 2 ** 31:
+            raise ConfigError(f"velocity step {self.velocity:g} units/s is {v_inc} "
+                              "increments/s: not a non-zero INTEGER32")
+        saved = {k: int(c.read(k)) for k in (0x6083, 0x6084)}
+        s.settle(f"{label} velocity step")
+        try:
+            c.write(0x60FF, 0, 0)
+            for k in saved:
+                c.write(k, 0, U32_MAX)
+            c.enable(ModeOfOperation.PROFILE_VELOCITY)
+            s.clock.advance(s.cycles(0.02), f"{label} velocity step")
+            n = self.n + loop.cycle_ratio
+            c.recorder_configure(("velocity_reference", "velocity"), n, 1,
+                                 int(RecorderTrigger.NOW))
+            c.recorder_arm()
+            s.clock.advance(1, f"{label} velocity step")
+            c.write(0x60FF, 0, v_inc)
+            s.run_until_recorded(n, f"{label} velocity step")
+            st = c.state402()
+            c.write(0x60FF, 0, 0)
+            s.clock.advance(s.cycles(n * loop.Ts), f"{label} stop")
+            if st is not State402.OPERATION_ENABLED:
+                raise ProtocolError(f"drive {c.node_id} left OPERATION ENABLED during the "
+                                    f"{label} velocity step (state {st.name})")
+            rec = c.recorder_upload(s.opts.upload_rereads)
+        finally:
+            c.disable()
+            for k, v in saved.items():
+                c.write(k, 0, v)
+        return velocity_step_record(label, s.model, dict(params),
+                                    rec.column("velocity"),
+                                    rec.column("velocity_reference"), rec.Ts)
+
+    def baseline(self) -> Detail:
+        s = self.s
+        if self.velocity is None:
+            self.noise()
+        r = self.run_step("before", dict(zip(s.loop.param_names, s.previous.values)))
+        s.result.velocity_before = r
+        return r.to_dict()
+
+    def verify(self) -> Detail:
+        s = self.s
+        if self.velocity is None:
+            self.noise()
+        r = self.run_step("after", s.design.params)
+        s.result.velocity_after = r
+        checks = velocity_verdict(r, self.thresholds, None, self.noise_pct)
+        s.result.checks = tuple(checks)
+        return {**r.to_dict(), "noise_tolerance_pct": self.noise_pct,
+                "passed": all(ch.passed for ch in checks)}
+
+
 WORKFLOWS: dict[str, type[_Workflow]] = {"lpp-pzc": _MoveWorkflow, "pid-pzc": _MoveWorkflow,
-                                         "pfc-sac": _SquareWorkflow}
+                                         "pfc-sac": _SquareWorkflow,
+                                         VELOCITY_METHOD: _VelocityWorkflow}
 
 
 def commission(network: canopen.Network, node_id: int,
