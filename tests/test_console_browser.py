@@ -80,12 +80,16 @@ def test_scope_draws_every_sample_of_1khz_telemetry_and_shows_gaps(servotwin_rou
             page.wait_for_function("() => window.__scope && __scope.samples > 2000",
                                    timeout=30_000)
             r0 = page.evaluate("() => ({r: __scope.redraws, s: __scope.samples, k: __scope.ticks, "
+                               "ms: __scope.renderMs, "
                                "t: performance.now()})")
             page.wait_for_function(f"() => __scope.samples > {r0['s']} + 5000",
                                    timeout=60_000)
             r1 = page.evaluate("() => ({r: __scope.redraws, s: __scope.samples, k: __scope.ticks, "
-                               "t: performance.now()})")
+                               "ms: __scope.renderMs, t: performance.now()})")
             assert screenshot(page, tmp_path / "scope.png") > 1e-4
+            drives = ctx.new_page()
+            drives.goto(url + "/drives")
+            drives.wait_for_selector('tr[data-drive="virtual-9"]', timeout=20_000)
         # the publisher stopped: everything it sent reached the console and the plot
         published, gaps = drive.samples, drive.gaps
         page.wait_for_function(f"() => __scope.server && __scope.server.samples === "
@@ -97,6 +101,7 @@ def test_scope_draws_every_sample_of_1khz_telemetry_and_shows_gaps(servotwin_rou
         rate = (r1["r"] - r0["r"]) / wall
         stats = {"redraws_per_s": round(rate, 1),
                  "animation_frames_per_s": round((r1["k"] - r0["k"]) / wall, 1),
+                 "ms_per_redraw": round((r1["ms"] - r0["ms"]) / max(1, r1["r"] - r0["r"]), 2),
                  "samples_per_s": round((r1["s"] - r0["s"]) / wall, 1),
                  "published": published, "drawn": s["samples"] + s["base"],
                  "dropped": s["dropped"], "gap_records": gaps, "breaks": s["nulls"]}
@@ -118,6 +123,9 @@ def test_scope_draws_every_sample_of_1khz_telemetry_and_shows_gaps(servotwin_rou
         text = open(dl.value.path()).read().splitlines()
         assert text[0].startswith("t_s,position_inc") and len(text) > 100
         assert any(line.endswith(",,,") for line in text[1:])
+        # the drive's liveliness token went with it: its row left the drives page live
+        drives.wait_for_selector('tr[data-drive="virtual-9"]', state="detached",
+                                 timeout=20_000)
         assert not errors, errors
 
 
@@ -211,6 +219,11 @@ def test_monitor_cannot_tune_and_an_operator_tune_shows_the_new_set(acl_stack, t
                                f"r.children[7].textContent === '{want}'; }}",
                                timeout=30_000)
         assert want != "0"
+        page.goto(url + "/events")                  # the job's commit, store and end
+        page.wait_for_function("() => ['commit', 'store', 'job'].every(k => [...document."
+                               "querySelectorAll('#events tbody tr')].some(r => "
+                               "r.children[2].textContent === k))", timeout=20_000)
+        assert screenshot(page, tmp_path / "events.png") > 1e-4
         page.goto(url + "/ident/virtual-5")
         page.wait_for_selector("#plot-pz .uplot", timeout=20_000)
         assert screenshot(page, tmp_path / "ident.png") > 1e-4

@@ -44,6 +44,7 @@ log = logging.getLogger("tuner.console")
 STATIC = Path(__file__).with_name("static")
 COOKIE = "servotwin_console"
 MAX_LOGINS = 64
+ANON_RETRY_S = 30.0
 
 
 @dataclass
@@ -80,21 +81,25 @@ class Console:
     anonymous_error: str | None = None
     logins: dict[str, Hub] = field(default_factory=dict)
     _anon_lock: asyncio.Lock = field(default_factory=asyncio.Lock)
+    _anon_retry_at: float = 0.0
 
     async def run_blocking(self, fn: Callable[..., Any], *a: Any) -> Any:
         return await asyncio.get_running_loop().run_in_executor(None, fn, *a)
 
     async def try_anonymous(self) -> Hub | None:
-        """A session without credentials, once it succeeded (the router asks none)."""
+        """A session without credentials, once it succeeded (the router asks none). A
+        refusal is remembered for ``ANON_RETRY_S`` (a router with access control: the
+        login form is shown at once, not after another refused session)."""
         async with self._anon_lock:
-            if self.anonymous is None:
-                loop = asyncio.get_running_loop()
+            loop = asyncio.get_running_loop()
+            if self.anonymous is None and loop.time() >= self._anon_retry_at:
                 try:
                     self.anonymous = await self.run_blocking(Hub.open,
                                                              self.config.settings(), loop)
                     self.anonymous_error = None
                 except Refused as err:
                     self.anonymous_error = str(err)
+                    self._anon_retry_at = loop.time() + ANON_RETRY_S
             return self.anonymous
 
     async def hub_of(self, request: web.Request) -> Hub | None:

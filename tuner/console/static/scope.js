@@ -8,7 +8,7 @@
   const drive = ST.drive;
   const KEEP_S = 65;                     // longest window + margin
   const cols = {t: [], position: [], position_demand: [], following_error: [], torque: []};
-  const S = window.__scope = {redraws: 0, ticks: 0, samples: 0, frames: 0, nulls: 0, resets: 0,
+  const S = window.__scope = {redraws: 0, ticks: 0, renderMs: 0, samples: 0, frames: 0, nulls: 0, resets: 0,
                               holes: 0, server: null, base: null, dropped: 0, rate: 0,
                               lastT: null, paused: false};
   let windowS = 2, dt = 0.001, lastArrival = 0, zoomed = null, nextT = null;
@@ -67,6 +67,11 @@
     return [x1 - windowS, x1];
   }
   function render(force) {
+    const start = performance.now();
+    draw();
+    S.renderMs += performance.now() - start;     // main-thread time of the redraws
+  }
+  function draw() {
     const [x0, x1] = range();
     const t = cols.t;
     const i0 = Math.max(0, lower(t, x0) - 1), i1 = Math.min(t.length, lower(t, x1) + 1);
