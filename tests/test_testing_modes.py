@@ -22,6 +22,7 @@ def test_the_modes_example_runs_as_written(servotwin_virtual_drives, monkeypatch
     ns: dict = {}
     exec(compile(_example(), "docs/testing.md", "exec"), ns)
     ns["test_velocity_then_torque"](servotwin_virtual_drives)
+    ns["test_position_modes"](servotwin_virtual_drives)
     assert os.path.exists(ns["EDS"])
 
 
