@@ -135,8 +135,10 @@ def _active_velocity_set(node) -> list[float]:
 
 
 @pytest.mark.bus
-def test_velocity_loop_accepted_with_the_measured_step_on_the_prediction(arm_bench):
+def test_velocity_loop_accepted_with_the_measured_step_on_the_prediction(arm_bench,
+                                                                        tmp_path):
     from tuner.master.commission import commission
+    from tuner.report.commission_report import write_report
 
     prev = arm_velocity_params(0.03)
     b, node = arm_bench(params=arm_pid_params(), velocity_params=prev,
@@ -162,6 +164,9 @@ def test_velocity_loop_accepted_with_the_measured_step_on_the_prediction(arm_ben
     out = res.to_dict()
     assert out["velocity_after"]["step"] == after.step
     json.dumps(out, default=str)
+    write_report(tmp_path, [res])
+    summary = (tmp_path / "summary.md").read_text()
+    assert "after (velocity step" in summary and "velocity loop margins" in summary
 
 
 @pytest.mark.bus

@@ -140,6 +140,14 @@ def summary_md(results: Sequence[Any]) -> str:
                          f"{_fmt(m.metrics.residual_vibration)} | "
                          f"{_fmt(m.predicted_metrics.overshoot_pct, '.3f')} | "
                          f"{_fmt(m.prediction_error, '.2g')} |")
+        for v in (getattr(r, "velocity_before", None), getattr(r, "velocity_after", None)):
+            if v is None:
+                continue
+            lines.append(f"| {r.node_id} | {r.method} | {r.model_source} | {r.status} | "
+                         f"{v.label} (velocity step {v.step:.4g}) | "
+                         f"{_fmt(v.overshoot_pct, '.3f')} | {_fmt(v.settling_s * 1e3, '.2f')} | "
+                         f"- | {_fmt(v.predicted_overshoot_pct, '.3f')} | "
+                         f"{_fmt(v.prediction_error, '.2g')} |")
     for r in results:
         lines += ["", f"## Drive {r.node_id}: {r.status}", "", f"- {r.reason}"]
         if r.identity is not None:
@@ -164,6 +172,13 @@ def summary_md(results: Sequence[Any]) -> str:
                              f"{i['pfc_iterations']} iterations), fitting rate "
                              f"{i['fit_percent']:.2f} %, offset ratio Gp(0)/Ga(0) "
                              f"{i['offset_ratio']:.4f}, reference scale {i['ref_scale']:.4f}")
+            vm = r.design.info.get("loop_margins") if r.design.structure == "velocity-pi" \
+                else None
+            if vm:
+                lines.append(f"- predicted velocity loop margins: gain "
+                             f"{vm['gain_margin_db']:.2f} dB, phase {vm['phase_margin_deg']:.1f}"
+                             f" deg, Ms {vm['ms']:.3f}, delay {vm['delay_margin_samples']:.2f} "
+                             "samples")
         ps = getattr(r, "predicted_square", None)
         if ps:
             lines.append(f"- predicted steady state y_p/r = {ps['steady_state_ratio']:.4f}")
