@@ -348,6 +348,19 @@ class SdoAbort(enum.IntEnum):
     NO_DATA = 0x08000024
 
 
+#: the drive's own recorder signals (0x2200:1 names them); the paddle adds ``u_p``
+RECORDER_DRIVE_SIGNALS = ("reference", "position", "error", "command", "plant_input",
+                          "excitation", "velocity", "velocity_reference", "u_p")
+
+
+def plant_output_signal(name: str) -> str:
+    """The recorder signal of a plant output named ``name``: the name itself, or
+    ``plant_<name>`` when a drive signal has it (a plant whose output is called
+    "position" must not hide the drive's feedback "position", which carries the
+    encoder's quantisation and noise)."""
+    return f"plant_{name}" if name in RECORDER_DRIVE_SIGNALS else name
+
+
 class RecorderTrigger(enum.IntEnum):
     """0x2200:4."""
 

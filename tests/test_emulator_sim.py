@@ -442,3 +442,19 @@ def test_enable_away_from_zero_is_bumpless(structure):
     if structure == "pid":
         kick = params["Kp"] * x0 * (params["alpha"] + params["Kd"] * params["beta"] / model.Ts)
         assert kick > 10.0           # what a zeroed memory would have commanded
+
+
+def test_a_plant_output_named_position_does_not_hide_the_feedback():
+    """A user plant whose output is called "position": the drive's feedback signal (and
+    position actual) keeps the encoder noise, the true output is ``plant_position``."""
+    from protocol.plant import PlantModel
+    m = PlantModel(name="p", Ts=1e-4, delay_samples=1, num=(4e5,), den=(1.0, 80.0, 4e5),
+                   input_unit="A", output_units=("um",), output_names=("position",))
+    d = ServoDrive(DriveConfig(plant=m, structure="lpp", params=LPP6, noise_std=0.01,
+                               seed=3))
+    assert d.signal_names.count("position") == 1 and "plant_position" in d.signal_names
+    d.enable()
+    s = d.advance(5000)
+    e = s["position"] - s["plant_position"]
+    assert abs(np.std(e) - 0.01) < 0.001
+    assert d.position_actual == s["position"][-1]

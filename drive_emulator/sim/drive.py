@@ -111,11 +111,11 @@ from drive_emulator.sim.recorder import Recorder
 from protocol.catalog import PaddleParams
 from protocol.errors import ConfigError, DesignError, require_finite, require_positive
 from protocol.plant import PlantModel
+from protocol.od import RECORDER_DRIVE_SIGNALS, plant_output_signal
 
 __all__ = ["DriveConfig", "ServoDrive", "CycleResult"]
 
-BASE_SIGNALS = ("reference", "position", "error", "command", "plant_input", "excitation",
-                "velocity", "velocity_reference")
+BASE_SIGNALS = tuple(s for s in RECORDER_DRIVE_SIGNALS if s != "u_p")
 #: The loops a drive closes (``ServoDrive.set_loop``): the position loop (the set of
 #: ``structure``), the velocity loop (the ``velocity-pi`` set) and the torque "loop"
 #: (the torque demand goes to the plant: the current loop is ideal).
@@ -322,7 +322,8 @@ class ServoDrive:
         self._traj: Trajectory = Hold(0.0)
         self._traj_start = 0
         self._last: dict[str, float] = {}
-        self.output_names = self.plant.output_names
+        # recorder names of the plant outputs (renamed where a drive signal has the name)
+        self.output_names = tuple(plant_output_signal(nm) for nm in self.plant.output_names)
         # u_p: the outer law's output ahead of the minor PD loop (the paddle's "vibratory
         # input" of Tanemura-Chida); recorded for per-sample laws (sac), NaN otherwise
         self.signal_names = BASE_SIGNALS + (("u_p",) if self._pd is not None else ()) \

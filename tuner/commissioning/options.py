@@ -19,6 +19,7 @@ from tuner.commissioning.move import MoveSpec
 from tuner.commissioning.sac import square_wave
 from tuner.commissioning.velocity import METHOD as VELOCITY_METHOD
 from tuner.design.constrained import DEFAULT_CONSTRAINTS, MarginConstraints
+from tuner.design.ident import antiresonances, resonances
 from tuner.design.uncertainty import DEFAULT_UNCERTAINTY, UncertaintySet
 
 
@@ -353,6 +354,28 @@ def default_move(method: str, Ts: float) -> MoveSpec:
     t = 4 * Ts
     a = 4.0 / (t * t)
     return MoveSpec(1.0, a * t, a, duration=300 * Ts)
+
+
+#: the rest window covers this many periods of the slowest lightly damped mode
+REST_PERIODS = 3.0
+#: ... but no more than this [s]
+REST_WINDOW_MAX = 1.0
+
+
+def rest_window(method: str, model: PlantModel | None) -> float:
+    """The window over which the axis must be measured at rest [s]: the method's
+    (:func:`default_settle`), widened to :data:`REST_PERIODS` periods of the model's
+    slowest lightly damped resonance or anti-resonance (a closed loop rings near
+    them), at most :data:`REST_WINDOW_MAX`. A window shorter than one period of a
+    residual ring reads the ring as a drift, and the noise keeps such a ring alive on
+    a lightly damped axis (docs/autotune.md, "At rest")."""
+    base = default_settle(method)[1]
+    if model is None or base == 0.0:
+        return base
+    f = [m.f_hz for m in resonances(model) + antiresonances(model) if m.f_hz > 0]
+    if not f:
+        return base
+    return max(base, min(REST_WINDOW_MAX, REST_PERIODS / min(f)))
 
 
 def default_settle(method: str) -> tuple[float, float]:

@@ -51,7 +51,8 @@ import numpy as np
 from protocol.errors import ConfigError, DesignError, ProtocolError, SdoAbortError, \
     ServotwinError, ServotwinTimeoutError
 from protocol.od import (CONTROLLER_OBJECTS, DEVICE_TYPE, ExcitationKind, InjectionPoint,
-                         Loop, ModeOfOperation, RecorderState, RecorderTrigger, State402)
+                         Loop, ModeOfOperation, RecorderState, RecorderTrigger, State402,
+                         plant_output_signal)
 from protocol.paramset import crc_text
 from protocol.plant import PlantModel
 from tuner.commissioning.design import STRUCTURE_OF, Design, backed_off, bootstrap_design, \
@@ -64,7 +65,7 @@ from tuner.commissioning.move import MoveRecord, design_move_set, move_record, \
     within_torque
 from tuner.commissioning.checks import Check
 from tuner.commissioning.options import CommissionOptions, default_move, default_settle, \
-    default_thresholds, ident_attempts, ident_record
+    default_thresholds, ident_attempts, ident_record, rest_window
 from tuner.commissioning.quality import model_quality
 from tuner.commissioning.records import ActiveSet, CommissionResult, LoopConfig, StepRecord
 from tuner.commissioning.sac import SquareRun, check_sac_override, design_pfc_sac, \
@@ -299,7 +300,9 @@ class _Session:
                               "a plant model file")
         self.flow = flow
         res.method = method
-        rest, self.hold_s = default_settle(method)
+        rest = default_settle(method)[0]
+        self.hold_s = self.opts.rest_s if self.opts.rest_s is not None else \
+            rest_window(method, declared)
         self.settle_s = self.opts.settle_s if self.opts.settle_s is not None else rest
         hb_ms = int(c.read(0x1017))
         if hb_ms:                                    # 3 missed heartbeats = lost
@@ -355,7 +358,10 @@ class _Session:
         else:
             model = self.identify()
         res.model = model
-        out: dict[str, Any] = {"source": res.model_source, "order": model.order}
+        if self.opts.rest_s is None:         # the model's modes set the rest window
+            self.hold_s = max(self.hold_s, rest_window(self.flow.method, model))
+        out: dict[str, Any] = {"source": res.model_source, "order": model.order,
+                               "rest_window_s": self.hold_s}
         if res.fit is not None:
             out["resonances_hz"] = [m.f_hz for m in res.fit.resonances]
             out["antiresonances_hz"] = [m.f_hz for m in res.fit.antiresonances]
@@ -733,7 +739,7 @@ class _MoveWorkflow(_Workflow):
         n = int(round(mv.duration / loop.Ts))
         extra: tuple[str, ...] = ()
         if declared is not None and len(declared.output_names) > 1:
-            extra = (declared.output_names[-1],)
+            extra = (plant_output_signal(declared.output_names[-1]),)
         sig = ("reference", "position") + extra
         v_inc, a_inc = int(round(mv.velocity * inc)), int(round(mv.acceleration * inc))
         d_inc = int(round(mv.distance * inc))
