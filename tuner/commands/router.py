@@ -68,8 +68,8 @@ def run(args: argparse.Namespace) -> int:
                               "listen": listen, "connect": connect}), flush=True)
             while not stop.wait(0.2):      # a timed wait: the handlers get to run
                 pass
-            summary = {"event": "stopped", "zid": zid,
-                       "routers": sorted(str(z) for z in session.info.routers_zid()),
+            routers = sorted(str(z) for z in session.info.routers_zid())
+            summary = {"event": "stopped", "zid": zid, "routers": routers,
                        "uptime_s": round(time.monotonic() - t0, 3)}
         finally:
             session.close()
@@ -80,5 +80,5 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps(summary), flush=True)
     else:
         print(f"tuner router: stopped after {summary['uptime_s']:.0f} s; connected "
-              f"routers at the end: {', '.join(summary['routers']) or 'none'}", flush=True)
+              f"routers at the end: {', '.join(routers) or 'none'}", flush=True)
     return 0
