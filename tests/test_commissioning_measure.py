@@ -92,3 +92,27 @@ def test_ident_attempts_double_amplitude_and_record_within_limits():
     assert ident_attempts(0.5, 8192, 2, None) == [(0.5, 8192), (1.0, 16384), (2.0, 32768)]
     assert ident_attempts(0.5, 150000, 2, 0.6) == [(0.5, 150000), (0.6, 200000)]
     assert ident_attempts(0.5, 200000, 3, 0.5) == [(0.5, 200000)]
+
+
+def test_coherent_band_is_where_the_response_stands_above_the_noise():
+    """A resonant plant's response sinks into flat feedback noise at high frequency:
+    the gate reads the coherence (and the fit error) over the band from the lowest line
+    up to where the median coherence still reaches the threshold, and wants a decade."""
+    from tuner.commissioning.quality import coherent_band
+    g = np.r_[np.full(30, 0.95), np.full(70, 0.3)]        # median >= 0.7 up to line 59
+    assert coherent_band(g, 0.7) == 59 and coherent_band(g, 0.99) == 0
+    assert coherent_band(np.full(5, 0.9), 0.7) == 5
+    m = get_model("lens")
+    f = np.geomspace(5.0, 2500.0, 400)
+    H = model_frf(m, f, io_delay_samples=m.delay_samples)
+    coh = 1.0 / (1.0 + (f / 80.0) ** 4)            # noise takes over above ~80 Hz
+    est = FrfEstimate(f=f, H=H, coherence=coh, n_averages=8, method="welch-ref", Ts=m.Ts)
+    fit = fit_plant_model(est, 2, relative_degree=2, delay_samples=m.delay_samples)
+    q = model_quality(fit, est, QualityThresholds())
+    assert q.passed, q.reasons
+    assert q.band_hz[0] == pytest.approx(5.0) and 80.0 < q.band_hz[1] < 2000.0
+    assert q.coherence_median >= 0.7 and tuple(q.measured_band_hz) == (5.0, 2500.0)
+    narrow = FrfEstimate(f=f, H=H, coherence=1.0 / (1.0 + (f / 12.0) ** 4), n_averages=8,
+                         method="welch-ref", Ts=m.Ts)
+    q2 = model_quality(fit, narrow, QualityThresholds())
+    assert not q2.passed and any("spans less than 10 x" in r for r in q2.reasons)

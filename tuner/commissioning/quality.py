@@ -5,7 +5,12 @@ Pure: an FRF estimate and its fit in, a verdict out. Rationale: ``docs/autotune.
 
 * fit error (coherence-weighted relative RMS, :func:`tuner.design.ident.fit_error`)
   against ``max_fit_error``;
-* coherence over the band used: its median against ``min_coherence``;
+* coherence over the band used: the coherent band is the widest band from the lowest
+  line whose median coherence reaches ``min_coherence`` (above it the response sinks
+  into the feedback noise: a plant falls off as 1/f^2, the noise does not); it must span
+  at least ``min_band_ratio`` (a decade), and the lines above it carry their low
+  coherence into the coherence-weighted fit and nothing else. The loop margins measured
+  with the new set on the drive then check what the model says beyond the band;
 * per-mode confidence: for each resonance and anti-resonance of the fit, the mean
   coherence and the fit error of the lines within +/-20 % of its frequency; a mode
   below ``min_mode_confidence`` is named;
@@ -16,7 +21,7 @@ Pure: an FRF estimate and its fit in, a verdict out. Rationale: ``docs/autotune.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -37,7 +42,9 @@ class QualityThresholds:
     max_fit_error : float
         Coherence-weighted relative RMS fit error, (0, 10].
     min_coherence : float
-        Median coherence over the fitted band, [0, 1].
+        Median coherence over the coherent band, [0, 1].
+    min_band_ratio : float
+        The coherent band spans at least this ratio of frequencies, [1, 1000].
     min_mode_confidence : float
         Confidence of each lightly damped mode, [0, 1].
     rhp_support : float
@@ -47,12 +54,14 @@ class QualityThresholds:
 
     max_fit_error: float = 0.3
     min_coherence: float = 0.7
+    min_band_ratio: float = 10.0
     min_mode_confidence: float = 0.5
     rhp_support: float = 0.1
 
     def __post_init__(self) -> None:
         for name, lo, hi, lo_open in (("max_fit_error", 0.0, 10.0, True),
                                       ("min_coherence", 0.0, 1.0, False),
+                                      ("min_band_ratio", 1.0, 1000.0, False),
                                       ("min_mode_confidence", 0.0, 1.0, False),
                                       ("rhp_support", 0.0, 10.0, False)):
             v = getattr(self, name)
@@ -64,6 +73,7 @@ class QualityThresholds:
 
     def to_dict(self) -> dict[str, float]:
         return {"max_fit_error": self.max_fit_error, "min_coherence": self.min_coherence,
+                "min_band_ratio": self.min_band_ratio,
                 "min_mode_confidence": self.min_mode_confidence,
                 "rhp_support": self.rhp_support}
 
@@ -77,8 +87,11 @@ class ModelQuality:
     passed : bool
     fit_error : float
     coherence_median, coherence_min : float
-        Over the band used.
+        Over the coherent band (the whole band when there is none).
     band_hz : (float, float)
+        The coherent band (the measured band when there is none).
+    measured_band_hz : (float, float)
+        The lines of the estimate.
     modes : list of dict
         ``kind`` (resonance / anti-resonance), ``f_hz``, ``zeta``, ``coherence``,
         ``local_error``, ``confidence``.
@@ -94,6 +107,7 @@ class ModelQuality:
     coherence_median: float
     coherence_min: float
     band_hz: tuple[float, float]
+    measured_band_hz: tuple[float, float] = (math.nan, math.nan)
     modes: list[dict[str, Any]] = field(default_factory=list)
     rhp: list[dict[str, Any]] = field(default_factory=list)
     reasons: list[str] = field(default_factory=list)
@@ -102,6 +116,7 @@ class ModelQuality:
         return {"passed": self.passed, "fit_error": self.fit_error,
                 "coherence_median": self.coherence_median,
                 "coherence_min": self.coherence_min, "band_hz": list(self.band_hz),
+                "measured_band_hz": list(self.measured_band_hz),
                 "modes": list(self.modes), "rhp": list(self.rhp),
                 "reasons": list(self.reasons)}
 
@@ -133,19 +148,44 @@ def _mirror(r: np.ndarray, i: int) -> np.ndarray:
     return out
 
 
+def coherent_band(coherence: np.ndarray, min_coherence: float) -> int:
+    """The number of lines (from the lowest) of the widest band whose median coherence
+    is at least ``min_coherence`` (0: not even the lowest line). The median reaches the
+    threshold exactly when at least half of the band's lines do."""
+    g = np.asarray(coherence, float)
+    if g.size == 0:
+        return 0
+    frac = np.cumsum(g >= min_coherence) / np.arange(1, g.size + 1)
+    ok = np.nonzero(frac >= 0.5)[0]
+    k = int(ok[-1]) + 1 if ok.size else 0
+    while k and float(np.median(g[:k])) < min_coherence:   # an even count's middle pair
+        k -= 1
+    return k
+
+
 def model_quality(fit: ModelFit, frf: FrfEstimate, th: QualityThresholds) -> ModelQuality:
     """The gate (module docstring) on ``fit`` of the estimate ``frf``."""
     model = fit.model
     io = fit.io_delay_samples
     g = frf.coherence
-    err = fit_error(model, frf, io_delay_samples=io)
     reasons: list[str] = []
+    order = np.argsort(frf.f)
+    fs, gs = frf.f[order], g[order]
+    k = coherent_band(gs, th.min_coherence)
+    inband = replace(frf, f=fs[:k], H=frf.H[order][:k], coherence=gs[:k]) if k else frf
+    err = fit_error(model, inband, io_delay_samples=io)
     if not math.isfinite(err) or err > th.max_fit_error:
         reasons.append(f"fit error {err:.3g} > {th.max_fit_error:g}")
-    cmed = float(np.median(g))
-    if cmed < th.min_coherence:
-        reasons.append(f"median coherence {cmed:.3f} < {th.min_coherence:g} over "
-                       f"{frf.f[0]:.3g}-{frf.f[-1]:.4g} Hz")
+    band = gs[:k] if k else gs
+    cmed, cmin = float(np.median(band)), float(np.min(band))
+    f_lo, f_hi = (float(fs[0]), float(fs[k - 1])) if k else (float(fs[0]), float(fs[-1]))
+    if not k:
+        reasons.append(f"median coherence {float(np.median(gs)):.3f} < "
+                       f"{th.min_coherence:g} over every band from {fs[0]:.3g} Hz")
+    elif f_hi < th.min_band_ratio * f_lo:
+        reasons.append(f"the coherent band {f_lo:.3g}-{f_hi:.4g} Hz (median coherence >= "
+                       f"{th.min_coherence:g}) spans less than {th.min_band_ratio:g} x: "
+                       "the response sinks into the noise")
     Hm = model_frf(model, frf.f, io_delay_samples=io)
     rel = np.abs(Hm - frf.H) / np.maximum(np.abs(frf.H), 1e-300)
     modes = []
@@ -174,7 +214,7 @@ def model_quality(fit: ModelFit, frf: FrfEstimate, th: QualityThresholds) -> Mod
             mz = _mirror(zeros, i) if kind == "zero" else zeros
             mp = _mirror(poles, i) if kind == "pole" else poles
             try:
-                e2 = fit_error(_with_roots(model, mz, mp), frf, io_delay_samples=io)
+                e2 = fit_error(_with_roots(model, mz, mp), inband, io_delay_samples=io)
             except ConfigError:
                 e2 = math.inf
             supported = bool(e2 > err * (1.0 + th.rhp_support))
@@ -187,6 +227,6 @@ def model_quality(fit: ModelFit, frf: FrfEstimate, th: QualityThresholds) -> Mod
                                f"into the left half plane it fits as well: {e2:.3g} vs "
                                f"{err:.3g})")
     return ModelQuality(passed=not reasons, fit_error=err, coherence_median=cmed,
-                        coherence_min=float(np.min(g)),
-                        band_hz=(float(frf.f[0]), float(frf.f[-1])), modes=modes, rhp=rhp,
-                        reasons=reasons)
+                        coherence_min=cmin, band_hz=(f_lo, f_hi),
+                        measured_band_hz=(float(fs[0]), float(fs[-1])), modes=modes,
+                        rhp=rhp, reasons=reasons)
