@@ -134,3 +134,38 @@ def test_design_lens_command_falls_back_and_emits_the_set(tmp_path, capsys):
     assert main(["design", "lens", "--plant", "lens", "--json"]) == 0
     r = json.loads(capsys.readouterr().out)
     assert r["family"] == "lpp" and 4.5e-3 < r["tau"] < 7e-3
+
+
+def _q(f: float, z: float) -> np.ndarray:
+    w = 2 * math.pi * f
+    return np.array([1 / w ** 2, 2 * z / w, 1.0])
+
+
+# a suspended two-mass axis with a delay of 4 at 5 kHz (the bench's two-mass-8)
+TWO_MASS_SLOW = _model("two-mass-slow", 4.017 * _q(69.9, 0.047),
+                       np.polymul(_q(31.5, 0.21), _q(97.6, 0.027)), 2e-4, 4)
+
+
+def test_verify_move_is_made_gentler_when_the_automatic_set_overshoots_a_step():
+    """A two-mass axis hit by the lens's near step: the automatic set (the fastest that
+    meets the margins) overshoots it by more than half the limit on the model, so the
+    verify move keeps its distance and is slowed until the predicted overshoot is within
+    half the limit (room for noise); the set itself is the same."""
+    from tuner.commissioning.move import design_move_set, gentler_move
+    from tuner.design.uncertainty import DEFAULT_UNCERTAINTY
+    from tuner.design.constrained import DEFAULT_CONSTRAINTS
+    m = TWO_MASS_SLOW
+    step = default_move("lpp-pzc", m.Ts)
+    limit = 0.5                                       # [%]
+    d, mv = design_move_set("lpp-pzc", m, step, limit, DEFAULT_CONSTRAINTS,
+                            DEFAULT_UNCERTAINTY)
+    os_step = predicted_move(m, d.structure, d.params, step).overshoot_pct
+    os_mv = predicted_move(m, d.structure, d.params, mv).overshoot_pct
+    assert os_step > 0.5 * limit
+    assert d.info["move_acceleration_factor"] < 1.0 and mv.distance == step.distance
+    assert os_mv <= 0.5 * limit and mv.acceleration < step.acceleration
+    d2, _ = design_move_set("lpp-pzc", m, step, limit, DEFAULT_CONSTRAINTS,
+                            DEFAULT_UNCERTAINTY, fit_move=False)
+    assert dict(d2.params) == dict(d.params)
+    same, k = gentler_move(m, d, mv, 100.0)          # already within: unchanged
+    assert same == mv and k == 1.0

@@ -403,6 +403,43 @@ def move_to_settle(model: PlantModel, structure: str, params: Mapping[str, float
     return replace(move, duration=want) if want > move.duration else move
 
 
+#: an automatic set's verify move may use this share of the overshoot limit on the
+#: model; the rest is room for the feedback noise and the model's error
+GENTLE_SHARE = 0.5
+#: the automatic lens rules (the move may be made gentler for them, never for a set the
+#: user chose with --tau or --radius)
+AUTOMATIC_RULES = ("margins", "margins+overshoot", "fixed-structure",
+                   "fixed-structure+overshoot")
+
+
+def gentler_move(model: PlantModel, d: Design, move: MoveSpec, max_overshoot_pct: float,
+                 tries: int = 12) -> tuple[MoveSpec, float]:
+    """When the fastest set that meets the margins still overshoots the verify move on
+    the model (a plant with more modes than the structure cancels, hit by a near step):
+    the move with its acceleration halved (velocity x sqrt(0.5)) per try, the distance
+    kept, until the predicted overshoot is within ``max_overshoot_pct`` -- the move an
+    engineer verifies such an axis with rather than a step (docs/autotune.md). Returns
+    (move, acceleration factor); ``move`` and 1.0 when it already meets the limit or no
+    gentler move does."""
+    def os_of(m: MoveSpec) -> float:
+        try:
+            return predicted_move(model, d.structure, d.params, m).overshoot_pct
+        except DesignError:
+            return math.inf
+
+    if os_of(move) <= max_overshoot_pct:
+        return move, 1.0
+    k = 1.0
+    for _ in range(tries):
+        k *= 0.5
+        slower = replace(move, velocity=move.velocity * math.sqrt(k),
+                         acceleration=move.acceleration * k)
+        m = replace(slower, duration=move.duration + slower.move_time - move.move_time)
+        if os_of(m) <= max_overshoot_pct:
+            return m, k
+    return move, 1.0
+
+
 def design_move_set(method: str, model: PlantModel, move: MoveSpec, max_overshoot_pct: float,
                     constraints: MarginConstraints, uncertainty: UncertaintySet, *,
                     radius: float | None = None, tau: float | None = None,
@@ -422,6 +459,12 @@ def design_move_set(method: str, model: PlantModel, move: MoveSpec, max_overshoo
         d = design_lpp_pzc(model, radius, tau, constraints=constraints,
                            uncertainty=uncertainty)
         d = design_for_move(model, d, move, max_overshoot_pct, constraints, uncertainty)
+        if fit_move and d.info.get("rule") in AUTOMATIC_RULES:
+            move, k = gentler_move(model, d, move_to_settle(model, d.structure, d.params,
+                                                            move),
+                                   GENTLE_SHARE * max_overshoot_pct)
+            if k < 1.0:
+                d = replace(d, info={**d.info, "move_acceleration_factor": k})
     elif method == "pid-pzc":
         d = design_pid_pzc(model, pole, constraints=constraints, uncertainty=uncertainty)
     else:
