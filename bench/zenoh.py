@@ -69,6 +69,8 @@ class SampleCounter:
 
     def __call__(self, sample) -> None:
         b = decode_telemetry(sample)
+        if not hasattr(b, "position"):         # a gap record carries no samples
+            return
         with self._lock:
             self.n += len(b)
 
@@ -345,8 +347,14 @@ def eight_drives_realtime(router, seconds: float, batch: int) -> dict:
 
                 client.declare_subscriber("servo/@v1/*/telemetry", on)
                 names = {f"udp-{n}" for n in nodes}
-                wait_until(lambda: names <= set(svc.statistics()["drives"]), 20, 0.1)
-                wait_until(lambda: len(lat) > 200, 20, 0.05)
+                if not wait_until(lambda: names <= set(svc.statistics()["drives"]), 20, 0.1):
+                    raise RuntimeError(
+                        f"drives {sorted(names - set(svc.statistics()['drives']))} give no "
+                        f"telemetry within 20 s (heard: {sorted(svc.monitor.drives)}; "
+                        f"samples produced {svc.statistics()['samples_produced']})")
+                if not wait_until(lambda: len(lat) > 200, 20, 0.05):
+                    raise RuntimeError(f"only {len(lat)} telemetry batches matched a TPDO "
+                                       "within 20 s: nothing to measure")
                 s0, sync0 = svc.statistics(), svc.loop.sync_sent
                 with lock:
                     lat.clear()
