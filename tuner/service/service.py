@@ -59,6 +59,8 @@ from tuner.service.telemetry import Record, Sequencer, TelemetryBatcher, dropped
 from tuner.service.zconfig import ZenohSettings
 
 log = logging.getLogger("tuner.service")
+#: SDO reads of a drive's layout and set before the EDS defaults are assumed
+DISCOVERY_ATTEMPTS = 5
 ENCODINGS = ("cbor", "json")
 
 
@@ -568,11 +570,13 @@ class TunerService:
             return False
         return None
 
-    def _discover(self, node: int) -> None:
+    def _discover(self, node: int, attempt: int = 1) -> None:
         """After a drive appears or boots (and after a job): its heartbeat period, TPDO
         layout and active set, by SDO; the restart policy of an interrupted job; and the
         drive is told to watch this master's heartbeat (0x1016,
-        :mod:`tuner.master.supervision`)."""
+        :mod:`tuner.master.supervision`). A failed read is tried again, up to
+        :data:`DISCOVERY_ATTEMPTS` times, before the EDS defaults are assumed: a drive
+        whose TPDOs are mapped otherwise gives no samples under the defaults."""
         from tuner.master.supervision import MasterWatch
         from tuner.service.params import read_active_set, read_tpdo_layout
 
@@ -594,8 +598,14 @@ class TunerService:
                 watch.arm()
                 for entry in self.journal.pending(drive):
                     active = self._apply_restart_policy(node, entry, active)
-        except Exception as err:  # noqa: BLE001 - logged; the EDS defaults stay in use
-            log.warning("%s: discovery by SDO failed: %s", drive, err)
+        except Exception as err:  # noqa: BLE001 - logged; tried again, then the defaults
+            if attempt < DISCOVERY_ATTEMPTS and not self._closing.is_set():
+                log.warning("%s: discovery by SDO failed (attempt %d of %d, trying again): "
+                            "%s", drive, attempt, DISCOVERY_ATTEMPTS, err)
+                self._workers.submit(self._discover, node, attempt + 1)
+                return
+            log.warning("%s: discovery by SDO failed %d times, the EDS default TPDO "
+                        "layout is assumed: %s", drive, attempt, err)
             self.loop.call_soon(lambda: self.monitor.discovered(node))   # free run on
             return
         verified = self._verified(drive, active.set_id, active.crc32)
