@@ -347,10 +347,10 @@ def eight_drives_realtime(router, seconds: float, batch: int) -> dict:
 
                 client.declare_subscriber("servo/@v1/*/telemetry", on)
                 names = {f"udp-{n}" for n in nodes}
-                if not wait_until(lambda: names <= set(svc.statistics()["drives"]), 20, 0.1):
+                if not wait_until(lambda: names <= set(svc.statistics()["drives"]), 60, 0.1):
                     raise RuntimeError(
                         f"drives {sorted(names - set(svc.statistics()['drives']))} give no "
-                        f"telemetry within 20 s (heard: {sorted(svc.monitor.drives)}; "
+                        f"telemetry within 60 s (heard: {sorted(svc.monitor.drives)}; "
                         f"samples produced {svc.statistics()['samples_produced']})")
                 if not wait_until(lambda: len(lat) > 200, 20, 0.05):
                     raise RuntimeError(f"only {len(lat)} telemetry batches matched a TPDO "
