@@ -3,32 +3,31 @@ otherwise than the EDS defaults gives telemetry only once its layout has been re
 the defaults assumed, the service waits for TPDOs the drive no longer sends)."""
 from __future__ import annotations
 
+import importlib.util
+import sys
+from pathlib import Path
+
 import pytest
 
 from drive_emulator.testing import wait_until
 from protocol.errors import ServotwinTimeoutError
-from protocol.od import pdo_mapping
 from tuner.master.bus import close_network, open_network
-from tuner.master.client import DriveClient
 from tuner.service.service import TunerService
+
+_spec = importlib.util.spec_from_file_location(
+    "bench_zenoh", Path(__file__).resolve().parents[1] / "bench" / "zenoh.py")
+_bench = importlib.util.module_from_spec(_spec)
+sys.modules[_spec.name] = _bench
+_spec.loader.exec_module(_bench)
 
 pytestmark = [pytest.mark.bus, pytest.mark.zenoh]
 
 
 def _one_tpdo(bus_config, node: int) -> None:
-    """TPDO1 = statusword + position, TPDO2 and TPDO3 off (CiA 301 re-mapping)."""
+    """TPDO1 = statusword + position, TPDO2 and TPDO3 off: the load bench's layout."""
     net = open_network(bus_config)
     try:
-        c = DriveClient(net, node, sdo_timeout=0.5)
-        for t in (1, 2):
-            c.write(0x1800 + t, 1, 0x80000000 | (0x180 + 0x100 * t + node))
-        c.write(0x1800, 1, 0x80000000 | (0x180 + node))
-        c.write(0x1A00, 0, 0)
-        c.write(0x1A00, 1, pdo_mapping(0x6041, 0, 16))
-        c.write(0x1A00, 2, pdo_mapping(0x6064, 0, 32))
-        c.write(0x1A00, 0, 2)
-        c.write(0x1800, 1, 0x180 + node)
-        c.close()
+        _bench.one_tpdo_layout(net, node)
     finally:
         close_network(net)
 
