@@ -78,3 +78,4 @@ def test_commissioning_reads_the_drives_max_torque(max_torque):
         assert res.status != "accepted"
         assert "torque limit" in res.reason and "0x6072" in res.reason, res.reason
         assert res.active.crc32 == res.previous.crc32
+

@@ -52,6 +52,11 @@ EDS_PATH = Path(__file__).resolve().parents[2] / "protocol" / "servotwin.eds"
 TRANSIENT_ABORTS = frozenset({SdoAbort.TOGGLE_BIT, SdoAbort.TIMEOUT,
                               SdoAbort.COMMAND_SPECIFIER, SdoAbort.INVALID_BLOCK_SIZE,
                               SdoAbort.INVALID_SEQUENCE, SdoAbort.CRC_ERROR})
+#: on a write, a length the drive did not receive as sent: the encoding follows the
+#: object dictionary, so a lost segment is the cause; retried, and reported as the
+#: drive's abort when every attempt ends so
+LENGTH_ABORTS = frozenset({SdoAbort.LENGTH_MISMATCH, SdoAbort.LENGTH_TOO_HIGH,
+                           SdoAbort.LENGTH_TOO_LOW})
 T = TypeVar("T")
 
 
@@ -181,7 +186,9 @@ class DriveClient:
             except SdoCommunicationError as err:
                 last = err
             except SdoAbortedError as err:
-                if err.code not in TRANSIENT_ABORTS:
+                retry = err.code in TRANSIENT_ABORTS or (
+                    what == "write" and err.code in LENGTH_ABORTS and attempt < self.retries)
+                if not retry:
                     raise SdoAbortError(err.code, node_id=self.node_id, index=index, subindex=sub,
                                         what=what) from err
                 last = err
