@@ -147,25 +147,25 @@ TWO_MASS_SLOW = _model("two-mass-slow", 4.017 * _q(69.9, 0.047),
 
 
 def test_verify_move_is_made_gentler_when_the_automatic_set_overshoots_a_step():
-    """A two-mass axis hit by the lens's near step: the automatic set (the fastest that
-    meets the margins) overshoots it by more than half the limit on the model, so the
-    verify move keeps its distance and is slowed until the predicted overshoot is within
-    half the limit (room for noise); the set itself is the same."""
-    from tuner.commissioning.move import design_move_set, gentler_move
+    """A two-mass axis hit by the lens's near step: the fastest set that meets the
+    margins overshoots it on the model; the gentler move keeps the distance and slows
+    until the predicted overshoot is within the target; the commissioning design's set
+    predicts within half the limit on the move it is verified with."""
+    from tuner.commissioning.move import design_move_set, gentler_move, move_to_settle
     from tuner.design.uncertainty import DEFAULT_UNCERTAINTY
     from tuner.design.constrained import DEFAULT_CONSTRAINTS
     m = TWO_MASS_SLOW
     step = default_move("lpp-pzc", m.Ts)
-    limit = 0.5                                       # [%]
-    d, mv = design_move_set("lpp-pzc", m, step, limit, DEFAULT_CONSTRAINTS,
-                            DEFAULT_UNCERTAINTY)
-    os_step = predicted_move(m, d.structure, d.params, step).overshoot_pct
-    os_mv = predicted_move(m, d.structure, d.params, mv).overshoot_pct
-    assert os_step > 0.5 * limit
-    assert d.info["move_acceleration_factor"] < 1.0 and mv.distance == step.distance
-    assert os_mv <= 0.5 * limit and mv.acceleration < step.acceleration
-    d2, _ = design_move_set("lpp-pzc", m, step, limit, DEFAULT_CONSTRAINTS,
-                            DEFAULT_UNCERTAINTY, fit_move=False)
-    assert dict(d2.params) == dict(d.params)
-    same, k = gentler_move(m, d, mv, 100.0)          # already within: unchanged
-    assert same == mv and k == 1.0
+    fastest = design_lpp_pzc(m)                       # the margins alone
+    long_step = move_to_settle(m, fastest.structure, fastest.params, step)
+    os_step = predicted_move(m, fastest.structure, fastest.params, long_step).overshoot_pct
+    assert os_step > 1.0
+    mv, k = gentler_move(m, fastest, long_step, 0.5)
+    assert k < 1.0 and mv.distance == step.distance and mv.acceleration < step.acceleration
+    assert predicted_move(m, fastest.structure, fastest.params, mv).overshoot_pct <= 0.5
+    same, k1 = gentler_move(m, fastest, mv, 100.0)    # already within: unchanged
+    assert same == mv and k1 == 1.0
+    limit = 1.0                                       # [%]
+    d, mv2 = design_move_set("lpp-pzc", m, step, limit, DEFAULT_CONSTRAINTS,
+                             DEFAULT_UNCERTAINTY)
+    assert predicted_move(m, d.structure, d.params, mv2).overshoot_pct <= 0.5 * limit

@@ -335,8 +335,12 @@ def design_for_move(model: PlantModel, d: Design, move: MoveSpec, max_overshoot_
     r = move.reference(model.Ts)
 
     def overshoot(x: Design) -> float:
+        # on a record that sees the response settle: a slow suspension mode overshoots
+        # after the default record ends
         try:
-            return predicted_move(model, x.structure, x.params, move).overshoot_pct
+            return predicted_move(model, x.structure, x.params,
+                                  move_to_settle(model, x.structure, x.params, move)
+                                  ).overshoot_pct
         except DesignError:
             return math.inf
 
@@ -413,7 +417,7 @@ AUTOMATIC_RULES = ("margins", "margins+overshoot", "fixed-structure",
 
 
 def gentler_move(model: PlantModel, d: Design, move: MoveSpec, max_overshoot_pct: float,
-                 tries: int = 12) -> tuple[MoveSpec, float]:
+                 tries: int = 20) -> tuple[MoveSpec, float]:
     """When the fastest set that meets the margins still overshoots the verify move on
     the model (a plant with more modes than the structure cancels, hit by a near step):
     the move with its acceleration halved (velocity x sqrt(0.5)) per try, the distance
@@ -437,6 +441,8 @@ def gentler_move(model: PlantModel, d: Design, move: MoveSpec, max_overshoot_pct
         m = replace(slower, duration=move.duration + slower.move_time - move.move_time)
         if os_of(m) <= max_overshoot_pct:
             return m, k
+        if m.duration / model.Ts > 20000:          # no longer a record the drive keeps
+            break
     return move, 1.0
 
 

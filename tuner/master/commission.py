@@ -41,6 +41,7 @@ options, design, prediction, figures, verdicts, the result record -- is in
 """
 from __future__ import annotations
 
+from dataclasses import replace
 import math
 import time
 from typing import Any, Callable, Mapping
@@ -60,7 +61,7 @@ from tuner.commissioning.design import STRUCTURE_OF, Design, backed_off, bootstr
 from tuner.design.constrained import MarginConstraints
 from tuner.commissioning.measure import NoiseFloor, controller_response, frf_margins, \
     margin_violations, margins_side_by_side, noise_floor, rest_check
-from tuner.commissioning.move import MoveRecord, design_move_set, move_record, \
+from tuner.commissioning.move import MoveRecord, MoveSpec, design_move_set, move_record, \
     move_to_settle, noise_tolerance_pct, predicted_move, scaled_move, verdict, \
     within_torque
 from tuner.commissioning.checks import Check
@@ -341,7 +342,6 @@ class _Session:
         if c.active_set().empty:
             raise ConfigError(f"drive {c.node_id} has no position loop set, and enables "
                               "only with one: commission its position loop first")
-        from dataclasses import replace
 
         return replace(loop, structure=structure,
                        param_names=c.param_names(self.objects)), VELOCITY_METHOD
@@ -709,15 +709,28 @@ class _MoveWorkflow(_Workflow):
         out = dict(s.measure_floor()) if s.floor is None else {
             **s.floor.to_dict(), "measured": "before identification"}
         assert s.floor is not None
-        need = s.floor.min_amplitude()
+        # >= 100 x max(sigma, step), and far enough that the noise tolerance of the
+        # overshoot reading is at most half its limit (docs/autotune.md)
+        need = max(s.floor.min_amplitude(),
+                   2.0 * 100.0 * s.floor.tolerance() / self.thresholds.max_overshoot_pct)
         if need > self.move.distance:
-            self.move = scaled_move(self.move, need)
+            self.move = self._fits_u32(scaled_move(self.move, need))
             self.check_travel()
             self.predict()
             out["move_scaled_to"] = need
         s.rest_scale = self.move.distance
         out["move_distance"] = self.move.distance
         return out
+
+    def _fits_u32(self, move: MoveSpec) -> MoveSpec:
+        """``move`` with its velocity and acceleration at most what 0x6081 / 0x6083
+        (UNSIGNED32 increments) carry; the record is lengthened by the longer move."""
+        cap = U32_MAX / self.s.loop.increments_per_unit
+        if move.velocity <= cap and move.acceleration <= cap:
+            return move
+        m = replace(move, velocity=min(move.velocity, cap),
+                    acceleration=min(move.acceleration, cap))
+        return replace(m, duration=move.duration + m.move_time - move.move_time)
 
     def check_travel(self) -> None:
         """The scaled move stays inside the software position limits 0x607D."""
