@@ -132,6 +132,14 @@ def predict(model: PlantModel, structure: str, params: Mapping[str, float], r: n
     return res.y + x0
 
 
+def slowed_move(move: MoveSpec, k: float) -> MoveSpec:
+    """``move`` with its acceleration x ``k`` and velocity x sqrt(k) (the same distance;
+    a trapezoid's times grow alike), its record lengthened by the longer move time."""
+    slower = replace(move, velocity=move.velocity * math.sqrt(k),
+                     acceleration=move.acceleration * k)
+    return replace(slower, duration=move.duration + slower.move_time - move.move_time)
+
+
 def peak_command(model: PlantModel, structure: str, params: Mapping[str, float],
                  move: MoveSpec) -> float:
     """max |command| the set ``params`` predicts on ``model`` for ``move`` from rest
@@ -191,9 +199,7 @@ def within_torque(model: PlantModel, structure: str, sets: list[Mapping[str, flo
         if pk <= headroom * lim:
             return m, pk, k
         k *= 0.7
-        slower = replace(move, velocity=move.velocity * math.sqrt(k),
-                         acceleration=move.acceleration * k)
-        m = replace(slower, duration=move.duration + slower.move_time - move.move_time)
+        m = slowed_move(move, k)
         pk = peak(m)
     if pk <= headroom * lim:
         return m, pk, k
@@ -436,9 +442,7 @@ def gentler_move(model: PlantModel, d: Design, move: MoveSpec, max_overshoot_pct
     k = 1.0
     for _ in range(tries):
         k *= 0.5
-        slower = replace(move, velocity=move.velocity * math.sqrt(k),
-                         acceleration=move.acceleration * k)
-        m = replace(slower, duration=move.duration + slower.move_time - move.move_time)
+        m = slowed_move(move, k)
         if os_of(m) <= max_overshoot_pct:
             return m, k
         if m.duration / model.Ts > 20000:          # no longer a record the drive keeps
