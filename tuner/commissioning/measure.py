@@ -271,23 +271,24 @@ class MarginTolerance:
 
 
 def margin_violations(m: FrfMargins, c: MarginConstraints, tol: MarginTolerance
-                      ) -> list[tuple[str, float, float, str]]:
-    """Each constraint as (name, measured, limit with the tolerance, line); the caller
-    turns them into checks (passed when measured is on the right side of limit)."""
+                      ) -> list[tuple[str, float, float, bool, str]]:
+    """Each constraint as (name, measured, limit with the tolerance, whether the limit
+    is an upper one, line); the caller turns them into checks (passed when measured is
+    on the right side of limit: below an upper limit, else above)."""
     out = []
     gm_lim = c.min_gm_db - tol.gm_db
-    out.append(("measured_gm", abs(m.gain_margin_db), gm_lim,
+    out.append(("measured_gm", abs(m.gain_margin_db), gm_lim, False,
                 f"measured gain margin {m.gain_margin_db:.2f} dB (constraint "
                 f"{c.min_gm_db:g} dB, tolerance {tol.gm_db:g} dB)"))
     pm_lim = c.min_pm_deg - tol.pm_deg
-    out.append(("measured_pm", m.phase_margin_deg, pm_lim,
+    out.append(("measured_pm", m.phase_margin_deg, pm_lim, False,
                 f"measured phase margin {m.phase_margin_deg:.1f} deg (constraint "
                 f"{c.min_pm_deg:g} deg, tolerance {tol.pm_deg:g} deg)"))
-    out.append(("measured_ms", -m.ms, -c.max_ms * (1 + tol.ms_rel),
+    out.append(("measured_ms", m.ms, c.max_ms * (1 + tol.ms_rel), True,
                 f"measured Ms {m.ms:.3f} (constraint {c.max_ms:g}, tolerance "
                 f"{tol.ms_rel * 100:g} %)"))
     out.append(("measured_delay_margin", m.delay_margin_samples,
-                c.min_delay_margin * (1 - tol.delay_rel),
+                c.min_delay_margin * (1 - tol.delay_rel), False,
                 f"measured delay margin {m.delay_margin_samples:.2f} samples (constraint "
                 f"{c.min_delay_margin:g}, tolerance {tol.delay_rel * 100:g} %)"))
     return out

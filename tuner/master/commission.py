@@ -868,9 +868,9 @@ class _MoveWorkflow(_Workflow):
                    "amplitude": amp, "rest": rest,
                    "tolerance": o.margin_tolerance.to_dict(),
                    "constraints": o.constraints.as_dict()})
-        checks = [Check(name, v, lim, bool(v >= lim), text)
-                  for name, v, lim, text in margin_violations(measured, o.constraints,
-                                                              o.margin_tolerance)]
+        checks = [Check(name, v, lim, bool(v <= lim if upper else v >= lim), text)
+                  for name, v, lim, upper, text in margin_violations(
+                      measured, o.constraints, o.margin_tolerance)]
         return lm, checks
 
 
