@@ -260,3 +260,25 @@ def test_progress_events_carry_fraction_and_both_times(bench_factory):
     assert ident[-1]["sim_s"] > 0.5 and ident[-1]["wall_s"] > 0.0
     assert any(w.startswith("upload of") for _, w, _ in events)
     assert {st for st, _, _ in events} >= {"model", "verify"}
+
+
+def test_measured_margins_reject_a_fragile_set_under_noise(bench_factory):
+    """The lens's most aggressive set of the old automatic rule (tau 2.25 ms: GM 7.2 dB,
+    PM 27 deg, Ms 2.35 on the true plant), forced as the set to write, on a noisy
+    sensor: the margins measured on the drive's coherent lines see it and the previous
+    set comes back; the lines used are fewer than those recorded (noise above)."""
+    from tuner.commissioning.design import design_lpp_pzc
+
+    fragile = dict(design_lpp_pzc(get_model("lens"), tau=0.00225).params)
+    b = bench_factory([drive(5, "lens", params=_lens_factory_set(), noise_std=0.005,
+                             encoder_resolution=0.01, seed=5)])
+    res = commission(b.net, 5, CommissionOptions(model="declared", store=False,
+                                                 params=fragile))
+    assert res.status == "rejected", res.reason
+    failed = {c.name for c in res.checks if not c.passed}
+    assert failed & {"measured_gm", "measured_pm", "measured_ms"}, res.reason
+    ms = next(c for c in res.checks if c.name == "measured_ms")
+    assert ms.value > 1.9 and ms.limit == pytest.approx(1.7 * 1.1, rel=0.2)
+    lm = res.loop_margins
+    assert 20 <= lm["lines_used"] <= lm["lines"]
+    assert res.active.crc32 == res.previous.crc32

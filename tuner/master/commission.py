@@ -90,6 +90,10 @@ Progress = Callable[[str, str], None]
 DetailedProgress = Callable[[str, str, Mapping[str, Any]], None]
 Detail = Mapping[str, Any]
 U32_MAX = 0xFFFFFFFF
+#: measured loop margins are read on the lines whose coherence reaches this ...
+MARGIN_LINE_COHERENCE = 0.5
+#: ... unless fewer than this many do (then on every line)
+MARGIN_MIN_LINES = 20
 
 
 # ------------------------------------------------------------------ the session
@@ -856,15 +860,23 @@ class _MoveWorkflow(_Workflow):
         Pd = estimate_frf(plan, cmd, y, r=e)                  # y / command (delay in)
         Sd = estimate_frf(plan, e, cmd, r=e)                  # command / excitation
         ctrl = controller(d.structure, d.params, loop.Ts)
-        Cy = controller_response(ctrl, Pd.f, loop.Ts)
-        L = Cy * Pd.H
-        measured = frf_margins(Pd.f, L, loop.Ts)
-        Lm = Cy * model_frf(s.model, Pd.f, io_delay_samples=loop.delay_samples)
-        on_lines = frf_margins(Pd.f, Lm, loop.Ts)
+        # the lines the data resolve: above them the record is feedback noise, whose
+        # random crossings would read as margins (docs/autotune.md)
+        coh = np.minimum(Pd.coherence, Sd.coherence)
+        keep = coh >= MARGIN_LINE_COHERENCE
+        if np.count_nonzero(keep) < MARGIN_MIN_LINES:
+            keep = np.ones_like(keep, dtype=bool)
+        f = Pd.f[keep]
+        Cy = controller_response(ctrl, f, loop.Ts)
+        L = Cy * Pd.H[keep]
+        measured = frf_margins(f, L, loop.Ts)
+        Lm = Cy * model_frf(s.model, f, io_delay_samples=loop.delay_samples)
+        on_lines = frf_margins(f, Lm, loop.Ts)
         pred = dict(d.info.get("margins") or {})
         lm = margins_side_by_side(pred, measured, on_lines)
-        lm.update({"ms_direct": float(np.max(np.abs(Sd.H))),
-                   "min_coherence": float(np.min(Pd.coherence)),
+        lm.update({"ms_direct": float(np.max(np.abs(Sd.H[keep]))),
+                   "lines_used": int(np.count_nonzero(keep)), "lines": int(keep.size),
+                   "min_coherence": float(np.min(coh[keep])),
                    "amplitude": amp, "rest": rest,
                    "tolerance": o.margin_tolerance.to_dict(),
                    "constraints": o.constraints.as_dict()})
