@@ -715,8 +715,10 @@ class _MoveWorkflow(_Workflow):
         assert s.floor is not None
         # >= 100 x max(sigma, step), and far enough that the noise tolerance of the
         # overshoot reading is at most half its limit (docs/autotune.md)
-        need = max(s.floor.min_amplitude(),
-                   2.0 * 100.0 * s.floor.tolerance() / self.thresholds.max_overshoot_pct)
+        need = s.floor.min_amplitude()
+        limit = self.thresholds.max_overshoot_pct
+        if limit > 0:                   # a zero limit: no distance makes the noise vanish
+            need = max(need, 2.0 * 100.0 * s.floor.tolerance() / limit)
         if need > self.move.distance:
             self.move = self._fits_u32(scaled_move(self.move, need))
             self.check_travel()
