@@ -59,6 +59,16 @@ class NoiseFloor:
         ``factor`` x max(sigma, step) [output unit]."""
         return factor * max(self.sigma, self.step)
 
+    def min_distance(self, max_overshoot_pct: float) -> float:
+        """The verify move's distance: :meth:`min_amplitude`, and far enough that the
+        noise tolerance of its overshoot reading is at most half of
+        ``max_overshoot_pct`` (a zero limit adds nothing: no distance meets it)
+        [output unit]. Rationale: docs/autotune.md."""
+        need = self.min_amplitude()
+        if max_overshoot_pct > 0:
+            need = max(need, 2.0 * 100.0 * self.tolerance() / max_overshoot_pct)
+        return need
+
     def to_dict(self) -> dict[str, float]:
         return {"sigma": self.sigma, "step": self.step, "samples": self.samples,
                 "tolerance": self.tolerance(), "min_amplitude": self.min_amplitude()}

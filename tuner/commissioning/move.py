@@ -132,12 +132,17 @@ def predict(model: PlantModel, structure: str, params: Mapping[str, float], r: n
     return res.y + x0
 
 
+def with_profile(move: MoveSpec, velocity: float, acceleration: float) -> MoveSpec:
+    """``move`` (the same distance) with this velocity and acceleration, its record
+    lengthened (or shortened) by the change of the move time."""
+    m = replace(move, velocity=velocity, acceleration=acceleration)
+    return replace(m, duration=move.duration + m.move_time - move.move_time)
+
+
 def slowed_move(move: MoveSpec, k: float) -> MoveSpec:
     """``move`` with its acceleration x ``k`` and velocity x sqrt(k) (the same distance;
     a trapezoid's times grow alike), its record lengthened by the longer move time."""
-    slower = replace(move, velocity=move.velocity * math.sqrt(k),
-                     acceleration=move.acceleration * k)
-    return replace(slower, duration=move.duration + slower.move_time - move.move_time)
+    return with_profile(move, move.velocity * math.sqrt(k), move.acceleration * k)
 
 
 def peak_command(model: PlantModel, structure: str, params: Mapping[str, float],

@@ -63,7 +63,7 @@ from tuner.commissioning.measure import NoiseFloor, controller_response, frf_mar
     margin_violations, margins_side_by_side, noise_floor, rest_check
 from tuner.commissioning.move import MoveRecord, MoveSpec, design_move_set, move_record, \
     move_to_settle, noise_tolerance_pct, predicted_move, scaled_move, verdict, \
-    within_torque
+    with_profile, within_torque
 from tuner.commissioning.checks import Check
 from tuner.commissioning.options import CommissionOptions, default_move, default_settle, \
     default_thresholds, ident_attempts, ident_record, rest_window
@@ -707,18 +707,13 @@ class _MoveWorkflow(_Workflow):
 
     def noise(self) -> Detail:
         """The noise floor at standstill (unless identification measured it), then the
-        verify move scaled up to >= 100 x max(sigma, encoder step) within the travel
-        limits, with the predictions for the scaled move."""
+        verify move scaled up to the floor's :meth:`NoiseFloor.min_distance` within the
+        travel limits, with the predictions for the scaled move."""
         s = self.s
         out = dict(s.measure_floor()) if s.floor is None else {
             **s.floor.to_dict(), "measured": "before identification"}
         assert s.floor is not None
-        # >= 100 x max(sigma, step), and far enough that the noise tolerance of the
-        # overshoot reading is at most half its limit (docs/autotune.md)
-        need = s.floor.min_amplitude()
-        limit = self.thresholds.max_overshoot_pct
-        if limit > 0:                   # a zero limit: no distance makes the noise vanish
-            need = max(need, 2.0 * 100.0 * s.floor.tolerance() / limit)
+        need = s.floor.min_distance(self.thresholds.max_overshoot_pct)
         if need > self.move.distance:
             self.move = self._fits_u32(scaled_move(self.move, need))
             self.check_travel()
@@ -734,9 +729,7 @@ class _MoveWorkflow(_Workflow):
         cap = U32_MAX / self.s.loop.increments_per_unit
         if move.velocity <= cap and move.acceleration <= cap:
             return move
-        m = replace(move, velocity=min(move.velocity, cap),
-                    acceleration=min(move.acceleration, cap))
-        return replace(m, duration=move.duration + m.move_time - move.move_time)
+        return with_profile(move, min(move.velocity, cap), min(move.acceleration, cap))
 
     def check_travel(self) -> None:
         """The scaled move stays inside the software position limits 0x607D."""
